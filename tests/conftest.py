@@ -1,0 +1,115 @@
+"""Shared fixtures: an isolated Prefect home, one real Prefect server per session, small
+synthetic clouds, and the real scans from ../shared (skipped where absent)."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Prefect reads its settings at import: isolate them before anything imports prefect.
+_SESSION_TMP = Path(tempfile.mkdtemp(prefix="tunnelclean-tests-"))
+os.environ["PREFECT_HOME"] = str(_SESSION_TMP / "prefect-home")
+os.environ["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = str(_SESSION_TMP / "prefect-results")
+os.environ["DO_NOT_TRACK"] = "1"
+os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
+os.environ["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"] = "120"
+os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+os.environ.pop("PREFECT_API_URL", None)
+os.environ.pop("PREFECT_PROFILES_PATH", None)
+
+REPO = Path(__file__).resolve().parent.parent
+REAL = REPO.parent / "shared" / "data" / "real"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_http(url: str, timeout: float, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"process exited with {proc.returncode} before {url} answered")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise TimeoutError(f"{url} did not answer within {timeout:.0f} s")
+
+
+@pytest.fixture(scope="session")
+def session_tmp() -> Path:
+    return _SESSION_TMP
+
+
+@pytest.fixture(scope="session")
+def prefect_server(session_tmp):
+    """A real Prefect API server on loopback (SQLite), shared by the whole test session."""
+    port = free_port()
+    log = open(session_tmp / "prefect-server.log", "w")
+    env = dict(os.environ)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
+         "--port", str(port), "--no-ui"],
+        stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(session_tmp))
+    url = f"http://127.0.0.1:{port}/api"
+    try:
+        wait_http(f"{url}/health", 180, proc)
+    except Exception:
+        proc.kill()
+        log.close()
+        raise
+    os.environ["PREFECT_API_URL"] = url
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    with temporary_settings(updates={PREFECT_API_URL: url}):
+        yield url
+    os.environ.pop("PREFECT_API_URL", None)
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    log.close()
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def real_dir() -> Path:
+    if not REAL.is_dir():
+        pytest.skip(f"real scans not available ({REAL} is absent)")
+    return REAL
+
+
+@pytest.fixture(scope="session")
+def small_config():
+    """A 6 m metro-like tunnel at 3 cm: every generator feature on, fast to build."""
+    from schemas.synth import SynthParams
+
+    return SynthParams.model_validate({
+        "name": "small", "scheme": "full", "length": 6.0, "resolution": 0.03, "roughness": 0.002,
+        "profile": {"kind": "circle", "radius": 2.75, "pavement_z": -2.0},
+        "cavities": {"ratio_lining": 0.2, "ratio_pavement": 0.1, "max_radius": 0.6},
+        "noise": {"edge_fraction": 0.2, "stray_ratio": 0.001},
+        "joints": {"enabled": True, "ring_width": 1.5},
+        "ancillary": {"track": {"enabled": True}, "walkway": {"enabled": True},
+                      "cables": {"enabled": True}, "pipes": {"enabled": True},
+                      "fixtures": {"enabled": True}},
+    })

@@ -1,0 +1,80 @@
+"""One exception tree for the whole package.
+
+Every error a user can cause derives from :class:`TunnelcleanError`; errors about a file name the
+file, say what is wrong with it and what to do, so the CLI can print them without a traceback.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "TunnelcleanError",
+    "InputFileError",
+    "MissingFileError",
+    "UnsupportedFormatError",
+    "CorruptFileError",
+    "EmptyCloudError",
+    "InvalidCoordinatesError",
+    "ColumnCountError",
+    "ConfigError",
+    "ModelFileError",
+    "NotATunnelError",
+    "OutputExistsError",
+]
+
+
+class TunnelcleanError(Exception):
+    """Root of every error raised on purpose by tunnelclean."""
+
+
+class InputFileError(TunnelcleanError):
+    """A file given to tunnelclean cannot be used; the message names it and the problem."""
+
+    def __init__(self, path: str | Path, problem: str, hint: str | None = None):
+        self.path = Path(path)
+        self.problem = problem
+        self.hint = hint
+        msg = f"{self.path}: {problem}"
+        if hint:
+            msg += f" ({hint})"
+        super().__init__(msg)
+
+
+class MissingFileError(InputFileError, FileNotFoundError):
+    """The file does not exist."""
+
+
+class UnsupportedFormatError(InputFileError):
+    """The file's extension is not one tunnelclean reads or writes."""
+
+
+class CorruptFileError(InputFileError):
+    """The file exists but cannot be decoded (truncated, corrupt, wrong content)."""
+
+
+class EmptyCloudError(InputFileError):
+    """The file holds no points."""
+
+
+class InvalidCoordinatesError(InputFileError):
+    """Coordinates are NaN or infinite."""
+
+
+class ColumnCountError(InputFileError):
+    """A text file's rows do not all have the same usable number of columns."""
+
+
+class ConfigError(TunnelcleanError):
+    """A parameter set or preset is invalid."""
+
+
+class ModelFileError(InputFileError):
+    """A model file is missing, corrupt or does not fit the requested use."""
+
+
+class NotATunnelError(TunnelcleanError):
+    """The cloud's shape is not that of a tunnel (plane, ball, too few points, too short)."""
+
+
+class OutputExistsError(TunnelcleanError):
+    """An output path exists and overwriting was not asked for."""

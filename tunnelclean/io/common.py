@@ -1,0 +1,62 @@
+"""Shared helpers for readers and writers: atomic writes, coordinate checks, file hashes."""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.errors import InvalidCoordinatesError
+
+__all__ = ["atomic_path", "check_coordinates", "file_hash"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
+
+    A crash or error inside the block leaves no file that looks complete, and an existing file at
+    ``path`` is untouched until the new one is whole.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".partial{path.suffix}", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    os.chmod(tmp, 0o666 & ~_umask())
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def check_coordinates(path: Path, xyz: np.ndarray) -> None:
+    """Raise :class:`InvalidCoordinatesError` naming the first NaN/Inf point of ``path``."""
+    finite = np.isfinite(xyz).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise InvalidCoordinatesError(
+            path, f"{len(bad)} point(s) have NaN or infinite coordinates (first at index {bad[0]})",
+            "remove or repair those points before processing",
+        )
+
+
+def file_hash(path: Path, algorithm: str = "sha256", chunk: int = 1 << 22) -> str:
+    """Content hash of a file, ``'sha256:<hex>'``; used to key caches and to record inputs."""
+    h = hashlib.new(algorithm)
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return f"{algorithm}:{h.hexdigest()}"

@@ -1,0 +1,208 @@
+"""LAS/LAZ reading and writing with laspy (lazrs backend), bit-exact round trips and chunked reads."""
+from __future__ import annotations
+
+import copy
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.errors import CorruptFileError, EmptyCloudError
+from tunnelclean.io.cloud import PointCloud
+from tunnelclean.io.common import atomic_path, check_coordinates
+
+__all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "LEGACY_TO_MODERN_FORMAT"]
+
+log = logging.getLogger(__name__)
+
+_COORDS = ("X", "Y", "Z")
+
+#: LAS 1.4 legacy point formats store classification in 5 bits (0..31); the class codes 64/65
+#: need formats 6..10. Each legacy format maps to the modern one that holds all its fields.
+LEGACY_TO_MODERN_FORMAT = {0: 6, 1: 6, 2: 7, 3: 7, 4: 9, 5: 10}
+
+
+def _laz_backend():
+    import laspy
+
+    avail = laspy.LazBackend.detect_available()
+    return avail[0] if avail else None
+
+
+def _open_error(path: Path, exc: Exception) -> CorruptFileError:
+    return CorruptFileError(
+        path, f"cannot decode LAS/LAZ ({type(exc).__name__}: {exc})",
+        "the file is truncated or corrupt; re-export it from the scanner software",
+    )
+
+
+def _attributes_of(las) -> dict[str, np.ndarray]:
+    out = {}
+    for name in las.point_format.dimension_names:
+        if name in _COORDS:
+            continue
+        out[name] = np.asarray(las[name])
+    return out
+
+
+def _xyz_of(rec, header, dtype, origin):
+    """Scaled coordinates from a point record; float32 coordinates are relative to ``origin``."""
+    xyz = np.empty((len(rec), 3), dtype=np.float64)
+    for i, d in enumerate(_COORDS):
+        xyz[:, i] = np.asarray(rec[d], dtype=np.float64) * header.scales[i] + header.offsets[i]
+    if np.dtype(dtype) == np.float64 and not np.any(origin):
+        return xyz
+    return (xyz - origin).astype(dtype)
+
+
+def default_origin(header) -> np.ndarray:
+    """A local origin for float32 coordinates: the header's bounding-box minimum rounded to metres."""
+    mins = np.asarray(header.mins, dtype=np.float64)
+    if not np.all(np.isfinite(mins)):
+        mins = np.asarray(header.offsets, dtype=np.float64)
+    return np.floor(mins)
+
+
+def read_las(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> PointCloud:
+    """Read a whole LAS/LAZ file. float32 coordinates are relative to ``origin`` (default: bbox min)."""
+    import laspy
+
+    try:
+        las = laspy.read(path, laz_backend=_laz_backend())
+    except Exception as exc:  # laspy/lazrs raise many unrelated types for damaged files
+        raise _open_error(path, exc) from exc
+    if las.header.point_count == 0 or len(las.points) == 0:
+        raise EmptyCloudError(path, "the file holds zero points")
+    if np.dtype(dtype) == np.float32:
+        origin = default_origin(las.header) if origin is None else np.asarray(origin, float)
+    else:
+        origin = np.zeros(3) if origin is None else np.asarray(origin, float)
+    xyz = _xyz_of(las.points, las.header, dtype, origin)
+    check_coordinates(path, xyz)
+    return PointCloud(xyz=xyz, origin=origin, attributes=_attributes_of(las), path=Path(path), las=las)
+
+
+def iter_las_chunks(path: Path, chunk_size: int = 2_000_000, dtype=np.float64,
+                    origin: np.ndarray | None = None) -> Iterator[PointCloud]:
+    """Stream a LAS/LAZ file in chunks of at most ``chunk_size`` points (bounded memory)."""
+    import laspy
+
+    try:
+        reader = laspy.open(path, laz_backend=_laz_backend())
+    except Exception as exc:
+        raise _open_error(path, exc) from exc
+    with reader:
+        header = reader.header
+        if header.point_count == 0:
+            raise EmptyCloudError(path, "the file holds zero points")
+        if origin is None:
+            origin = default_origin(header) if np.dtype(dtype) == np.float32 else np.zeros(3)
+        origin = np.asarray(origin, dtype=np.float64)
+        try:
+            for rec in reader.chunk_iterator(chunk_size):
+                xyz = _xyz_of(rec, header, dtype, origin)
+                check_coordinates(path, xyz)
+                las = laspy.LasData(header=copy.deepcopy(header), points=rec)
+                yield PointCloud(xyz=xyz, origin=origin, attributes=_attributes_of(las),
+                                 path=Path(path), las=las)
+        except (CorruptFileError, EmptyCloudError):
+            raise
+        except Exception as exc:
+            raise _open_error(path, exc) from exc
+
+
+def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 0.001):
+    """A fresh LAS 1.4 header for world coordinates: given scale, offset at the rounded minimum."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=point_format, version="1.4")
+    header.scales = np.full(3, scale)
+    lo = np.floor(np.nanmin(xyz_world, axis=0)) if len(xyz_world) else np.zeros(3)
+    header.offsets = lo
+    return header
+
+
+def _modernised(las):
+    """A LasData whose point format can hold classification codes above 31."""
+    import laspy
+
+    fmt = las.header.point_format.id
+    if fmt in LEGACY_TO_MODERN_FORMAT:
+        log.info("converting LAS point format %d to %d to store class codes > 31",
+                 fmt, LEGACY_TO_MODERN_FORMAT[fmt])
+        return laspy.convert(las, point_format_id=LEGACY_TO_MODERN_FORMAT[fmt], file_version="1.4")
+    return las
+
+
+def write_las(path: Path, cloud: PointCloud, classification: np.ndarray | None = None,
+              extra: dict[str, np.ndarray] | None = None, *, scale: float = 0.001,
+              creation_date=None) -> Path:
+    """Write ``cloud`` to LAS/LAZ atomically (temporary name, then rename).
+
+    A cloud read from LAS keeps its header (scales, offsets, VLRs, point format) and raw records;
+    only ``classification`` (when given) and the ``extra`` dimensions change. Legacy point formats
+    are converted to 6..10 when a class code above 31 must be stored.
+    """
+    import laspy
+
+    path = Path(path)
+    extra = extra or {}
+    if cloud.las is not None:
+        las = laspy.LasData(header=copy.deepcopy(cloud.las.header), points=cloud.las.points.copy())
+        if classification is not None and int(np.max(classification, initial=0)) > 31:
+            las = _modernised(las)
+    else:
+        las = _las_from_arrays(cloud, scale=scale,
+                               need_modern=classification is not None)
+    if classification is not None:
+        las.classification = np.asarray(classification, dtype=np.uint8)
+    for name, values in extra.items():
+        values = np.asarray(values)
+        if name not in las.point_format.dimension_names:
+            las.add_extra_dim(laspy.ExtraBytesParams(name=name, type=values.dtype))
+        las[name] = values
+    if creation_date is not None:
+        las.header.creation_date = creation_date
+    with atomic_path(path) as tmp:
+        las.write(tmp, do_compress=path.suffix.lower() == ".laz", laz_backend=_laz_backend())
+    return path
+
+
+_STANDARD_FROM_ATTR = {
+    "intensity": "intensity", "classification": "classification", "point_source_id": "point_source_id",
+    "gps_time": "gps_time", "return_number": "return_number", "number_of_returns": "number_of_returns",
+    "user_data": "user_data", "scan_angle": "scan_angle", "red": "red", "green": "green", "blue": "blue",
+}
+
+
+def _las_from_arrays(cloud: PointCloud, scale: float, need_modern: bool):
+    """A LasData built from a non-LAS cloud: standard dimensions mapped, the rest as extra bytes."""
+    import laspy
+
+    attrs = cloud.attributes
+    has_rgb = all(c in attrs for c in ("red", "green", "blue"))
+    fmt = 7 if has_rgb else 6
+    world = cloud.world
+    header = las_header_for(world, point_format=fmt, scale=scale)
+    for name, values in attrs.items():
+        if name in _STANDARD_FROM_ATTR or np.ndim(values) != 1:
+            continue
+        dt = np.asarray(values).dtype
+        if dt.kind not in "iuf" or dt.itemsize > 8:
+            continue
+        header.add_extra_dim(laspy.ExtraBytesParams(name=name, type=dt))
+    las = laspy.LasData(header=header)
+    las.x, las.y, las.z = world[:, 0], world[:, 1], world[:, 2]
+    dims = set(las.point_format.dimension_names)
+    for name, values in attrs.items():
+        if np.ndim(values) != 1:
+            continue
+        target = _STANDARD_FROM_ATTR.get(name, name)
+        if target not in dims:
+            continue
+        values = np.asarray(values)
+        if target in ("red", "green", "blue") and values.dtype.kind == "f":
+            values = np.clip(values * (65535 if values.max(initial=0) <= 1 else 1), 0, 65535)
+        las[target] = values
+    return las
