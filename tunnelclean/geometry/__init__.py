@@ -1,0 +1,1 @@
+"""Geometry on numpy arrays: voxel grids, tunnel axis, tiling along chainage, profile fitting."""
