@@ -1,0 +1,260 @@
+"""Parameters of the synthetic tunnel generator (the method's Table 1 and beyond).
+
+Lengths in metres, angles in degrees. Any number written as ``[lo, hi]`` is drawn uniformly for
+each sample (domain randomisation); a plain number is the same for every sample.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from schemas.common import Fraction, NonNeg, Positive, Range, Strict
+
+__all__ = [
+    "Arc", "ProfileParams", "AlignmentParams", "PoseParams", "DensityParams", "CavityParams",
+    "NoiseParams", "JointParams", "TrackParams", "WalkwayParams", "CableParams", "PipeParams",
+    "FixtureParams", "AncillaryParams", "DeformationParams", "SynthParams", "SynthesizeParams",
+    "load_preset", "apply_overrides", "PRESET_DIR",
+]
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "data" / "configs"
+
+
+class Arc(Strict):
+    """One circular arc of a multi-centre profile: centre (x, z), radius, start/end angle (deg)."""
+
+    cx: float
+    cz: float
+    radius: Positive
+    start_deg: float
+    end_deg: float
+
+
+class ProfileParams(Strict):
+    """Cross-section shape, cut by the pavement / track-bed plane and optionally at the crown."""
+
+    kind: Literal["circle", "ellipse", "horseshoe", "arcs"] = "circle"
+    radius: Range = 2.75            # circle
+    a: Range = 7.42                 # ellipse: horizontal semi-axis
+    b: Range = 5.18                 # ellipse: vertical semi-axis (b <= a enforced per sample)
+    width: Range = 8.5              # horseshoe: full width
+    height: Range = 6.4             # horseshoe: crown above pavement
+    arcs: list[Arc] | None = None   # arcs: explicit multi-centre profile, counter-clockwise
+    pavement_z: Range = -2.8        # pavement plane, relative to the profile centre
+    crown_z: float | None = None    # no lining above this height (open crown), None: closed
+    scale: Range = 1.0              # whole-profile scale factor
+
+    @model_validator(mode="after")
+    def _arcs_given(self):
+        if self.kind == "arcs" and not self.arcs:
+            raise ValueError("profile.kind 'arcs' needs a non-empty 'arcs' list")
+        return self
+
+
+class AlignmentParams(Strict):
+    """Tunnel centreline: straight, or a horizontal curve of given radius, with a grade."""
+
+    horizontal_radius: Range | None = None   # m; None or 0 = straight
+    grade: Range = 0.0                       # rise per metre of chainage
+    curve_direction: Literal["left", "right", "random"] = "random"
+
+
+class PoseParams(Strict):
+    """Where the tunnel sits in the world frame."""
+
+    yaw_deg: Range = (0.0, 360.0)    # rotation of the axis about z
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)   # e.g. (5e5, 5e6, 100) georeferenced
+    jitter_offset: NonNeg = 0.0      # extra random shift of the offset (m, each axis)
+
+
+class DensityParams(Strict):
+    """How sampling density varies: uniform grid, a TLS scanner fall-off, or patchy (photogrammetry)."""
+
+    mode: Literal["uniform", "scanner", "patchy"] = "uniform"
+    scanner_spacing: Positive = 20.0   # m between virtual scanner stations along the axis
+    reference_range: Positive = 3.0    # m: at this range the scanner keeps every grid point
+    min_keep: Fraction = 0.05          # lowest keep probability anywhere
+    patch_scale: Positive = 2.0        # m: size of density patches (patchy mode)
+
+
+class CavityParams(Strict):
+    """Circular holes by a spatial Poisson process (occlusions, missing data)."""
+
+    ratio_lining: Fraction = 0.5
+    ratio_pavement: Fraction = 0.1
+    max_radius: NonNeg = 1.0          # radius ~ U(0, max_radius)
+
+
+class NoiseParams(Strict):
+    """Rectangular noise clusters by a spatial Poisson process, offset and tilted off the surface."""
+
+    ratio_lining: NonNeg = 0.05       # added noise points / lining points
+    ratio_pavement: NonNeg = 0.01
+    resolution: Positive = 0.05       # sampling of each cluster
+    max_side: NonNeg = 0.5            # sides ~ U(0, max_side)
+    max_offset: NonNeg = 0.3          # centre displaced along the normal ~ U(-max_offset/4, max_offset)
+    max_tilt_deg: float = Field(90.0, ge=0, le=90)
+    edge_fraction: Fraction = 0.0     # share of clusters put at edges (pavement junction, cavity rims)
+    edge_width: NonNeg = 0.1          # how far from the edge line an edge cluster's centre may be
+    stray_ratio: NonNeg = 0.0         # isolated stray points anywhere in the tunnel volume / surface pts
+
+
+class JointParams(Strict):
+    """Segmental lining: ring joints, longitudinal joints between segments, bolt pockets."""
+
+    enabled: bool = False
+    ring_width: Range = 1.5
+    segments: int = Field(6, ge=1, le=12)
+    joint_width: Positive = 0.02
+    joint_depth: NonNeg = 0.015
+    bolt_pockets: bool = True
+    ring_step: NonNeg = 0.0           # max radial step between rings (dislocation), m
+
+
+class TrackParams(Strict):
+    """Track bed of a rail tunnel: concrete bed on the pavement plane, rails, sleepers, drain."""
+
+    enabled: bool = False
+    gauge: Positive = 1.435
+    rail_height: Positive = 0.17
+    bed_width: Range = 3.0            # raised concrete bed width (m)
+    bed_height: Range = 0.05
+    sleeper_spacing: Range = 0.6
+    drain_width: Range = 0.3
+
+
+class WalkwayParams(Strict):
+    """Evacuation walkway along one wall: a platform with its supports."""
+
+    enabled: bool = False
+    probability: Fraction = 1.0
+    height_above_pavement: Range = (0.8, 1.2)
+    width: Range = (0.6, 0.9)
+    side: Literal["left", "right", "random"] = "random"
+
+
+class CableParams(Strict):
+    """Cable brackets on the walls and the cables lying on them."""
+
+    enabled: bool = False
+    bracket_spacing: Range = (0.8, 1.5)
+    levels: tuple[int, int] = (3, 8)          # bracket levels per wall side
+    level_spacing: Range = (0.15, 0.3)
+    arm_length: Range = (0.15, 0.45)
+    cable_radius: Range = (0.008, 0.035)
+    cables_per_level: tuple[int, int] = (0, 4)
+    band_start_deg: Range = (-40.0, -10.0)    # lowest bracket, angle from horizontal (both walls)
+
+
+class PipeParams(Strict):
+    """Pipes along the tunnel, held off the lining by clamps."""
+
+    enabled: bool = False
+    count: tuple[int, int] = (0, 3)
+    radius: Range = (0.04, 0.15)
+    standoff: Range = (0.03, 0.3)
+    angle_deg: Range = (-60.0, 60.0)          # position on the wall, from horizontal
+
+
+class FixtureParams(Strict):
+    """Boxes, lights and signal poles at random places."""
+
+    enabled: bool = False
+    boxes_per_100m: NonNeg = 20.0
+    box_size: Range = (0.1, 0.6)
+    poles_per_100m: NonNeg = 4.0
+
+
+class AncillaryParams(Strict):
+    """Non-structural things real tunnels have (the method's stated limits)."""
+
+    track: TrackParams = TrackParams()
+    walkway: WalkwayParams = WalkwayParams()
+    cables: CableParams = CableParams()
+    pipes: PipeParams = PipeParams()
+    fixtures: FixtureParams = FixtureParams()
+    shadows: bool = True      # lining hidden behind each component (as a scanner sees it)
+
+
+class DeformationParams(Strict):
+    """Known lining deformation, recorded as truth: ovalisation and local bulges."""
+
+    ovalisation: Range = 0.0          # radial amplitude d of d*cos(2(theta - theta0)), m
+    ovalisation_angle_deg: Range = 0.0
+    bulges_per_100m: NonNeg = 0.0
+    bulge_amplitude: Range = (0.005, 0.03)   # m, positive = inward
+    bulge_sigma: Range = (0.2, 0.6)          # m
+
+
+class SynthParams(Strict):
+    """One synthetic tunnel sample's recipe."""
+
+    name: str = "custom"
+    scheme: Literal["dpt", "wuxi", "full"] = "full"
+    length: Range = 40.0
+    resolution: Positive = 0.01        # surface sampling step (m)
+    roughness: NonNeg = 0.002          # sigma of normal jitter (m)
+    tangential_jitter: Fraction = 1.0  # fraction of a grid step of uniform in-surface jitter
+    profile: ProfileParams = ProfileParams()
+    alignment: AlignmentParams = AlignmentParams()
+    pose: PoseParams = PoseParams()
+    density: DensityParams = DensityParams()
+    cavities: CavityParams = CavityParams()
+    noise: NoiseParams = NoiseParams()
+    joints: JointParams = JointParams()
+    ancillary: AncillaryParams = AncillaryParams()
+    deformation: DeformationParams = DeformationParams()
+
+
+class SynthesizeParams(Strict):
+    """Parameters of the synthesize flow."""
+
+    preset: str | None = "dpt"
+    config: SynthParams | None = None      # overrides the preset when given
+    n: int = Field(20, ge=1, le=100_000)
+    out: Path = Path("data/synthetic")
+    seed: int = Field(0, ge=0)
+    workers: int | None = Field(None, ge=1)
+    dask_address: str | None = None
+    start_index: int = Field(0, ge=0)
+    overrides: dict | None = None           # dotted keys, e.g. {"length": 5}
+    overwrite: bool = False
+
+
+def load_preset(name_or_path: str | Path) -> SynthParams:
+    """A generator preset by name (``data/configs/<name>.yaml``) or from a YAML path."""
+    import yaml
+
+    from tunnelclean.errors import ConfigError
+
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = PRESET_DIR / f"{name_or_path}.yaml"
+    if not p.is_file():
+        avail = sorted(q.stem for q in PRESET_DIR.glob("*.yaml"))
+        raise ConfigError(f"{p}: no such generator preset (available: {', '.join(avail)})")
+    try:
+        data = yaml.safe_load(p.read_text())
+        return SynthParams.model_validate(data)
+    except Exception as exc:
+        raise ConfigError(f"{p}: invalid generator preset: {exc}") from exc
+
+
+def apply_overrides(params: SynthParams, overrides: dict | None) -> SynthParams:
+    """Copy of ``params`` with dotted-key overrides (``{"noise.ratio_lining": 0.1}``), validated."""
+    if not overrides:
+        return params
+    data = params.model_dump()
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                from tunnelclean.errors import ConfigError
+
+                raise ConfigError(f"unknown parameter {key!r}")
+            node = node[part]
+        node[parts[-1]] = value
+    return SynthParams.model_validate(data)

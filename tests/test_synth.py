@@ -1,0 +1,202 @@
+"""Synthetic generator: Table 1 ratios and distributions, geometry truth, determinism, writing."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from schemas.classes import COMPONENTS
+from schemas.synth import SynthParams, apply_overrides, load_preset
+from tunnelclean.errors import ConfigError
+from tunnelclean.synth import generate, sample_seed
+from tunnelclean.synth.alignment import Alignment
+from tunnelclean.synth.noise import cluster_sizes_until
+from tunnelclean.synth.surfaces import GridSurface, poisson_cavities
+
+
+def _params(**kw) -> SynthParams:
+    base = {"name": "t", "scheme": "full", "length": 10.0, "resolution": 0.02, "roughness": 0.0,
+            "profile": {"kind": "circle", "radius": 2.75, "pavement_z": -2.0},
+            "cavities": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
+            "noise": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
+            "pose": {"yaw_deg": 0.0}}
+    for k, v in kw.items():
+        node = base
+        parts = k.split("__")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    return SynthParams.model_validate(base)
+
+
+def comp_mask(t, *names):
+    return np.isin(t.component, [COMPONENTS[n] for n in names])
+
+
+def test_same_seed_same_sample_other_index_differs(small_config):
+    a = generate(small_config, sample_seed(5, 2))
+    b = generate(small_config, sample_seed(5, 2))
+    c = generate(small_config, sample_seed(5, 3))
+    assert np.array_equal(a.xyz, b.xyz) and np.array_equal(a.component, b.component)
+    assert len(a) != len(c) or not np.array_equal(a.xyz, c.xyz)
+
+
+def test_noise_and_cavity_shares_follow_table1():
+    p = load_preset("dpt")
+    p = apply_overrides(p, {"length": 20.0, "resolution": 0.04, "noise.edge_fraction": 0.0,
+                            "noise.stray_ratio": 0.0})
+    full = generate(apply_overrides(p, {"cavities.ratio_lining": 0.0, "cavities.ratio_pavement": 0.0,
+                                        "noise.ratio_lining": 0.0, "noise.ratio_pavement": 0.0}), 11)
+    t = generate(p, 11)
+    lin0, pav0 = comp_mask(full, "lining").sum(), comp_mask(full, "pavement").sum()
+    lin, pav = comp_mask(t, "lining").sum(), comp_mask(t, "pavement").sum()
+    # cavities remove 50 % of the lining and 10 % of the pavement (one hole of overshoot at most)
+    assert lin / lin0 == pytest.approx(0.5, abs=0.02)
+    assert pav / pav0 == pytest.approx(0.9, abs=0.02)
+    noise = comp_mask(t, "noise_cluster").sum()
+    # noise 5 % of the lining + 1 % of the pavement points, overshoot below one cluster (<= 121 pts)
+    target = 0.05 * lin + 0.01 * pav
+    assert target <= noise <= target + 2 * 121
+    assert set(np.unique(t.classification)) == {2, 64, 7}
+
+
+def test_cavity_radii_uniform_and_holes_really_empty(rng):
+    surf = GridSurface("lining", 0, 200.0, 20.0, 0.05)
+    holes = poisson_cavities([surf], 0.3, 1.0, rng)
+    r = np.array([h["radius"] for h in holes])
+    assert len(r) > 300
+    assert stats.kstest(r, "uniform", args=(0, 1.0)).pvalue > 0.001
+    assert (1 - surf.mask.mean()) == pytest.approx(0.3, abs=0.01)
+    # centres uniform along the surface
+    s0 = np.array([h["s"] for h in holes])
+    assert stats.kstest(s0, "uniform", args=(0, 200.0)).pvalue > 0.001
+    ss, vv = np.meshgrid(surf.s_grid, surf.v_grid, indexing="ij")
+    for h in holes[:50]:
+        inside = (ss - h["s"]) ** 2 + (vv - h["v"]) ** 2 <= h["radius"] ** 2
+        assert not surf.mask[inside].any()
+
+
+def test_noise_cluster_sides_uniform_and_count_reached(rng):
+    sides = cluster_sizes_until(200_000, 0.5, 0.05, rng)
+    assert stats.kstest(sides.ravel(), "uniform", args=(0, 0.5)).pvalue > 0.001
+    n = (np.floor(sides[:, 0] / 0.05) + 1) * (np.floor(sides[:, 1] / 0.05) + 1)
+    assert 200_000 <= n.sum() < 200_000 + n[-1] + 1
+
+
+def test_noise_clusters_sit_off_the_surface_within_their_bounds():
+    p = _params(noise__ratio_lining=0.05, noise__max_side=0.5, noise__max_offset=0.3,
+                profile__pavement_z=-2.7)
+    t = generate(p, 3)
+    noise = t.xyz[comp_mask(t, "noise_cluster")]
+    r = np.hypot(noise[:, 1], noise[:, 2])
+    reach = 0.5 * np.sqrt(2) / 2
+    assert r.min() >= 2.75 - 0.3 - reach - 1e-6 and r.max() <= 2.75 + 0.3 / 4 + reach + 1e-6
+    assert np.median(np.abs(r - 2.75)) > 0.02    # off the surface, not on it
+
+
+@pytest.mark.parametrize("kind,dims", [("circle", {"radius": 2.75}), ("ellipse", {"a": 3.5, "b": 2.6})])
+def test_lining_lies_on_the_profile(kind, dims):
+    p = _params(profile__kind=kind, **{f"profile__{k}": v for k, v in dims.items()},
+                profile__pavement_z=-2.0)
+    t = generate(p, 1)
+    lin = t.xyz[comp_mask(t, "lining")]
+    y, z = lin[:, 1], lin[:, 2]
+    if kind == "circle":
+        err = np.hypot(y, z) - 2.75
+    else:
+        err = np.sqrt((y / 3.5) ** 2 + (z / 2.6) ** 2) - 1.0
+    assert np.abs(err).max() < 2e-5
+    assert z.min() >= -2.0 - 1e-4   # jitter at the junction, linearised along the tangent
+    pav = t.xyz[comp_mask(t, "pavement")]
+    assert np.allclose(pav[:, 2], -2.0)
+
+
+def test_horseshoe_and_crown_cut():
+    t = generate(_params(profile__kind="horseshoe", profile__width=8.5, profile__height=6.4), 2)
+    lin = t.xyz[comp_mask(t, "lining")]
+    pav = t.xyz[comp_mask(t, "pavement")]
+    assert lin[:, 2].max() - pav[:, 2].mean() == pytest.approx(6.4, abs=0.01)
+    assert lin[:, 1].max() - lin[:, 1].min() == pytest.approx(8.5, abs=0.02)
+    cut = generate(_params(profile__kind="ellipse", profile__a=4.0, profile__b=3.0,
+                           profile__crown_z=2.0), 2)
+    assert cut.xyz[comp_mask(cut, "lining"), 2].max() <= 2.0 + 1e-9
+
+
+def test_curved_graded_alignment_keeps_the_radius():
+    p = _params(alignment__horizontal_radius=150.0, alignment__grade=0.03, pose__yaw_deg=40.0,
+                pose__offset=(512000.0, 5402000.0, 300.0), length=30.0)
+    t = generate(p, 4)
+    rec = t.truth["recipe"]
+    al = Alignment(length=rec["length"], radius=rec["alignment"]["horizontal_radius"],
+                   grade=rec["alignment"]["grade"], yaw=np.radians(rec["pose"]["yaw_deg"]),
+                   offset=tuple(rec["pose"]["offset"]))
+    lin = t.xyz[comp_mask(t, "lining")][::50]
+    s = np.linspace(0, rec["length"], 30001)
+    c, tan, n, u = al.frame(s)
+    from scipy.spatial import cKDTree
+
+    _, i = cKDTree(c).query(lin)
+    rel = lin - c[i]
+    along = (rel * tan[i]).sum(1)
+    radial = np.hypot((rel * n[i]).sum(1), (rel * u[i]).sum(1))
+    assert np.abs(along).max() < 2e-3
+    assert np.abs(radial - 2.75).max() < 1e-3
+    stations = np.asarray(t.truth["centreline"]["centre"])
+    assert np.allclose(stations[0], al.centre(np.array([0.0]))[0])
+
+
+def test_ovalisation_is_recovered_from_the_truth():
+    p = _params(deformation__ovalisation=0.01, deformation__ovalisation_angle_deg=0.0, length=4.0)
+    t = generate(p, 5)
+    lin = t.xyz[comp_mask(t, "lining")]
+    y, z = lin[:, 1], lin[:, 2]
+    r = np.hypot(y, z)
+    th = np.arctan2(z, y)
+    # radius = R + d cos(2 theta): least squares on [1, cos 2t, sin 2t]
+    A = np.stack([np.ones_like(th), np.cos(2 * th), np.sin(2 * th)], 1)
+    coef = np.linalg.lstsq(A, r, rcond=None)[0]
+    assert coef[0] == pytest.approx(2.75, abs=2e-4)
+    assert coef[1] == pytest.approx(0.01, abs=2e-4)
+    assert t.truth["deformation"]["ovalisation"] == 0.01
+
+
+@pytest.mark.parametrize("scheme,codes", [("dpt", {2, 64, 7}), ("wuxi", {64, 7}), ("full", {2, 7, 64, 65})])
+def test_class_schemes(small_config, scheme, codes):
+    t = generate(apply_overrides(small_config, {"scheme": scheme}), 1)
+    assert set(np.unique(t.classification)) == codes
+    lin = comp_mask(t, "lining")
+    assert np.all(t.classification[lin] == 64)
+    anc = comp_mask(t, "cable", "pipe", "bracket", "rail")
+    assert anc.sum() > 0
+    assert np.all(t.classification[anc] == {"dpt": 7, "wuxi": 7, "full": 65}[scheme])
+
+
+def test_ancillary_components_cast_shadows(small_config):
+    base = apply_overrides(small_config, {"cavities.ratio_lining": 0.0, "noise.ratio_lining": 0.0})
+    lit = generate(apply_overrides(base, {"ancillary.shadows": False}), 9)
+    shaded = generate(base, 9)
+    n_lit = comp_mask(lit, "lining").sum()
+    n_shaded = comp_mask(shaded, "lining").sum()
+    assert n_shaded < 0.97 * n_lit
+
+
+def test_edge_noise_concentrates_at_the_pavement_junction():
+    p = _params(noise__ratio_lining=0.05, noise__edge_fraction=0.5, noise__max_offset=0.05,
+                cavities__ratio_lining=0.0)
+    t = generate(p, 8)
+    edge = t.xyz[comp_mask(t, "edge_noise")]
+    plain = t.xyz[comp_mask(t, "noise_cluster")]
+    assert len(edge) > 0
+    # the junction is at z = -2: edge clusters sit near it, plain ones anywhere on the lining
+    assert np.median(np.abs(edge[:, 2] + 2.0)) < 0.5 < np.median(np.abs(plain[:, 2] + 2.0))
+
+
+def test_unknown_keys_and_presets_are_errors(tmp_path):
+    with pytest.raises(Exception, match="lenght"):
+        SynthParams.model_validate({"lenght": 5})
+    with pytest.raises(ConfigError, match="nope"):
+        load_preset("nope")
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        apply_overrides(load_preset("dpt"), {"noise.bogus.x": 1})

@@ -1,0 +1,277 @@
+"""Ancillary components of real tunnels: track bed and rails, walkway, cable brackets and cables,
+pipes, wall boxes and poles, each with the lining it hides from a scanner (its shadow).
+
+Everything is built in local tunnel coordinates ``(s, x, z)`` and labelled by component id
+(:data:`schemas.classes.COMPONENTS`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.classes import COMPONENTS
+from schemas.common import sample
+from tunnelclean.synth.primitives import sample_cylinders, sample_rectangles
+
+__all__ = ["Part", "Scene", "build_ancillary"]
+
+_S = np.array([1.0, 0.0, 0.0])
+_X = np.array([0.0, 1.0, 0.0])
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class Part:
+    """Points of one component kind, local coordinates."""
+
+    pts: np.ndarray
+    component: int
+    truth: dict | None = None
+
+
+class Scene:
+    """What the component builders need: profile, surfaces to shade, sampling, randomness."""
+
+    def __init__(self, profile, length, res, rng, lining, pavement, jitter=1.0, shadows=True):
+        from scipy.spatial import cKDTree
+
+        self.profile, self.length, self.res, self.rng = profile, length, res, rng
+        self.lining, self.pavement, self.jitter = lining, pavement, jitter
+        self.shadows = shadows
+        pts = np.concatenate([p.xz for p in profile.pieces])
+        self._piece_of = np.concatenate([np.full(len(p.xz), i) for i, p in enumerate(profile.pieces)])
+        self._u_of = np.concatenate([p.u for p in profile.pieces])
+        self._tree = cKDTree(pts)
+        self.x_min = min(profile.pavement_x)
+
+    def wall(self, z: float, side: int) -> float | None:
+        return self.profile.wall_x(z, side)
+
+    def lining_uv(self, x: float, z: float) -> tuple[int, float]:
+        _, i = self._tree.query([x, z])
+        return int(self._piece_of[i]), float(self._u_of[i])
+
+    def shade(self, x: float, z: float, half: float, s_lo: float, s_hi: float) -> None:
+        """Hide the lining behind a component at (x, z): ``half`` metres of arc each side."""
+        if not self.shadows:
+            return
+        piece, u = self.lining_uv(x, z)
+        self.lining[piece].cut_rect(s_lo, s_hi, u - half, u + half)
+
+    def shade_pavement(self, x_lo: float, x_hi: float, s_lo: float, s_hi: float) -> None:
+        """Hide the pavement between x_lo and x_hi (from a scanner's view)."""
+        if self.shadows:
+            self.cover_pavement(x_lo, x_hi, s_lo, s_hi)
+
+    def cover_pavement(self, x_lo: float, x_hi: float, s_lo: float, s_hi: float) -> None:
+        """Remove the pavement where a component physically sits on it."""
+        self.pavement.cut_rect(s_lo, s_hi, x_lo - self.x_min, x_hi - self.x_min)
+
+    def rects(self, origin, e1, e2, len1, len2):
+        return sample_rectangles(origin, e1, e2, len1, len2, self.res, self.rng, self.jitter)[0]
+
+    def cylinders(self, start, axis, length, radius, facing, arc_deg=200.0):
+        return sample_cylinders(start, axis, length, radius, facing, arc_deg, self.res,
+                                self.rng, self.jitter)[0]
+
+
+def _rep(v, k):
+    return np.repeat(np.asarray(v, dtype=np.float64)[None], k, axis=0)
+
+
+def _track(sc: Scene, p) -> list[Part]:
+    rng, L, pav = sc.rng, sc.length, sc.profile.pavement_z
+    bw = min(sample(p.bed_width, rng), 0.9 * sc.profile.pavement_width)
+    bh = sample(p.bed_height, rng)
+    dw = min(sample(p.drain_width, rng), 0.3 * bw)
+    top = pav + bh
+    sc.cover_pavement(-bw / 2, bw / 2, 0, L)
+    # bed top either side of the drain, drain floor and walls, bed side faces
+    o = [[0, -bw / 2, top], [0, dw / 2, top], [0, -dw / 2, top - 0.12],
+         [0, -bw / 2, pav], [0, bw / 2, pav], [0, -dw / 2, top - 0.12], [0, dw / 2, top - 0.12]]
+    e2 = [_X, _X, _X, _Z, _Z, _Z, _Z]
+    l2 = [bw / 2 - dw / 2, bw / 2 - dw / 2, dw, bh, bh, 0.12, 0.12]
+    bed = sc.rects(o, _rep(_S, 7), e2, L, l2)
+    parts = [Part(bed, COMPONENTS["track_bed"])]
+    # rails: head top and both faces, at +-gauge/2
+    rh, hw = p.rail_height, 0.07
+    rails = []
+    for xc in (-p.gauge / 2, p.gauge / 2):
+        rails.append(sc.rects([[0, xc - hw / 2, top + rh]], [_S], [_X], L, hw))
+        rails.append(sc.rects([[0, xc - hw / 2, top], [0, xc + hw / 2, top]], _rep(_S, 2),
+                              _rep(_Z, 2), L, rh))
+        sc.shade_pavement(xc - hw, xc + hw, 0, L)
+    parts.append(Part(np.concatenate(rails), COMPONENTS["rail"]))
+    # sleeper / fastening blocks under each rail
+    sp = max(sample(p.sleeper_spacing, rng), 0.3)
+    s0 = np.arange(rng.random() * sp, L - 0.25, sp)
+    blocks = []
+    for xc in (-p.gauge / 2, p.gauge / 2):
+        k = len(s0)
+        org = np.stack([s0, np.full(k, xc - 0.3), np.full(k, top + 0.06)], axis=1)
+        blocks.append(sc.rects(org, _rep(_S, k), _rep(_X, k), 0.25, 0.6))
+        org2 = np.stack([s0, np.full(k, xc - 0.3), np.full(k, top)], axis=1)
+        blocks.append(sc.rects(org2, _rep(_X, k), _rep(_Z, k), 0.6, 0.06))
+    if blocks:
+        parts.append(Part(np.concatenate(blocks), COMPONENTS["sleeper"]))
+    return parts
+
+
+def _walkway(sc: Scene, p) -> list[Part]:
+    rng, L, pav = sc.rng, sc.length, sc.profile.pavement_z
+    if rng.random() >= p.probability:
+        return []
+    side = {"left": 1, "right": -1}.get(p.side) or int(rng.choice([-1, 1]))
+    zw = pav + sample(p.height_above_pavement, rng)
+    xw = sc.wall(zw, side)
+    if xw is None:
+        return []
+    width = sample(p.width, rng)
+    x_edge = xw - side * width
+    lo, hi = sorted((x_edge, xw))
+    top = sc.rects([[0, lo, zw]], [_S], [_X], L, hi - lo)
+    front = sc.rects([[0, x_edge, zw - 0.2]], [_S], [_Z], L, 0.2)
+    posts_s = np.arange(rng.random() * 1.5, L, 1.5)
+    k = len(posts_s)
+    posts = sc.rects(np.stack([posts_s, np.full(k, x_edge), np.full(k, pav)], axis=1),
+                     _rep(_S, k), _rep(_Z, k), 0.08, zw - 0.2 - pav)
+    # the lining below the platform and the pavement under it are hidden
+    wall_piece, u_top = sc.lining_uv(xw, zw)
+    ends = sc.profile.pieces[wall_piece].length
+    if sc.shadows and side == int(np.sign(sc.profile.pieces[wall_piece].xz[0, 0])):
+        sc.lining[wall_piece].cut_rect(0, L, 0, u_top)
+    elif sc.shadows:
+        sc.lining[wall_piece].cut_rect(0, L, u_top, ends)
+    if side > 0:
+        sc.shade_pavement(x_edge, x_edge + 10.0, 0, L)
+    else:
+        sc.shade_pavement(x_edge - 10.0, x_edge, 0, L)
+    return [Part(np.concatenate([top, front, posts]), COMPONENTS["walkway"])]
+
+
+def _cables(sc: Scene, p) -> list[Part]:
+    rng, L = sc.rng, sc.length
+    arms, cables = [], []
+    spacing = max(sample(p.bracket_spacing, rng), 0.3)
+    stations = np.arange(rng.random() * spacing, L, spacing)
+    radius = sc.profile.pieces[0].xz[:, 0].max()
+    for side in (-1, 1):
+        nlev = int(rng.integers(p.levels[0], p.levels[1] + 1))
+        z = radius * np.sin(np.radians(sample(p.band_start_deg, rng)))
+        dz = sample(p.level_spacing, rng)
+        for _ in range(nlev):
+            xw = sc.wall(z, side)
+            if xw is None:
+                break
+            arm = sample(p.arm_length, rng)
+            k = len(stations)
+            org = np.stack([stations, np.full(k, min(xw, xw - side * arm)), np.full(k, z)], 1)
+            arms.append(sc.rects(org, _rep(_S, k), _rep(_X, k), 0.05, arm))
+            org2 = np.stack([stations, np.full(k, min(xw, xw - side * arm)), np.full(k, z - 0.04)], 1)
+            arms.append(sc.rects(org2, _rep(_X, k), _rep(_Z, k), arm, 0.04))
+            for s_k in stations:
+                sc.shade(xw, z, 0.03, s_k - 0.01, s_k + 0.06)
+            ncab = int(rng.integers(p.cables_per_level[0], p.cables_per_level[1] + 1))
+            for c in range(ncab):
+                rc = sample(p.cable_radius, rng)
+                pos = min(0.03 + c * 2.5 * max(rc, 0.02), arm - rc)
+                xc, zc = xw - side * pos, z + rc
+                facing = -np.array([0.0, xc, zc]) / np.hypot(xc, zc)
+                cables.append(sc.cylinders([[0, xc, zc]], [_S], L, rc, [facing]))
+                sc.shade(xc + side * rc, zc, rc * 1.2, 0, L)
+            z += dz
+    parts = []
+    if arms:
+        parts.append(Part(np.concatenate(arms), COMPONENTS["bracket"]))
+    if cables:
+        parts.append(Part(np.concatenate(cables), COMPONENTS["cable"]))
+    return parts
+
+
+def _pipes(sc: Scene, p) -> list[Part]:
+    rng, L = sc.rng, sc.length
+    n = int(rng.integers(p.count[0], p.count[1] + 1))
+    pipes, clamps = [], []
+    for _ in range(n):
+        side = int(rng.choice([-1, 1]))
+        rp = sample(p.radius, rng)
+        gap = sample(p.standoff, rng)
+        radius = sc.profile.pieces[0].xz[:, 0].max()
+        z = radius * np.sin(np.radians(sample(p.angle_deg, rng)))
+        xw = sc.wall(z, side)
+        if xw is None:
+            continue
+        xc = xw - side * (gap + rp)
+        facing = -np.array([0.0, xc, z]) / np.hypot(xc, z)
+        pipes.append(sc.cylinders([[0, xc, z]], [_S], L, rp, [facing]))
+        sc.shade(xw, z, rp * 1.1, 0, L)
+        st = np.arange(rng.random() * 2.0, L, 2.0)
+        k = len(st)
+        if k:
+            lo = min(xw, xc)
+            clamps.append(sc.rects(np.stack([st, np.full(k, lo), np.full(k, z - 0.02)], 1),
+                                   _rep(_X, k), _rep(_Z, k), abs(xw - xc), 0.04))
+    parts = []
+    if pipes:
+        parts.append(Part(np.concatenate(pipes), COMPONENTS["pipe"]))
+    if clamps:
+        parts.append(Part(np.concatenate(clamps), COMPONENTS["bracket"]))
+    return parts
+
+
+def _fixtures(sc: Scene, p) -> list[Part]:
+    rng, L = sc.rng, sc.length
+    boxes, poles = [], []
+    radius = sc.profile.pieces[0].xz[:, 0].max()
+    for _ in range(rng.poisson(p.boxes_per_100m * L / 100.0)):
+        side = int(rng.choice([-1, 1]))
+        z = radius * np.sin(np.radians(rng.uniform(-50, 60)))
+        xw = sc.wall(z, side)
+        if xw is None:
+            continue
+        a, b, c = (sample(p.box_size, rng) for _ in range(3))
+        c *= 0.5
+        s0 = rng.uniform(0, max(L - a, 0.0))
+        xf = xw - side * c
+        lo, hi = sorted((xf, xw))
+        boxes.append(sc.rects([[s0, xf, z - b / 2]], [_S], [_Z], a, b))
+        boxes.append(sc.rects([[s0, lo, z + b / 2], [s0, lo, z - b / 2]], _rep(_S, 2),
+                              _rep(_X, 2), a, hi - lo))
+        boxes.append(sc.rects([[s0, lo, z - b / 2], [s0 + a, lo, z - b / 2]], _rep(_X, 2),
+                              _rep(_Z, 2), hi - lo, b))
+        sc.shade(xw, z, b / 2, s0, s0 + a)
+    pav = sc.profile.pavement_z
+    for _ in range(rng.poisson(p.poles_per_100m * L / 100.0)):
+        side = int(rng.choice([-1, 1]))
+        h = rng.uniform(0.8, 2.5)
+        rp = rng.uniform(0.03, 0.08)
+        x_wall = sc.wall(pav + 0.5, side)
+        if x_wall is None:
+            continue
+        xc = x_wall - side * rng.uniform(0.3, 1.0)
+        s0 = rng.uniform(0, L)
+        facing = np.array([0.0, -np.sign(xc), 0.0])
+        poles.append(sc.cylinders([[s0, xc, pav]], [_Z], h, rp, [facing], arc_deg=240.0))
+    parts = []
+    if boxes:
+        parts.append(Part(np.concatenate(boxes), COMPONENTS["box"]))
+    if poles:
+        parts.append(Part(np.concatenate(poles), COMPONENTS["pole"]))
+    return parts
+
+
+def build_ancillary(sc: Scene, params) -> list[Part]:
+    """All enabled components (``params``: :class:`schemas.synth.AncillaryParams`)."""
+    parts: list[Part] = []
+    if params.track.enabled:
+        parts += _track(sc, params.track)
+    if params.walkway.enabled:
+        parts += _walkway(sc, params.walkway)
+    if params.cables.enabled:
+        parts += _cables(sc, params.cables)
+    if params.pipes.enabled:
+        parts += _pipes(sc, params.pipes)
+    if params.fixtures.enabled:
+        parts += _fixtures(sc, params.fixtures)
+    return [p for p in parts if len(p.pts)]

@@ -1,0 +1,371 @@
+"""The synthetic tunnel generator: labelled point clouds with known geometry.
+
+``generate(params, seed)`` builds one sample: lining and pavement sampled on regular grids with
+jitter and roughness, Poisson cavities, ancillary components with their shadows, density
+variation, Poisson noise clusters (some at edges), stray points, known deformation; then maps
+everything through the alignment to world coordinates and labels it under the class scheme.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.classes import COMPONENTS, get_scheme
+from schemas.common import sample
+from schemas.synth import SynthParams
+from tunnelclean.synth.alignment import Alignment
+from tunnelclean.synth.ancillary import Part, Scene, build_ancillary
+from tunnelclean.synth.noise import cluster_sizes_until, noise_clusters
+from tunnelclean.synth.profile import Profile
+from tunnelclean.synth.surfaces import GridSurface, poisson_cavities
+
+__all__ = ["SyntheticTunnel", "generate", "resolve"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SyntheticTunnel:
+    """One generated sample: world coordinates, component ids, LAS class codes, truth."""
+
+    xyz: np.ndarray
+    component: np.ndarray
+    classification: np.ndarray
+    truth: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
+    """Draw every ranged parameter once: the concrete recipe of one sample (goes to the sidecar)."""
+    pr = params.profile
+    scale = sample(pr.scale, rng)
+    dims: dict = {}
+    if pr.kind == "circle":
+        dims["radius"] = sample(pr.radius, rng) * scale
+    elif pr.kind == "ellipse":
+        a = sample(pr.a, rng)
+        b = sample(pr.b, rng)
+        dims["a"], dims["b"] = a * scale, min(a, b) * scale
+    elif pr.kind == "horseshoe":
+        dims["width"], dims["height"] = sample(pr.width, rng) * scale, sample(pr.height, rng) * scale
+    else:
+        dims["arcs"] = [(a.cx * scale, a.cz * scale, a.radius * scale, a.start_deg, a.end_deg)
+                        for a in pr.arcs]
+    al = params.alignment
+    radius = sample(al.horizontal_radius, rng) if al.horizontal_radius else None
+    if radius:
+        sign = {"left": 1, "right": -1}.get(al.curve_direction) or int(rng.choice([-1, 1]))
+        radius *= sign
+    offset = np.asarray(params.pose.offset, float) + rng.uniform(-1, 1, 3) * params.pose.jitter_offset
+    de = params.deformation
+    return {
+        "length": sample(params.length, rng),
+        "profile": {"kind": pr.kind, **dims,
+                    "pavement_z": sample(pr.pavement_z, rng) * scale, "crown_z":
+                    None if pr.crown_z is None else pr.crown_z * scale},
+        "alignment": {"horizontal_radius": radius, "grade": sample(al.grade, rng)},
+        "pose": {"yaw_deg": sample(params.pose.yaw_deg, rng), "offset": offset.tolist()},
+        "ring_width": sample(params.joints.ring_width, rng),
+        "ovalisation": sample(de.ovalisation, rng),
+        "ovalisation_angle_deg": sample(de.ovalisation_angle_deg, rng),
+    }
+
+
+class _Lining:
+    """Per-point lining displacement along the outward normal: ovalisation, bulges, joints."""
+
+    def __init__(self, params: SynthParams, rec: dict, length: float, rng: np.random.Generator):
+        self.p, self.rec, self.length = params, rec, length
+        self.delta = rec["ovalisation"]
+        self.theta0 = np.radians(rec["ovalisation_angle_deg"])
+        j = params.joints
+        self.rings = None
+        if j.enabled:
+            w = rec["ring_width"]
+            self.ring_start = -rng.random() * w
+            n = int(np.ceil((length - self.ring_start) / w)) + 1
+            seg = 2 * np.pi / j.segments
+            self.ring_rot = rng.integers(0, 2, n) * seg / 2 + rng.uniform(-0.05, 0.05, n)
+            self.ring_shift = rng.uniform(-1, 1, (n, 2)) * j.ring_step
+            self.rings = n
+        de = params.deformation
+        nb = rng.poisson(de.bulges_per_100m * length / 100.0)
+        self.bulges = [{"s": float(rng.uniform(0, length)), "theta_deg": float(rng.uniform(-60, 240)),
+                        "amplitude": sample(de.bulge_amplitude, rng),
+                        "sigma": sample(de.bulge_sigma, rng)} for _ in range(nb)]
+
+    @property
+    def active(self) -> bool:
+        return bool(self.delta) or bool(self.bulges) or self.rings is not None
+
+    def displacement(self, s_rows, xz, nrm, ii, jj) -> np.ndarray:
+        """Outward displacement of lining cells (rows ``ii`` at chainage ``s_rows``, columns ``jj``
+        at profile points ``xz`` with normals ``nrm``), from terms that depend on the row, the
+        column, or the ring and column, so the cost per point is a few gathers."""
+        theta = np.arctan2(xz[:, 1], xz[:, 0])
+        rad = np.hypot(xz[:, 0], xz[:, 1])
+        d = np.zeros(len(ii))
+        if self.delta:
+            d += (self.delta * np.cos(2 * (theta - self.theta0)))[jj]
+        for b in self.bulges:
+            rows = np.abs(s_rows - b["s"]) < 4 * b["sigma"]
+            sel = rows[ii]
+            if sel.any():
+                arc = (theta - np.radians(b["theta_deg"])) * rad
+                q = ((s_rows[ii[sel]] - b["s"]) ** 2 + arc[jj[sel]] ** 2) / (2 * b["sigma"] ** 2)
+                d[sel] -= b["amplitude"] * np.exp(-q)
+        if self.rings is not None:
+            j = self.p.joints
+            w = self.rec["ring_width"]
+            rel = s_rows - self.ring_start
+            ring = np.clip(np.floor(rel / w).astype(np.int64), 0, self.rings - 1)
+            ds = np.abs(rel - np.round(rel / w) * w)
+            half = j.joint_width / 2
+            row_term = j.joint_depth * np.clip(1 - ds / half, 0, None)
+            seg = 2 * np.pi / j.segments
+            a = np.mod(theta[None, :] - self.ring_rot[:, None], seg)          # (rings, cols)
+            arc = np.minimum(a, seg - a) * rad[None, :]
+            ring_col = j.joint_depth * np.clip(1 - arc / half, 0, None)
+            flat = ring[ii] * len(theta) + jj
+            d += row_term[ii] + ring_col.reshape(-1)[flat]
+            if j.bolt_pockets:
+                # two pockets per segment beside each ring joint, 0.1 m from it, 3 cm deep
+                frac = a / seg
+                pa = np.minimum(np.abs(frac - 1 / 3), np.abs(frac - 2 / 3)) * seg * rad[None, :]
+                pocket = (np.abs(ds - 0.1) < 0.04)[ii] & (pa < 0.04).reshape(-1)[flat]
+                d[pocket] += 0.03
+            if j.ring_step:
+                shift = self.ring_shift[ring[ii]]
+                d += shift[:, 0] * nrm[jj, 0] + shift[:, 1] * nrm[jj, 1]
+        return d
+
+    def truth(self) -> dict:
+        t = {"ovalisation": self.delta, "ovalisation_angle_deg": float(np.degrees(self.theta0)),
+             "bulges": self.bulges}
+        if self.rings is not None:
+            w = self.rec["ring_width"]
+            t["rings"] = [{"ring": i, "s_start": float(self.ring_start + i * w),
+                           "s_end": float(self.ring_start + (i + 1) * w),
+                           "centre_shift": [float(-v) for v in self.ring_shift[i]]}
+                          for i in range(self.rings)]
+        return t
+
+
+class _Density:
+    """Keep probability of surface points: uniform, TLS scanner fall-off, or patchy.
+
+    ``prob(s, x, z)`` broadcasts, so a grid is thinned from row and column coordinates before any
+    point position is computed.
+    """
+
+    def __init__(self, d, length: float, rng: np.random.Generator):
+        self.d = d
+        self.stations = np.arange(rng.random() * d.scanner_spacing, length + d.scanner_spacing,
+                                  d.scanner_spacing)
+        self.waves = []
+        for _ in range(6):
+            k = rng.normal(size=3)
+            k *= 2 * np.pi / (d.patch_scale * np.linalg.norm(k))
+            self.waves.append((k, rng.uniform(0, 2 * np.pi)))
+
+    def prob(self, s, x, z) -> np.ndarray | None:
+        d = self.d
+        if d.mode == "uniform":
+            return None
+        if d.mode == "scanner":
+            i = np.clip(np.searchsorted(self.stations, s), 1, len(self.stations) - 1)
+            ds = np.minimum(np.abs(s - self.stations[i]), np.abs(s - self.stations[i - 1])) \
+                if len(self.stations) > 1 else np.abs(s - self.stations[0])
+            r2 = ds * ds + x * x + z * z
+            return np.clip(d.reference_range ** 2 / np.maximum(r2, 1e-9), d.min_keep, 1.0)
+        f = 0.0
+        for k, ph in self.waves:
+            f = f + np.cos(k[0] * s + k[1] * x + k[2] * z + ph)
+        return np.clip(0.5 + f / 4, d.min_keep, 1.0)
+
+    def thin_grid(self, surf, x_cols, z_cols, rng) -> None:
+        p = self.prob(surf.s_grid[:, None], np.asarray(x_cols)[None, :], np.asarray(z_cols)[None, :])
+        if p is not None:
+            surf.mask &= rng.random(surf.mask.shape) < p
+
+    def thin_points(self, pts, rng) -> np.ndarray:
+        p = self.prob(pts[:, 0], pts[:, 1], pts[:, 2])
+        return pts if p is None else pts[rng.random(len(pts)) < p]
+
+
+def generate(params: SynthParams, seed) -> SyntheticTunnel:
+    """One labelled synthetic tunnel. ``seed``: int, SeedSequence or Generator (explicit randomness)."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rec = resolve(params, rng)
+    L, res = rec["length"], params.resolution
+    pr = rec["profile"]
+    profile = Profile.build(pr["kind"], pr, pr["pavement_z"], pr["crown_z"])
+    pr["pavement_z"] = profile.pavement_z
+    lining = [GridSurface("lining", i, L, p.length, res) for i, p in enumerate(profile.pieces)]
+    pave = GridSurface("pavement", 0, L, profile.pavement_width, res)
+
+    # cavities come first: the components below are real objects, holes are missing data
+    cav = params.cavities
+    holes_l = poisson_cavities(lining, cav.ratio_lining, cav.max_radius, rng)
+    holes_p = poisson_cavities([pave], cav.ratio_pavement, cav.max_radius, rng)
+
+    scene = Scene(profile, L, res, rng, lining, pave, params.tangential_jitter,
+                  shadows=params.ancillary.shadows)
+    parts: list[Part] = build_ancillary(scene, params.ancillary)
+
+    deform = _Lining(params, rec, L, rng)
+    tj = params.tangential_jitter * res
+    columns = [piece.at(surf.v_grid) for piece, surf in zip(profile.pieces, lining)]
+    # density variation thins every real surface the same way, on the grids before positions
+    density = _Density(params.density, L, rng)
+    x_min = min(profile.pavement_x)
+    for surf, (xz, _, _) in zip(lining, columns):
+        density.thin_grid(surf, xz[:, 0], xz[:, 1], rng)
+    density.thin_grid(pave, x_min + pave.v_grid, np.full(pave.mask.shape[1], profile.pavement_z), rng)
+    for part in parts:
+        part.pts = density.thin_points(part.pts, rng)
+    # lining points in local (s, x, z); (piece, column) kept to look up normals for noise later
+    lin_parts, lin_piece, lin_col = [], [], []
+    for k, (surf, (xz, tan, nrm)) in enumerate(zip(lining, columns)):
+        ii, jj = np.nonzero(surf.mask)
+        n = len(ii)
+        if n == 0:
+            continue
+        pts = np.empty((n, 3))
+        pts[:, 0] = surf.s_grid[ii] + (rng.random(n) - 0.5) * tj
+        du = (rng.random(n) - 0.5) * tj
+        pts[:, 1] = xz[jj, 0] + tan[jj, 0] * du
+        pts[:, 2] = xz[jj, 1] + tan[jj, 1] * du
+        d = rng.normal(0.0, params.roughness, n) if params.roughness else np.zeros(n)
+        if deform.active:
+            d += deform.displacement(surf.s_grid, xz, nrm, ii, jj)
+        pts[:, 1] += nrm[jj, 0] * d
+        pts[:, 2] += nrm[jj, 1] * d
+        lin_parts.append(pts)
+        lin_piece.append(np.full(n, k, np.int32))
+        lin_col.append(jj.astype(np.int32))
+    lin = np.concatenate(lin_parts) if lin_parts else np.zeros((0, 3))
+    lin_piece = np.concatenate(lin_piece) if lin_piece else np.zeros(0, np.int32)
+    lin_col = np.concatenate(lin_col) if lin_col else np.zeros(0, np.int32)
+
+    ii, jj = np.nonzero(pave.mask)
+    pav = np.stack([
+        pave.s_grid[ii] + (rng.random(len(ii)) - 0.5) * tj,
+        x_min + pave.v_grid[jj] + (rng.random(len(ii)) - 0.5) * tj,
+        profile.pavement_z + (rng.normal(0, params.roughness, len(ii)) if params.roughness
+                              else np.zeros(len(ii))),
+    ], 1)
+
+    # noise clusters, a share of them at edges
+    nz_ = params.noise
+    noise_parts: list[Part] = []
+    for surface_pts, ratio, holes, kind in (
+        (lin, nz_.ratio_lining, holes_l, "lining"),
+        (pav, nz_.ratio_pavement, holes_p, "pavement"),
+    ):
+        target = int(round(ratio * len(surface_pts)))
+        if target <= 0 or len(surface_pts) == 0:
+            continue
+        sides = cluster_sizes_until(target, nz_.max_side, nz_.resolution, rng)
+        k = len(sides)
+        n_edge = int(round(nz_.edge_fraction * k))
+        pick = rng.integers(0, len(surface_pts), k)
+        centres = surface_pts[pick].copy()
+        if kind == "lining":
+            normals, tangents = np.zeros((k, 3)), np.zeros((k, 3))
+            for piece_id, (_, tan, nrm) in enumerate(columns):
+                sel = lin_piece[pick] == piece_id
+                col = lin_col[pick][sel]
+                normals[sel, 1:], tangents[sel, 1:] = nrm[col], tan[col]
+        else:
+            normals = np.tile([0.0, 0.0, -1.0], (k, 1))
+            tangents = np.tile([0.0, 1.0, 0.0], (k, 1))
+        if n_edge:
+            ce, ne, te = _edge_centres(n_edge, profile, lining if kind == "lining" else [pave],
+                                       holes, kind, L, nz_.edge_width, rng)
+            centres[:n_edge], normals[:n_edge], tangents[:n_edge] = ce, ne, te
+        pts = noise_clusters(centres, normals, tangents, sides, nz_.resolution, nz_.max_offset,
+                             nz_.max_tilt_deg, rng)
+        if n_edge:
+            n_edge_pts = int(((np.floor(sides[:n_edge, 0] / nz_.resolution) + 1)
+                              * (np.floor(sides[:n_edge, 1] / nz_.resolution) + 1)).sum())
+            noise_parts.append(Part(pts[:n_edge_pts], COMPONENTS["edge_noise"]))
+            pts = pts[n_edge_pts:]
+        noise_parts.append(Part(pts, COMPONENTS["noise_cluster"]))
+    n_surface = len(lin) + len(pav) + sum(len(p.pts) for p in parts)
+    n_stray = int(round(nz_.stray_ratio * n_surface))
+    if n_stray:
+        noise_parts.append(Part(_stray(n_stray, profile, L, rng), COMPONENTS["stray"]))
+
+    all_parts = [Part(lin, COMPONENTS["lining"]), Part(pav, COMPONENTS["pavement"])] + parts + noise_parts
+    local = np.concatenate([p.pts for p in all_parts])
+    comp = np.concatenate([np.full(len(p.pts), p.component, np.uint8) for p in all_parts])
+    align = Alignment(length=L, radius=rec["alignment"]["horizontal_radius"],
+                      grade=rec["alignment"]["grade"], yaw=np.radians(rec["pose"]["yaw_deg"]),
+                      offset=tuple(rec["pose"]["offset"]))
+    xyz = align.to_world(local[:, 0], local[:, 1], local[:, 2])
+    scheme = get_scheme(params.scheme)
+    cls_idx = scheme.component_to_index()[comp]
+    classification = scheme.index_to_codes(cls_idx)
+    truth = {
+        "recipe": rec,
+        "profile_params": {k: v for k, v in profile.params.items() if k != "arcs"},
+        "pavement_x": list(profile.pavement_x),
+        "lining_length": profile.lining_length,
+        "deformation": deform.truth(),
+        "centreline": align.stations(1.0),
+        "holes": {"lining": len(holes_l), "pavement": len(holes_p)},
+        "counts": dict(zip(COMPONENTS, np.bincount(comp, minlength=len(COMPONENTS)).tolist())),
+        "scheme": scheme.name,
+    }
+    if "arcs" in profile.params:
+        truth["profile_params"]["arcs"] = [list(a) for a in profile.params["arcs"]]
+    return SyntheticTunnel(xyz=xyz, component=comp, classification=classification, truth=truth)
+
+
+def _edge_centres(n, profile, surfaces, holes, kind, length, width, rng):
+    """Centres, normals and tangents of edge clusters: at the pavement junction and cavity rims."""
+    rim = np.zeros(n, bool) if not holes else (rng.random(n) < 0.5) | (kind == "pavement")
+    which = rng.integers(0, len(holes), n) if holes else np.zeros(n, np.int64)
+    hs = np.array([[h["surface"], h["s"], h["v"], h["radius"]] for h in holes]) if holes \
+        else np.zeros((1, 4))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    surf_id = np.where(rim, hs[which, 0], rng.integers(0, len(surfaces), n)).astype(np.int64)
+    lv = np.array([s.length_v for s in surfaces])
+    s = np.where(rim, hs[which, 1] + hs[which, 3] * np.cos(phi), rng.uniform(0, length, n))
+    junction = np.where(rng.random(n) < 0.5, 0.0, lv[surf_id])
+    v = np.where(rim, hs[which, 2] + hs[which, 3] * np.sin(phi), junction)
+    v = np.clip(v + rng.uniform(-width, width, n), 0, lv[surf_id])
+    centres = np.zeros((n, 3))
+    normals = np.zeros((n, 3))
+    tangents = np.zeros((n, 3))
+    centres[:, 0] = s
+    if kind == "lining":
+        for k, surf in enumerate(surfaces):
+            sel = surf_id == k
+            if sel.any():
+                xz, t, nr = profile.pieces[surf.piece].at(v[sel])
+                centres[sel, 1:], normals[sel, 1:], tangents[sel, 1:] = xz, nr, t
+    else:
+        centres[:, 1] = min(profile.pavement_x) + v
+        centres[:, 2] = profile.pavement_z
+        normals[:, 2] = -1.0
+        tangents[:, 1] = 1.0
+    return centres, normals, tangents
+
+
+def _stray(n, profile, length, rng):
+    pts = []
+    xs = np.concatenate([p.xz[:, 0] for p in profile.pieces])
+    zs = np.concatenate([p.xz[:, 1] for p in profile.pieces])
+    while sum(len(p) for p in pts) < n:
+        m = 2 * n
+        x = rng.uniform(xs.min(), xs.max(), m)
+        z = rng.uniform(profile.pavement_z, zs.max(), m)
+        ok = profile.inside(x, z)
+        pts.append(np.stack([rng.uniform(0, length, m), x, z], 1)[ok])
+    return np.concatenate(pts)[:n]
