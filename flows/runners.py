@@ -1,0 +1,28 @@
+"""Task runners for the flows: a Dask cluster given by address, or a local one sized to the machine."""
+from __future__ import annotations
+
+import os
+
+__all__ = ["dask_runner", "local_workers"]
+
+
+def local_workers(requested: int | None = None) -> int:
+    """Workers for a local cluster: as asked, else one per CPU core."""
+    if requested:
+        return int(requested)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def dask_runner(workers: int | None = None, address: str | None = None):
+    """``DaskTaskRunner`` on an existing cluster (``tcp://host:8786``) or a local process cluster."""
+    from prefect_dask import DaskTaskRunner
+
+    if address:
+        return DaskTaskRunner(address=address)
+    return DaskTaskRunner(cluster_kwargs={
+        "n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
+        "dashboard_address": None,
+    })

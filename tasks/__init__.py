@@ -1,0 +1,1 @@
+"""Thin Prefect tasks: each calls tunnelclean and passes on small records (paths, counts, hashes)."""
