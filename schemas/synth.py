@@ -102,7 +102,12 @@ class NoiseParams(Strict):
 
 
 class JointParams(Strict):
-    """Segmental lining: ring joints, longitudinal joints between segments, bolt pockets."""
+    """Segmental lining: ring joints, longitudinal joints between segments, bolt pockets.
+
+    Grooves and pockets carry their own components (``joint``, ``bolt_pocket``). Bolt pockets
+    are recesses, not the intrados surface a deformation fit should use, and are classed with
+    the non-lining points (as MoshNet's annotation does); joint grooves stay lining.
+    """
 
     enabled: bool = False
     ring_width: Range = 1.5
@@ -110,6 +115,10 @@ class JointParams(Strict):
     joint_width: Positive = 0.02
     joint_depth: NonNeg = 0.015
     bolt_pockets: bool = True
+    circumferential_bolts: int = Field(16, ge=0, le=64)   # bolts through each ring joint
+    pocket_offset: Range = (0.15, 0.3)      # pocket centre from the ring joint along s (m)
+    pocket_size: Range = (0.08, 0.18)       # pocket sides along s and along the arc (m)
+    pocket_depth: Range = (0.03, 0.08)
     ring_step: NonNeg = 0.0           # max radial step between rings (dislocation), m
 
 
@@ -123,6 +132,7 @@ class TrackParams(Strict):
     bed_height: Range = 0.05
     sleeper_spacing: Range = 0.6
     drain_width: Range = 0.3
+    fill_height: Range = 0.0          # invert-fill concrete coating the lining above the bed (m of arc)
 
 
 class WalkwayParams(Strict):
@@ -174,6 +184,8 @@ class AncillaryParams(Strict):
     walkway: WalkwayParams = WalkwayParams()
     cables: CableParams = CableParams()
     pipes: PipeParams = PipeParams()
+    surface_cables: PipeParams = PipeParams(count=(0, 0), radius=(0.005, 0.02),
+                                            standoff=(0.0, 0.02), angle_deg=(-45.0, 90.0))
     fixtures: FixtureParams = FixtureParams()
     shadows: bool = True      # lining hidden behind each component (as a scanner sees it)
 

@@ -43,12 +43,17 @@ joints:
   joint_width: 0.02
   joint_depth: 0.012
   bolt_pockets: true
+  circumferential_bolts: 16
+  pocket_offset: [0.15, 0.3]
+  pocket_size: [0.08, 0.18]
+  pocket_depth: [0.03, 0.08]
   ring_step: 0.003
 ancillary:
   track:
     enabled: true
     bed_width: [2.4, 3.2]
     bed_height: [0.02, 0.1]
+    fill_height: [0.0, 0.25]
   walkway:
     enabled: true
     probability: 0.8
@@ -56,6 +61,9 @@ ancillary:
     enabled: true
   pipes:
     enabled: true
+  surface_cables:
+    enabled: true
+    count: [0, 4]
   fixtures:
     enabled: true
   shadows: true

@@ -189,32 +189,37 @@ def _cables(sc: Scene, p) -> list[Part]:
     return parts
 
 
-def _pipes(sc: Scene, p) -> list[Part]:
+def _pipes(sc: Scene, p, component: str = "pipe") -> list[Part]:
+    """Cylinders along the tunnel held ``standoff`` off the lining (along its normal), with
+    clamps every 2 m when they stand off far enough to need them."""
     rng, L = sc.rng, sc.length
     n = int(rng.integers(p.count[0], p.count[1] + 1))
     pipes, clamps = [], []
+    radius = sc.profile.pieces[0].xz[:, 0].max()
     for _ in range(n):
         side = int(rng.choice([-1, 1]))
         rp = sample(p.radius, rng)
         gap = sample(p.standoff, rng)
-        radius = sc.profile.pieces[0].xz[:, 0].max()
-        z = radius * np.sin(np.radians(sample(p.angle_deg, rng)))
-        xw = sc.wall(z, side)
-        if xw is None:
-            continue
-        xc = xw - side * (gap + rp)
-        facing = -np.array([0.0, xc, z]) / np.hypot(xc, z)
-        pipes.append(sc.cylinders([[0, xc, z]], [_S], L, rp, [facing]))
-        sc.shade(xw, z, rp * 1.1, 0, L)
+        ang = np.radians(sample(p.angle_deg, rng))
+        # a point on the lining in the direction of the angle (left wall mirrored for side -1)
+        ray = np.array([side * np.cos(ang), np.sin(ang)])
+        piece, u = sc.lining_uv(*(ray * radius))
+        xz, _, nrm = sc.profile.pieces[piece].at(np.array([u]))
+        wall, nout = xz[0], nrm[0]
+        c = wall - nout * (gap + rp)
+        facing = np.array([0.0, *(-nout)])
+        pipes.append(sc.cylinders([[0, c[0], c[1]]], [_S], L, rp, [facing]))
+        sc.shade(wall[0], wall[1], rp * 1.1, 0, L)
         st = np.arange(rng.random() * 2.0, L, 2.0)
         k = len(st)
-        if k:
-            lo = min(xw, xc)
-            clamps.append(sc.rects(np.stack([st, np.full(k, lo), np.full(k, z - 0.02)], 1),
-                                   _rep(_X, k), _rep(_Z, k), abs(xw - xc), 0.04))
+        if k and gap > 0.025:
+            # clamp: a strip from the wall to the pipe, perpendicular to the lining
+            e1 = np.array([0.0, *(-nout)])
+            org = np.stack([st, np.full(k, wall[0]), np.full(k, wall[1])], 1)
+            clamps.append(sc.rects(org, _rep(e1, k), _rep(_S, k), gap + rp, 0.04))
     parts = []
     if pipes:
-        parts.append(Part(np.concatenate(pipes), COMPONENTS["pipe"]))
+        parts.append(Part(np.concatenate(pipes), COMPONENTS[component]))
     if clamps:
         parts.append(Part(np.concatenate(clamps), COMPONENTS["bracket"]))
     return parts
@@ -272,6 +277,8 @@ def build_ancillary(sc: Scene, params) -> list[Part]:
         parts += _cables(sc, params.cables)
     if params.pipes.enabled:
         parts += _pipes(sc, params.pipes)
+    if params.surface_cables.enabled:
+        parts += _pipes(sc, params.surface_cables, component="cable")
     if params.fixtures.enabled:
         parts += _fixtures(sc, params.fixtures)
     return [p for p in parts if len(p.pts)]

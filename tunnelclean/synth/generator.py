@@ -92,6 +92,9 @@ class _Lining:
             self.ring_rot = rng.integers(0, 2, n) * seg / 2 + rng.uniform(-0.05, 0.05, n)
             self.ring_shift = rng.uniform(-1, 1, (n, 2)) * j.ring_step
             self.rings = n
+            self.pocket_offset = sample(j.pocket_offset, rng)
+            self.pocket_size = (sample(j.pocket_size, rng), sample(j.pocket_size, rng))
+            self.pocket_depth = sample(j.pocket_depth, rng)
         de = params.deformation
         nb = rng.poisson(de.bulges_per_100m * length / 100.0)
         self.bulges = [{"s": float(rng.uniform(0, length)), "theta_deg": float(rng.uniform(-60, 240)),
@@ -118,30 +121,52 @@ class _Lining:
                 arc = (theta - np.radians(b["theta_deg"])) * rad
                 q = ((s_rows[ii[sel]] - b["s"]) ** 2 + arc[jj[sel]] ** 2) / (2 * b["sigma"] ** 2)
                 d[sel] -= b["amplitude"] * np.exp(-q)
+        kind = np.zeros(len(ii), dtype=np.uint8)      # 0 lining, 1 joint groove, 2 bolt pocket
         if self.rings is not None:
             j = self.p.joints
             w = self.rec["ring_width"]
             rel = s_rows - self.ring_start
             ring = np.clip(np.floor(rel / w).astype(np.int64), 0, self.rings - 1)
-            ds = np.abs(rel - np.round(rel / w) * w)
+            ds = np.abs(rel - np.round(rel / w) * w)          # to the nearest ring joint
             half = j.joint_width / 2
-            row_term = j.joint_depth * np.clip(1 - ds / half, 0, None)
             seg = 2 * np.pi / j.segments
-            a = np.mod(theta[None, :] - self.ring_rot[:, None], seg)          # (rings, cols)
-            arc = np.minimum(a, seg - a) * rad[None, :]
-            ring_col = j.joint_depth * np.clip(1 - arc / half, 0, None)
+            a = np.mod(theta[None, :] - self.ring_rot[:, None], seg)           # (rings, cols)
+            arc = np.minimum(a, seg - a) * rad[None, :]                          # to a long. joint
             flat = ring[ii] * len(theta) + jj
-            d += row_term[ii] + ring_col.reshape(-1)[flat]
+            groove_s = (ds < half)[ii]
+            groove_a = (arc < half).reshape(-1)[flat]
+            d += j.joint_depth * (groove_s | groove_a)
+            kind[groove_s | groove_a] = 1
             if j.bolt_pockets:
-                # two pockets per segment beside each ring joint, 0.1 m from it, 3 cm deep
-                frac = a / seg
-                pa = np.minimum(np.abs(frac - 1 / 3), np.abs(frac - 2 / 3)) * seg * rad[None, :]
-                pocket = (np.abs(ds - 0.1) < 0.04)[ii] & (pa < 0.04).reshape(-1)[flat]
-                d[pocket] += 0.03
+                pocket = self._pockets(ds, rel - ring * w, w, a, seg, rad, ring, ii, jj, flat)
+                pocket &= kind == 0
+                d[pocket] += self.pocket_depth
+                kind[pocket] = 2
             if j.ring_step:
                 shift = self.ring_shift[ring[ii]]
                 d += shift[:, 0] * nrm[jj, 0] + shift[:, 1] * nrm[jj, 1]
-        return d
+        return d, kind
+
+    def _pockets(self, ds, s_in, w, a, seg, rad, ring, ii, jj, flat) -> np.ndarray:
+        """Bolt pockets: beside each ring joint at every circumferential bolt, and beside each
+        longitudinal joint at a third and two thirds of the ring width."""
+        j = self.p.joints
+        hs, ha = self.pocket_size[0] / 2, self.pocket_size[1] / 2
+        off = self.pocket_offset
+        # ring-joint pockets (rows near the joint, columns near a bolt angle)
+        row = (np.abs(ds - off) < hs)[ii]
+        pocket = np.zeros(len(ii), dtype=bool)
+        if j.circumferential_bolts:
+            step = 2 * np.pi / j.circumferential_bolts
+            b = np.mod(a + step / 2, step) - step / 2                            # (rings, cols)
+            col = (np.abs(b) * rad[None, :] < ha).reshape(-1)[flat]
+            pocket |= row & col
+        # longitudinal-joint pockets on one side of each joint
+        row2 = ((np.abs(s_in - w / 3) < hs) | (np.abs(s_in - 2 * w / 3) < hs))[ii]
+        side = (a * rad[None, :])
+        col2 = ((side > 0.04) & (side < 0.04 + 2 * ha)).reshape(-1)[flat]
+        pocket |= row2 & col2
+        return pocket
 
     def truth(self) -> dict:
         t = {"ovalisation": self.delta, "ovalisation_angle_deg": float(np.degrees(self.theta0)),
@@ -229,7 +254,7 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     for part in parts:
         part.pts = density.thin_points(part.pts, rng)
     # lining points in local (s, x, z); (piece, column) kept to look up normals for noise later
-    lin_parts, lin_piece, lin_col = [], [], []
+    lin_parts, lin_piece, lin_col, lin_kind = [], [], [], []
     for k, (surf, (xz, tan, nrm)) in enumerate(zip(lining, columns)):
         ii, jj = np.nonzero(surf.mask)
         n = len(ii)
@@ -241,16 +266,20 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
         pts[:, 1] = xz[jj, 0] + tan[jj, 0] * du
         pts[:, 2] = xz[jj, 1] + tan[jj, 1] * du
         d = rng.normal(0.0, params.roughness, n) if params.roughness else np.zeros(n)
+        kind = None
         if deform.active:
-            d += deform.displacement(surf.s_grid, xz, nrm, ii, jj)
+            dd, kind = deform.displacement(surf.s_grid, xz, nrm, ii, jj)
+            d += dd
         pts[:, 1] += nrm[jj, 0] * d
         pts[:, 2] += nrm[jj, 1] * d
         lin_parts.append(pts)
+        lin_kind.append(np.zeros(n, np.uint8) if kind is None else kind)
         lin_piece.append(np.full(n, k, np.int32))
         lin_col.append(jj.astype(np.int32))
     lin = np.concatenate(lin_parts) if lin_parts else np.zeros((0, 3))
     lin_piece = np.concatenate(lin_piece) if lin_piece else np.zeros(0, np.int32)
     lin_col = np.concatenate(lin_col) if lin_col else np.zeros(0, np.int32)
+    lin_kind = np.concatenate(lin_kind) if lin_kind else np.zeros(0, np.uint8)
 
     ii, jj = np.nonzero(pave.mask)
     pav = np.stack([
@@ -301,9 +330,24 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     if n_stray:
         noise_parts.append(Part(_stray(n_stray, profile, L, rng), COMPONENTS["stray"]))
 
+    lining_comp = np.array([COMPONENTS["lining"], COMPONENTS["joint"], COMPONENTS["bolt_pocket"]],
+                           np.uint8)[lin_kind]
+    fill = sample(params.ancillary.track.fill_height, rng) if params.ancillary.track.enabled else 0.0
+    if fill > 0:
+        # invert-fill concrete coats the lining just above the bed: it is track bed, not lining
+        near = np.zeros(len(lin), bool)
+        for k, (surf, piece) in enumerate(zip(lining, profile.pieces)):
+            sel = lin_piece == k
+            u = surf.v_grid[lin_col[sel]]
+            at_start = abs(piece.xz[0, 1] - profile.pavement_z) < 1e-6
+            at_end = abs(piece.xz[-1, 1] - profile.pavement_z) < 1e-6
+            hit = (at_start & (u < fill)) | (at_end & (u > piece.length - fill))
+            near[np.flatnonzero(sel)[hit]] = True
+        lining_comp[near] = COMPONENTS["track_bed"]
     all_parts = [Part(lin, COMPONENTS["lining"]), Part(pav, COMPONENTS["pavement"])] + parts + noise_parts
     local = np.concatenate([p.pts for p in all_parts])
-    comp = np.concatenate([np.full(len(p.pts), p.component, np.uint8) for p in all_parts])
+    comp = np.concatenate([lining_comp] + [np.full(len(p.pts), p.component, np.uint8)
+                                           for p in all_parts[1:]])
     align = Alignment(length=L, radius=rec["alignment"]["horizontal_radius"],
                       grade=rec["alignment"]["grade"], yaw=np.radians(rec["pose"]["yaw_deg"]),
                       offset=tuple(rec["pose"]["offset"]))
