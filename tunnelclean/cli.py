@@ -101,6 +101,58 @@ def synthesize(
 
 @app.command()
 @friendly
+def train(
+    data: list[Path] = typer.Option(..., help="synthetic training folder(s)"),
+    val: list[Path] = typer.Option(..., help="separate synthetic validation folder(s)"),
+    out: Path = typer.Option(..., help="model folder, e.g. data/models/NAME"),
+    preset: str = typer.Option("cpu", help="cpu (fast, shipped default) or paper (the method's)"),
+    aggregator: str = typer.Option("lfa", help="lfa (RandLA-Net) or point_transformer"),
+    features: str = typer.Option("xyz", help="comma list: xyz[,normals,rgb,intensity,height]"),
+    epochs: int = typer.Option(40),
+    steps: int = typer.Option(100, help="training steps per epoch"),
+    batch_size: int = typer.Option(4),
+    lr: float = typer.Option(0.01),
+    lr_decay: float = typer.Option(0.95, help="exponential decay per epoch"),
+    patience: int = typer.Option(8, help="early stopping: epochs without val mIoU gain"),
+    voxel: Optional[float] = typer.Option(None, help="voxel size (m); default per scheme"),
+    max_val_tiles: Optional[int] = typer.Option(None),
+    max_minutes: Optional[float] = typer.Option(None, help="stop at an epoch end after this"),
+    seed: int = typer.Option(0),
+    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    threads: Optional[int] = typer.Option(None, help="torch threads"),
+    num_points: Optional[int] = typer.Option(None, help="points per patch"),
+    no_resume: bool = typer.Option(False, help="start over even if a checkpoint exists"),
+    engine: str = typer.Option("local", help="local or prefect (the train flow)"),
+    verbose: bool = typer.Option(True, "-v/-q", "--verbose/--quiet"),
+):
+    """Train a segmentation model on synthetic data (resumes from its last checkpoint)."""
+    from schemas.train import TrainParams
+
+    _setup_logging(verbose)
+    model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")]}
+    if num_points:
+        model["num_points"] = num_points
+    params = TrainParams(data=data, val=val, out=out, preset=preset, model=model, epochs=epochs,
+                         steps_per_epoch=steps, batch_size=batch_size, lr=lr, lr_decay=lr_decay,
+                         patience=patience, voxel=voxel, max_val_tiles=max_val_tiles,
+                         max_minutes=max_minutes, seed=seed, device=device, threads=threads,
+                         resume=not no_resume)
+    if engine == "prefect":
+        from flows.train import train_flow
+
+        summary = train_flow(params)
+    else:
+        from tunnelclean.model.train import train as run
+
+        rec = run(params, progress=lambda r: typer.echo(
+            f"epoch {r['epoch']:3d}  loss {r['train_loss']:.4f}  train mIoU {r['train_miou']:.4f}  "
+            f"val mIoU {r['val_miou']:.4f}  val OA {r['val_oa']:.4f}  ({r['epoch_s']:.0f} s)", err=True))
+        summary = {k: rec[k] for k in ("val_miou", "best_epoch", "stopped", "wall_s")}
+    typer.echo(json.dumps(summary, indent=1, default=str))
+
+
+@app.command()
+@friendly
 def demo(
     out: Path = typer.Option(Path("out/demo"), help="output folder"),
     seed: int = typer.Option(7, help="seed of the embedded synthetic tunnel"),

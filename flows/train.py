@@ -1,0 +1,15 @@
+"""Flow: train RandLA-Net on synthetic tiles (and, optionally, generate them first)."""
+from __future__ import annotations
+
+from prefect import flow
+
+from schemas.train import TrainParams
+from tasks.train import train_task
+
+__all__ = ["train_flow"]
+
+
+@flow(name="train")
+def train_flow(params: TrainParams) -> dict:
+    """Train a model; the summary names the output folder and the best validation mIoU."""
+    return train_task(params)

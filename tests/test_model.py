@@ -1,0 +1,167 @@
+"""RandLA-Net: parameter count, layer-by-layer shapes and index maps, inference fusing, a tiny
+model that learns, resume equals an uninterrupted run, safe model files."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from schemas.model import ModelConfig, model_preset
+from schemas.synth import SynthesizeParams
+from schemas.train import TrainParams
+from tunnelclean.errors import ConfigError, ModelFileError
+from tunnelclean.model.data import build_layers, collate, make_patch, make_tile
+from tunnelclean.model.randlanet import RandLANet, count_parameters
+from tunnelclean.model.store import load_model, save_model
+from tunnelclean.model.train import train
+from tunnelclean.synth.batch import synthesize_local
+
+TINY = dict(dims=[8, 16], ratios=[4, 4], dim_features=4, k=8, num_points=1024)
+
+
+def test_paper_preset_has_the_reference_parameter_count():
+    n = count_parameters(RandLANet(model_preset("paper", num_classes=3)))
+    assert abs(n - 4_994_739) / 4_994_739 < 0.01
+    assert n == 4_994_739   # the same layers as Open3D-ML's RandLANet
+
+
+def test_layer_indices_shapes_and_meaning(rng):
+    cfg = ModelConfig(**TINY, num_classes=2)
+    xyz = rng.random((1024, 3)).astype(np.float32)
+    L = build_layers(xyz, cfg)
+    sizes = [len(p) for p in L["xyz"]]
+    assert sizes == [1024, 256]
+    for i, n in enumerate(sizes):
+        pc = L["xyz"][i]
+        nb = L["neigh"][i]
+        assert nb.shape == (n, cfg.k) and nb.min() >= 0 and nb.max() < n
+        # neighbours are the k nearest (brute force on a few points)
+        for p in (0, n // 2, n - 1):
+            d = np.linalg.norm(pc - pc[p], axis=1)
+            assert np.allclose(np.sort(d)[: cfg.k], np.sort(d[nb[p]]), atol=1e-6)
+        m = n // cfg.ratios[i]
+        assert np.array_equal(L["pool"][i], nb[:m])            # pooling = kept points' neighbours
+        sub = pc[:m]
+        up = L["up"][i]
+        assert up.shape == (n,)
+        brute = np.argmin(((pc[:, None] - sub[None]) ** 2).sum(-1), axis=1)
+        assert np.allclose(((pc - sub[up]) ** 2).sum(1), ((pc - sub[brute]) ** 2).sum(1))
+        if i + 1 < len(sizes):
+            assert np.array_equal(L["xyz"][i + 1], sub)       # random sampling keeps a prefix
+
+
+def _tile(rng, n=3000):
+    s = rng.random(n) * 6
+    th = rng.random(n) * 2 * np.pi
+    lining = rng.random(n) < 0.7
+    r = np.where(lining, 2.75, rng.uniform(1.0, 2.4, n))
+    local = np.stack([s, r * np.cos(th), r * np.sin(th)], 1)
+    return make_tile(local, np.where(lining, 0, 1))
+
+
+def test_batch_offsets_gather_each_sample_separately(rng):
+    cfg = ModelConfig(**TINY, num_classes=2)
+    tile = _tile(rng)
+    patches = [make_patch(tile, s, cfg, np.random.default_rng(s), train=False) for s in (0, 900)]
+    batch = collate(patches)
+    feats = batch["features"].reshape(-1, cfg.in_channels)
+    for b, p in enumerate(patches):
+        got = feats[batch["neigh"][0][b].reshape(-1)].numpy()
+        want = p["features"][p["neigh"][0].reshape(-1)]
+        assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("agg", ["lfa", "point_transformer"])
+def test_forward_shapes_and_fused_inference(rng, agg):
+    cfg = ModelConfig(**TINY, num_classes=3, aggregator=agg)
+    torch.manual_seed(0)
+    model = RandLANet(cfg)
+    batch = collate([make_patch(_tile(rng), 0, cfg, rng, train=False) for _ in range(2)])
+    model.train()
+    for _ in range(3):          # move batch-norm statistics off their initial values
+        model(batch)
+    model.eval()
+    with torch.no_grad():
+        ref = model(batch)
+        assert ref.shape == (2, cfg.num_points, 3)
+        fused = model.fuse_for_inference()(batch)
+    assert torch.allclose(ref, fused, atol=1e-4, rtol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tinydata")
+    ov = {"length": 6.0, "resolution": 0.05, "density.mode": "uniform"}
+    synthesize_local(SynthesizeParams(preset="wuxi", n=2, out=root / "train", seed=1, workers=1,
+                                      overrides=ov))
+    synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=root / "val", seed=2, workers=1,
+                                      overrides=ov))
+    return root
+
+
+def _params(tiny_data, out, **kw):
+    base = dict(data=[tiny_data / "train"], val=[tiny_data / "val"], out=out, model=TINY,
+                epochs=2, steps_per_epoch=6, batch_size=2, voxel=0.05, loader_workers=0,
+                threads=1, seed=3)
+    base.update(kw)
+    return TrainParams(**base)
+
+
+def test_tiny_model_learns_well_above_chance(tiny_data, tmp_path):
+    torch.set_num_threads(1)
+    rec = train(_params(tiny_data, tmp_path / "m", epochs=4, steps_per_epoch=15, lr=0.01))
+    hist = rec["history"]
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert rec["val_miou"] > 0.75          # chance level for 2 classes is ~0.33-0.5
+    for f in ("model.pt", "record.json", "metrics.csv", "metrics.parquet", "training.png", "last.pt"):
+        assert (tmp_path / "m" / f).exists(), f
+    record = json.loads((tmp_path / "m" / "record.json").read_text())
+    assert record["scheme"] == "wuxi" and record["voxel"] == 0.05
+    assert record["train_data"]["folders"][0]["dataset_hash"].startswith("sha256:")
+    assert len(record["history"]) == 4 and record["trained_on"] == "synthetic data only"
+
+
+def test_resume_equals_uninterrupted(tiny_data, tmp_path):
+    torch.set_num_threads(1)
+    a = train(_params(tiny_data, tmp_path / "a", epochs=2))
+    train(_params(tiny_data, tmp_path / "b", epochs=1))
+    b = train(_params(tiny_data, tmp_path / "b", epochs=2))        # resumes at epoch 1
+    assert [h["epoch"] for h in b["history"]] == [0, 1]
+    sa = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["model"]
+    sb = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["model"]
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+    assert a["history"][-1]["val_miou"] == b["history"][-1]["val_miou"]
+
+
+def test_model_files_are_checked(tiny_data, tmp_path):
+    cfg = ModelConfig(**TINY, num_classes=2)
+    out = tmp_path / "m"
+    save_model(out, RandLANet(cfg), {"model": cfg.model_dump(), "scheme": "wuxi", "voxel": 0.05})
+    model, rec = load_model(out)
+    assert rec["scheme"] == "wuxi" and not model.training
+    with pytest.raises(ModelFileError, match="scheme"):
+        load_model(out, scheme="dpt")
+    (out / "model.pt").write_bytes(b"not a torch file")
+    with pytest.raises(ModelFileError, match="model.pt"):
+        load_model(out)
+    # an arbitrary pickle is refused (weights_only), not executed
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    (out / "model.pt").write_bytes(pickle.dumps(Evil()))
+    with pytest.raises(ModelFileError):
+        load_model(out)
+    with pytest.raises(ModelFileError, match="no such model"):
+        load_model(tmp_path / "nothing")
+
+
+def test_train_refuses_validation_that_is_training_data(tiny_data, tmp_path):
+    with pytest.raises(ConfigError, match="validation"):
+        train(_params(tiny_data, tmp_path / "x", val=[tiny_data / "train"]))

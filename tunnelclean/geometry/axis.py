@@ -1,0 +1,300 @@
+"""The tunnel axis and the chainage / cross-section frame of every point.
+
+A tunnel is a generalised cylinder: every surface normal is perpendicular to its axis, so the
+axis direction is the eigenvector of the normals' scatter matrix with the smallest eigenvalue;
+this works in any orientation and for tunnels shorter than they are wide, where principal
+component analysis of the points fails. The centreline runs through robust centres of slices
+along that direction: straight (a line fitted through them) or curved (smoothed and re-sliced).
+
+Local coordinates: ``s`` chainage along the centreline (m), ``x`` across (left positive), ``z``
+up within the cross-section plane.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from tunnelclean.errors import NotATunnelError
+
+__all__ = ["Centreline", "fit_axis", "surface_normals", "across_axis_vectors", "slice_centres"]
+
+log = logging.getLogger(__name__)
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+def surface_normals(xyz: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals by PCA of the ``k`` nearest neighbours (sign arbitrary)."""
+    return _neighbourhood_pca(xyz, k)[1][:, :, 0]
+
+
+def _neighbourhood_pca(xyz: np.ndarray, k: int = 16):
+    from scipy.spatial import cKDTree
+
+    xyz = np.asarray(xyz, dtype=np.float64)
+    k = min(k, len(xyz))
+    _, idx = cKDTree(xyz).query(xyz, k=k)
+    nb = xyz[idx] - xyz[idx].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    return np.linalg.eigh(cov)
+
+
+def across_axis_vectors(xyz: np.ndarray, k: int = 16) -> np.ndarray:
+    """Per point, a unit vector perpendicular to a tunnel's axis.
+
+    On an area-sampled surface that is the normal; where the neighbourhood is a line (profile
+    scanners record one cross-section line at a time) it is the line's direction, which runs
+    along the profile and so across the axis too.
+    """
+    vals, vecs = _neighbourhood_pca(xyz, k)
+    linear = vals[:, 1] < 0.05 * np.maximum(vals[:, 2], 1e-30)
+    return np.where(linear[:, None], vecs[:, :, 2], vecs[:, :, 0])
+
+
+def _frame_vectors(t: np.ndarray):
+    """Left (horizontal) and up vectors perpendicular to tangents ``t`` (n, 3)."""
+    left = np.cross(_UP, t)
+    norm = np.linalg.norm(left, axis=-1, keepdims=True)
+    if np.any(norm < 1e-6):
+        raise NotATunnelError("the tunnel axis is vertical; a shaft is not supported")
+    left /= norm
+    up = np.cross(t, left)
+    return left, up
+
+
+@dataclass
+class Centreline:
+    """A centreline polyline with chainage, tangents and cross-section frames at its stations."""
+
+    s: np.ndarray        # (m,) chainage of stations, increasing, metres
+    centre: np.ndarray   # (m, 3) world positions
+    tangent: np.ndarray  # (m, 3)
+    left: np.ndarray     # (m, 3)
+    up: np.ndarray       # (m, 3)
+    curved: bool = False
+
+    @classmethod
+    def from_points(cls, centre: np.ndarray, curved: bool) -> "Centreline":
+        centre = np.asarray(centre, dtype=np.float64)
+        seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
+        s = np.r_[0.0, np.cumsum(seg)]
+        t = np.gradient(centre, s, axis=0)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        left, up = _frame_vectors(t)
+        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=curved)
+
+    @classmethod
+    def straight(cls, origin: np.ndarray, direction: np.ndarray, length: float) -> "Centreline":
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        n = max(2, int(np.ceil(length / 1.0)) + 1)
+        s = np.linspace(0.0, length, n)
+        centre = np.asarray(origin, float)[None] + s[:, None] * d[None]
+        t = np.repeat(d[None], n, axis=0)
+        left, up = _frame_vectors(t)
+        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=False)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def to_local(self, xyz: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+        """(s, x, z) of world points: chainage of the nearest station plus the offset along it."""
+        xyz = np.asarray(xyz)
+        out = np.empty((len(xyz), 3), dtype=np.float64)
+        if not self.curved:
+            o, t, l, u = self.centre[0], self.tangent[0], self.left[0], self.up[0]
+            for a in range(0, len(xyz), chunk):
+                rel = xyz[a:a + chunk].astype(np.float64) - o
+                out[a:a + chunk] = np.stack([rel @ t, rel @ l, rel @ u], axis=1)
+            return out
+        from scipy.spatial import cKDTree
+
+        dense = self.resampled(0.25)
+        tree = cKDTree(dense.centre)
+        for a in range(0, len(xyz), chunk):
+            p = xyz[a:a + chunk].astype(np.float64)
+            _, i = tree.query(p)
+            rel = p - dense.centre[i]
+            out[a:a + chunk, 0] = dense.s[i] + np.einsum("ij,ij->i", rel, dense.tangent[i])
+            out[a:a + chunk, 1] = np.einsum("ij,ij->i", rel, dense.left[i])
+            out[a:a + chunk, 2] = np.einsum("ij,ij->i", rel, dense.up[i])
+        return out
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        """World coordinates of (s, x, z) points (frames interpolated linearly between stations)."""
+        local = np.asarray(local, dtype=np.float64)
+        s = local[:, 0]
+        parts = [np.stack([np.interp(s, self.s, arr[:, k]) for k in range(3)], 1)
+                 for arr in (self.centre, self.tangent, self.left, self.up)]
+        c, t, left, up = parts
+        # beyond the ends, continue straight along the end tangent
+        c = c + t * (s - np.clip(s, self.s[0], self.s[-1]))[:, None]
+        return c + left * local[:, 1:2] + up * local[:, 2:3]
+
+    def frame_at(self, s: np.ndarray):
+        """Centre, tangent, left and up vectors at chainages ``s``."""
+        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+        out = []
+        for arr in (self.centre, self.tangent, self.left, self.up):
+            out.append(np.stack([np.interp(s, self.s, arr[:, k]) for k in range(3)], 1))
+        c, t, left, up = out
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        left, up = _frame_vectors(t)
+        return c, t, left, up
+
+    def resampled(self, step: float) -> "Centreline":
+        n = max(2, int(np.ceil(self.length / step)) + 1)
+        s = np.linspace(self.s[0], self.s[-1], n)
+        c, t, left, up = self.frame_at(s)
+        return Centreline(s=s, centre=c, tangent=t, left=left, up=up, curved=self.curved)
+
+    def to_dict(self) -> dict:
+        return {"s": self.s.tolist(), "centre": self.centre.tolist(), "curved": self.curved}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Centreline":
+        c = cls.from_points(np.asarray(d["centre"]), bool(d["curved"]))
+        c.s = np.asarray(d["s"], dtype=np.float64)
+        return c
+
+
+def _robust_centre(x: np.ndarray, z: np.ndarray, q: float = 0.5):
+    lo_x, hi_x = np.percentile(x, [q, 100 - q])
+    lo_z, hi_z = np.percentile(z, [q, 100 - q])
+    return 0.5 * (lo_x + hi_x), 0.5 * (lo_z + hi_z), hi_x - lo_x, hi_z - lo_z
+
+
+def slice_centres(local: np.ndarray, step: float, min_points: int = 200):
+    """Robust cross-section centres (bounding-box middle of the 0.5-99.5 % range) per slice."""
+    s = local[:, 0]
+    edges = np.arange(s.min(), s.max() + step, step)
+    which = np.clip(np.digitize(s, edges) - 1, 0, len(edges) - 2)
+    order = np.argsort(which, kind="stable")
+    bounds = np.searchsorted(which[order], np.arange(len(edges)))
+    rows = []
+    for b in range(len(edges) - 1):
+        idx = order[bounds[b]:bounds[b + 1]]
+        if len(idx) < min_points:
+            continue
+        cx, cz, w, h = _robust_centre(local[idx, 1], local[idx, 2])
+        rows.append((np.median(s[idx]), cx, cz, w, h))
+    return np.asarray(rows).reshape(-1, 5)
+
+
+def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2.0,
+             sample: int = 60_000, seed: int = 0, min_points: int = 1000) -> Centreline:
+    """The tunnel centreline of a cloud (world coordinates, metres).
+
+    ``curved``: False fits a straight line through the slice centres, True a smoothed polyline,
+    "auto" chooses curved when the centres stray from the straight line by more than 5 cm.
+    Raises :class:`NotATunnelError` for clouds that are not tunnel-shaped.
+    """
+    xyz = np.asarray(xyz)
+    n = len(xyz)
+    if n < min_points:
+        raise NotATunnelError(f"only {n} points: too few to find a tunnel axis (need {min_points})")
+    rng = np.random.default_rng(seed)
+    sub = xyz[rng.choice(n, size=min(sample, n), replace=False)].astype(np.float64)
+    mean = sub.mean(axis=0)
+    sub_c = sub - mean
+    normals = across_axis_vectors(sub_c)
+    evals, evecs = np.linalg.eigh(normals.T @ normals / len(normals))
+    axis = evecs[:, 0]
+    # a tunnel's normals span a plane: one eigenvalue near 0, two large
+    if evals[0] > 0.15 or evals[1] < 0.1:
+        raise NotATunnelError(
+            f"the surface normals do not look like a tunnel's (eigenvalues {np.round(evals, 3).tolist()}): "
+            "the cloud is a plane, a ball or scattered points, not a tunnel")
+    if abs(axis[2]) > 0.5:
+        raise NotATunnelError("the axis found is steeper than 30 degrees; not a tunnel")
+    # orient the chainage along the larger horizontal extent, towards +x (then +y)
+    if axis[0] < -1e-9 or (abs(axis[0]) <= 1e-9 and axis[1] < 0):
+        axis = -axis
+    line = Centreline.straight(mean, axis, 1.0)
+    local = line.to_local(sub)
+    s0, s1 = np.percentile(local[:, 0], [0.05, 99.95])
+    length = s1 - s0
+    cx, cz, w, h = _robust_centre(local[:, 1], local[:, 2])
+    if length < 0.3 * min(w, h) or min(w, h) < 1.0:
+        raise NotATunnelError(
+            f"extent along the axis {length:.2f} m, cross-section {w:.2f} x {h:.2f} m: "
+            "not a tunnel (too short or too thin)")
+    step = max(slice_step, length / 200.0)
+    rows = slice_centres(local, step, min_points=max(20, int(len(sub) * step / length / 4)))
+    if len(rows) < 2:
+        rows = np.array([[s0, cx, cz, w, h], [s1, cx, cz, w, h]])
+    # straight line through slice centres, least squares in s
+    A = np.stack([np.ones(len(rows)), rows[:, 0]], 1)
+    coef_x = np.linalg.lstsq(A, rows[:, 1], rcond=None)[0]
+    coef_z = np.linalg.lstsq(A, rows[:, 2], rcond=None)[0]
+    use_curve = bool(curved) if curved != "auto" else _looks_curved(rows)
+    def world(srow, xrow, zrow):
+        return line.to_world(np.stack([srow, xrow, zrow], 1))
+
+    if not use_curve:
+        p0 = world(np.array([s0]), A[:1] @ coef_x * 0 + coef_x[0] + coef_x[1] * s0,
+                   np.array([coef_z[0] + coef_z[1] * s0]))[0]
+        p1 = world(np.array([s1]), np.array([coef_x[0] + coef_x[1] * s1]),
+                   np.array([coef_z[0] + coef_z[1] * s1]))[0]
+        return Centreline.straight(p0, p1 - p0, float(np.linalg.norm(p1 - p0)))
+    # curved: smooth the slice centres, then re-slice along the curved centreline once
+    centre = _smooth_polyline(world(rows[:, 0], rows[:, 1], rows[:, 2]), rows[:, 0])
+    cl = Centreline.from_points(_extend(centre, s0 - rows[0, 0], s1 - rows[-1, 0]), curved=True)
+    local2 = cl.to_local(sub)
+    rows2 = slice_centres(local2, step, min_points=max(20, int(len(sub) * step / length / 4)))
+    if len(rows2) >= 3:
+        centre = _smooth_polyline(cl.to_world(rows2[:, :3]), rows2[:, 0])
+        lo, hi = np.percentile(local2[:, 0], [0.05, 99.95])
+        cl = Centreline.from_points(_extend(centre, lo - rows2[0, 0], hi - rows2[-1, 0]), curved=True)
+    return cl
+
+
+def _looks_curved(rows: np.ndarray, sagitta: float = 0.1) -> bool:
+    """Whether slice centres bend: a quadratic in s with sagitta above ``sagitta`` (m) over the
+    tunnel that explains at least half of what a straight line leaves."""
+    if len(rows) < 5:
+        return False
+    s = rows[:, 0] - rows[:, 0].mean()
+    half = 0.5 * (s.max() - s.min())
+    lin, quad = np.vander(s, 2), np.vander(s, 3)
+    for k in (1, 2):
+        y = rows[:, k]
+        r1 = y - lin @ np.linalg.lstsq(lin, y, rcond=None)[0]
+        c2 = np.linalg.lstsq(quad, y, rcond=None)[0]
+        r2 = y - quad @ c2
+        if abs(c2[0]) * half * half > sagitta and (r2 @ r2) < 0.5 * (r1 @ r1):
+            return True
+    return False
+
+
+def _smooth_polyline(points: np.ndarray, s: np.ndarray, window: int = 5) -> np.ndarray:
+    """Moving quadratic fit over ``window`` neighbouring slice centres (keeps curvature, drops jitter)."""
+    m = len(points)
+    if m < 3:
+        return points
+    out = np.empty_like(points)
+    h = window // 2
+    for i in range(m):
+        a, b = max(0, i - h), min(m, i + h + 1)
+        ss = s[a:b] - s[i]
+        deg = 2 if b - a >= 4 else 1
+        V = np.vander(ss, deg + 1)
+        coef = np.linalg.lstsq(V, points[a:b], rcond=None)[0]
+        out[i] = coef[-1]
+    return out
+
+
+def _extend(centre: np.ndarray, before: float, after: float) -> np.ndarray:
+    """Extend a polyline straight along its end tangents by ``-before`` and ``after`` metres."""
+    t0 = centre[1] - centre[0]
+    t0 /= np.linalg.norm(t0)
+    t1 = centre[-1] - centre[-2]
+    t1 /= np.linalg.norm(t1)
+    pts = [centre]
+    if before < -1e-6:
+        pts.insert(0, (centre[0] + t0 * before)[None])
+    if after > 1e-6:
+        pts.append((centre[-1] + t1 * after)[None])
+    return np.concatenate(pts)

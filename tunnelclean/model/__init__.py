@@ -1,0 +1,1 @@
+"""RandLA-Net segmentation (and its Point Transformer variant), training and inference."""

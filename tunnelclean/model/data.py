@@ -1,0 +1,216 @@
+"""From clouds to network inputs: tiles in the tunnel frame, slab patches, per-layer indices.
+
+A *tile* is a voxelised cloud expressed in its tunnel frame ``(s, x, z)`` and sorted by chainage.
+A *patch* is a slab: ``num_points`` consecutive points in chainage order, so every patch holds a
+whole cross-section (the lining's circle, the pavement, what sits between), the context that
+tells a pipe from the lining. Training draws slabs at random positions; inference covers the tile
+with slabs at half-patch strides and averages the class probabilities where they overlap, so every
+voxel is predicted at least once (interior voxels twice).
+
+Neighbour, pooling and upsampling indices of every layer are computed here with scipy's cKDTree,
+in the data loader's worker processes, never in the training loop.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from schemas.model import ModelConfig
+
+__all__ = ["Tile", "make_tile", "slab_starts", "patch_features", "build_layers", "collate",
+           "augment", "PatchDataset"]
+
+
+@dataclass
+class Tile:
+    """A voxelised cloud in its tunnel frame, sorted by chainage."""
+
+    local: np.ndarray                   # (n, 3) float32: s (from tile start), x, z
+    labels: np.ndarray | None           # (n,) int64 class indices (training / evaluation)
+    order: np.ndarray                   # (n,) int64: row of each tile point in the caller's array
+    extra: dict = field(default_factory=dict)   # name -> (n, c) float32 raw features
+
+    def __len__(self) -> int:
+        return len(self.local)
+
+
+def make_tile(local: np.ndarray, labels: np.ndarray | None = None,
+              extra: dict | None = None) -> Tile:
+    """Sort points (already in tunnel coordinates) by chainage and shift chainage to start at 0."""
+    local = np.asarray(local, dtype=np.float64)
+    order = np.argsort(local[:, 0], kind="stable")
+    loc = local[order]
+    loc[:, 0] -= loc[0, 0]
+    ex = {k: np.asarray(v, dtype=np.float32)[order].reshape(len(order), -1)
+          for k, v in (extra or {}).items()}
+    lab = None if labels is None else np.asarray(labels, dtype=np.int64)[order]
+    return Tile(local=loc.astype(np.float32), labels=lab, order=order, extra=ex)
+
+
+def slab_starts(n: int, num_points: int, stride: float = 0.5) -> np.ndarray:
+    """Start indices of slabs covering ``n`` sorted points with the given fractional stride."""
+    if n <= num_points:
+        return np.array([0])
+    step = max(1, int(num_points * stride))
+    starts = np.arange(0, n - num_points + 1, step)
+    if starts[-1] != n - num_points:
+        starts = np.append(starts, n - num_points)
+    return starts
+
+
+def slab_indices(n: int, start: int, num_points: int, rng: np.random.Generator) -> np.ndarray:
+    """The slab's tile indices in random order (random sampling keeps a prefix), padded by
+    repetition when the tile is smaller than a patch."""
+    idx = np.arange(start, min(n, start + num_points))
+    if len(idx) < num_points:
+        idx = np.concatenate([idx, rng.choice(idx, num_points - len(idx))])
+    return rng.permutation(idx)
+
+
+def _normals(xyz: np.ndarray, neigh: np.ndarray) -> np.ndarray:
+    nb = xyz[neigh].astype(np.float64)
+    nb -= nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    n = np.linalg.eigh(cov)[1][:, :, 0]
+    # orient towards the axis (the patch frame's x = z = 0 line)
+    inward = -xyz[:, 1:].astype(np.float64)
+    flip = (n[:, 1:] * inward).sum(axis=1) < 0
+    n[flip] *= -1
+    return n.astype(np.float32)
+
+
+def patch_features(cfg: ModelConfig, xyz: np.ndarray, extra: dict, neigh0: np.ndarray,
+                   stats: dict | None = None) -> np.ndarray:
+    """Input features of a patch in ``cfg.features`` order (xyz always first)."""
+    cols = [xyz]
+    stats = stats or {}
+    for f in cfg.features[1:]:
+        if f == "normals":
+            cols.append(_normals(xyz, neigh0))
+        elif f == "height":
+            cols.append((xyz[:, 2:3] - np.percentile(xyz[:, 2], 1)).astype(np.float32))
+        elif f == "rgb":
+            rgb = extra["rgb"]
+            cols.append((rgb / (65535.0 if rgb.max(initial=0) > 255 else 255.0)).astype(np.float32))
+        elif f == "intensity":
+            lo, hi = stats.get("intensity", (0.0, 1.0))
+            cols.append(((extra["intensity"] - lo) / max(hi - lo, 1e-6)).astype(np.float32))
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def build_layers(xyz: np.ndarray, cfg: ModelConfig) -> dict:
+    """Per-layer coordinates, K-neighbours, pooling neighbours and nearest-upsampling indices.
+
+    Random sampling keeps the first ``N_i / ratio`` points of layer i (the patch arrived in random
+    order); pooling max-pools each kept point over its K neighbours in layer i.
+    """
+    from scipy.spatial import cKDTree
+
+    pc = np.ascontiguousarray(xyz, dtype=np.float32)
+    out = {"xyz": [], "neigh": [], "pool": [], "up": []}
+    for r in cfg.ratios:
+        k = min(cfg.k, len(pc))
+        _, nb = cKDTree(pc).query(pc, k=k)
+        nb = nb.reshape(len(pc), k)
+        m = max(1, len(pc) // r)
+        sub = pc[:m]
+        _, up = cKDTree(sub).query(pc, k=1)
+        out["xyz"].append(pc)
+        out["neigh"].append(nb.astype(np.int64))
+        out["pool"].append(nb[:m].astype(np.int64))
+        out["up"].append(np.asarray(up, dtype=np.int64).reshape(-1))
+        pc = sub
+    return out
+
+
+def augment(xyz: np.ndarray, rng: np.random.Generator, roll_deg: float = 8.0,
+            tilt_deg: float = 2.0, scale=(0.95, 1.05), jitter: float = 0.002) -> np.ndarray:
+    """Tunnel-aware augmentation in the patch frame (s, x, z): roll about the axis, small tilts,
+    mirror across and along the axis, isotropic scale, jitter. The pavement stays at the bottom."""
+    a = np.radians(rng.uniform(-roll_deg, roll_deg))
+    b = np.radians(rng.uniform(-tilt_deg, tilt_deg))
+    c = np.radians(rng.uniform(-tilt_deg, tilt_deg))
+    roll = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    pitch = np.array([[np.cos(b), 0, -np.sin(b)], [0, 1, 0], [np.sin(b), 0, np.cos(b)]])
+    yaw = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+    m = roll @ pitch @ yaw
+    flip = np.diag([rng.choice([-1.0, 1.0]), rng.choice([-1.0, 1.0]), 1.0])
+    m = m @ flip * rng.uniform(*scale)
+    out = xyz.astype(np.float64) @ m.T
+    if jitter:
+        out += np.clip(rng.normal(0, jitter, out.shape), -3 * jitter, 3 * jitter)
+    return out.astype(np.float32)
+
+
+def make_patch(tile: Tile, start: int, cfg: ModelConfig, rng: np.random.Generator,
+               train: bool, stats: dict | None = None) -> dict:
+    """One network input: slab at ``start``, normalised (chainage centred), optionally augmented."""
+    idx = slab_indices(len(tile), start, cfg.num_points, rng)
+    xyz = tile.local[idx].astype(np.float32).copy()
+    xyz[:, 0] -= 0.5 * (xyz[:, 0].min() + xyz[:, 0].max())
+    if train:
+        xyz = augment(xyz, rng)
+    layers = build_layers(xyz, cfg)
+    extra = {k: v[idx] for k, v in tile.extra.items()}
+    feats = patch_features(cfg, layers["xyz"][0], extra, layers["neigh"][0], stats)
+    patch = {"features": feats, "index": idx, **layers}
+    if tile.labels is not None:
+        patch["labels"] = tile.labels[idx]
+    return patch
+
+
+def collate(patches: list[dict]) -> dict:
+    """Stack patches into a batch; neighbour indices are offset to index the flattened batch."""
+    b = len(patches)
+    out = {"features": torch.from_numpy(np.stack([p["features"] for p in patches]))}
+    nl = len(patches[0]["xyz"])
+    out["xyz"], out["neigh"], out["pool"], out["up"] = [], [], [], []
+    for i in range(nl):
+        n_i = patches[0]["xyz"][i].shape[0]
+        n_next = patches[0]["pool"][i].shape[0]
+        off = (np.arange(b) * n_i)[:, None, None]
+        off_up = (np.arange(b) * n_next)[:, None]
+        out["xyz"].append(torch.from_numpy(np.stack([p["xyz"][i] for p in patches])))
+        out["neigh"].append(torch.from_numpy(np.stack([p["neigh"][i] for p in patches]) + off))
+        out["pool"].append(torch.from_numpy(np.stack([p["pool"][i] for p in patches]) + off))
+        out["up"].append(torch.from_numpy(np.stack([p["up"][i] for p in patches]) + off_up))
+    out["index"] = torch.from_numpy(np.stack([p["index"] for p in patches]))
+    if "labels" in patches[0]:
+        out["labels"] = torch.from_numpy(np.stack([p["labels"] for p in patches]))
+    return out
+
+
+def to_device(batch: dict, device) -> dict:
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, list):
+            out[k] = [t.to(device, non_blocking=True) for t in v]
+        elif isinstance(v, torch.Tensor):
+            out[k] = v.to(device, non_blocking=True)
+        else:
+            out[k] = v
+    return out
+
+
+class PatchDataset(torch.utils.data.Dataset):
+    """Random training slabs. Item ``i`` of epoch ``e`` is drawn from seed (seed, e, i), so an
+    epoch is the same whatever the number of loader workers, and a resumed run repeats it."""
+
+    def __init__(self, tiles: list[Tile], cfg: ModelConfig, length: int, seed: int, epoch: int,
+                 stats: dict | None = None):
+        self.tiles, self.cfg, self.length = tiles, cfg, length
+        self.seed, self.epoch, self.stats = seed, epoch, stats
+        sizes = np.array([max(1, len(t) - cfg.num_points + 1) for t in tiles], dtype=np.float64)
+        self.p = sizes / sizes.sum()
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> dict:
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, i]))
+        t = int(rng.choice(len(self.tiles), p=self.p))
+        tile = self.tiles[t]
+        start = int(rng.integers(0, max(1, len(tile) - self.cfg.num_points + 1)))
+        return make_patch(tile, start, self.cfg, rng, train=True, stats=self.stats)

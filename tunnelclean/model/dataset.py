@@ -1,0 +1,105 @@
+"""Loading labelled clouds as training / validation tiles: voxelise, find the axis, sort by chainage."""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from schemas.classes import ClassScheme
+from tunnelclean.errors import ConfigError, InputFileError
+from tunnelclean.geometry.axis import fit_axis
+from tunnelclean.geometry.voxel import voxel_downsample
+from tunnelclean.io import file_hash, read
+from tunnelclean.model.data import Tile, make_tile
+
+__all__ = ["list_samples", "dataset_info", "load_tile", "load_tiles", "extra_features"]
+
+log = logging.getLogger(__name__)
+
+
+def list_samples(folders: list[Path]) -> list[Path]:
+    files = []
+    for f in folders:
+        f = Path(f)
+        if f.is_file():
+            files.append(f)
+            continue
+        if not f.is_dir():
+            raise InputFileError(f, "no such data folder")
+        found = sorted(f.glob("*.laz")) + sorted(f.glob("*.las"))
+        if not found:
+            raise InputFileError(f, "holds no .laz/.las samples", "run tunnelclean synthesize first")
+        files += found
+    return files
+
+
+def dataset_info(folders: list[Path]) -> dict:
+    """Scheme and content hash of data folders (from their manifests, else hashed here)."""
+    out = {"folders": [], "scheme": None}
+    for f in folders:
+        f = Path(f)
+        man = f / "manifest.json"
+        if man.exists():
+            m = json.loads(man.read_text())
+            out["folders"].append({"path": str(f), "dataset_hash": m.get("dataset_hash"),
+                                   "n": m.get("n"), "preset": m.get("preset"),
+                                   "seed": m.get("seed")})
+            sch = m.get("config", {}).get("scheme")
+        else:
+            files = list_samples([f])
+            out["folders"].append({"path": str(f), "files": {p.name: file_hash(p) for p in files}})
+            sch = None
+        if sch:
+            if out["scheme"] not in (None, sch):
+                raise ConfigError(f"data folders mix class schemes {out['scheme']!r} and {sch!r}")
+            out["scheme"] = sch
+    return out
+
+
+def extra_features(cloud, features: list[str]) -> dict:
+    ex = {}
+    a = cloud.attributes
+    if "rgb" in features:
+        if not all(c in a for c in ("red", "green", "blue")):
+            raise InputFileError(cloud.path, "the model needs colour (red, green, blue)")
+        ex["rgb"] = np.stack([a["red"], a["green"], a["blue"]], 1).astype(np.float32)
+    if "intensity" in features:
+        if "intensity" not in a:
+            raise InputFileError(cloud.path, "the model needs intensity")
+        ex["intensity"] = np.asarray(a["intensity"], np.float32)
+    return ex
+
+
+def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str]) -> Tile:
+    cloud = read(path)
+    cls = cloud.attributes.get("classification")
+    if cls is None:
+        raise InputFileError(path, "has no classification to train on")
+    labels = scheme.codes_to_index(cls)
+    if np.any(labels < 0):
+        bad = sorted(set(np.asarray(cls)[labels < 0].tolist()))[:5]
+        raise InputFileError(path, f"class codes {bad} are not in scheme {scheme.name!r}")
+    g = voxel_downsample(cloud.xyz, voxel)
+    xyz = cloud.xyz[g.index]
+    cl = fit_axis(xyz)
+    ex = {k: v[g.index] for k, v in extra_features(cloud, features).items()}
+    return make_tile(cl.to_local(xyz), labels[g.index], ex)
+
+
+def _load_one(args):
+    path, scheme, voxel, features = args
+    return load_tile(Path(path), scheme, voxel, features)
+
+
+def load_tiles(files: list[Path], scheme: ClassScheme, voxel: float, features: list[str],
+               workers: int = 1) -> list[Tile]:
+    jobs = [(str(p), scheme, voxel, features) for p in files]
+    if workers <= 1 or len(jobs) <= 1:
+        return [_load_one(j) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        return list(ex.map(_load_one, jobs))

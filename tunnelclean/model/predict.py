@@ -1,0 +1,33 @@
+"""Predicting a whole tile: slabs at half-patch strides, class probabilities averaged where they
+overlap (voting), so every voxel gets a prediction."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from schemas.model import ModelConfig
+from tunnelclean.model.data import Tile, collate, make_patch, slab_starts, to_device
+
+__all__ = ["predict_tile"]
+
+
+@torch.inference_mode()
+def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="cpu",
+                 batch_size: int = 4, stride: float = 0.5, seed: int = 0,
+                 stats: dict | None = None) -> np.ndarray:
+    """Class probabilities ``(len(tile), C)`` in tile order (float32)."""
+    n = len(tile)
+    probs = np.zeros((n, cfg.num_classes), dtype=np.float32)
+    votes = np.zeros(n, dtype=np.float32)
+    starts = slab_starts(n, cfg.num_points, stride)
+    rng = np.random.default_rng(seed)
+    for a in range(0, len(starts), batch_size):
+        patches = [make_patch(tile, int(s), cfg, rng, train=False, stats=stats)
+                   for s in starts[a:a + batch_size]]
+        batch = to_device(collate(patches), device)
+        p = torch.softmax(model(batch).float(), dim=-1).cpu().numpy()
+        for b, patch in enumerate(patches):
+            idx = patch["index"]
+            np.add.at(probs, idx, p[b])
+            np.add.at(votes, idx, 1.0)
+    return probs / np.maximum(votes, 1)[:, None]

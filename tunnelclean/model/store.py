@@ -1,0 +1,93 @@
+"""Saving and loading models: weights as a plain state_dict (``torch.load(weights_only=True)``,
+never an arbitrary pickle) next to a JSON record of how they were made."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from schemas.classes import get_scheme
+from schemas.model import ModelConfig
+from tunnelclean.errors import ModelFileError
+from tunnelclean.io.common import atomic_path
+
+__all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record"]
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models"
+WEIGHTS = "model.pt"
+RECORD = "record.json"
+
+
+def save_model(out: Path, model: torch.nn.Module, record: dict) -> None:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / WEIGHTS) as tmp:
+        torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
+    write_record(out, record)
+
+
+def write_record(out: Path, record: dict) -> None:
+    with atomic_path(Path(out) / RECORD) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, default=str))
+
+
+def resolve_model_dir(name_or_path: str | Path) -> Path:
+    """A shipped model by name (``dpt``, ``wuxi``) or a folder / weights file path."""
+    p = Path(name_or_path)
+    if p.suffix == ".pt":
+        p = p.parent
+    if not p.exists() and (MODELS_DIR / str(name_or_path)).exists():
+        p = MODELS_DIR / str(name_or_path)
+    if not p.is_dir():
+        avail = sorted(d.name for d in MODELS_DIR.iterdir() if (d / RECORD).exists()) \
+            if MODELS_DIR.is_dir() else []
+        raise ModelFileError(p, "no such model", f"shipped models: {', '.join(avail) or 'none'}")
+    return p
+
+
+def read_record(model_dir: Path) -> dict:
+    path = Path(model_dir) / RECORD
+    try:
+        rec = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelFileError(path, "the model's training record is missing") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ModelFileError(path, f"the training record is not valid JSON ({exc})") from exc
+    for key in ("model", "scheme", "voxel"):
+        if key not in rec:
+            raise ModelFileError(path, f"the training record lacks {key!r}")
+    return rec
+
+
+def load_model(name_or_path, device: str | torch.device = "cpu", scheme: str | None = None):
+    """``(model in eval mode, record)``; checks weights against the recorded configuration and,
+    when ``scheme`` is given, that the model was trained for that class scheme."""
+    from tunnelclean.model.randlanet import RandLANet
+
+    d = resolve_model_dir(name_or_path)
+    rec = read_record(d)
+    if scheme is not None and rec["scheme"] != scheme:
+        raise ModelFileError(d, f"trained for class scheme {rec['scheme']!r}, not {scheme!r}",
+                             "choose a model of that scheme")
+    try:
+        cfg = ModelConfig.model_validate(rec["model"])
+    except Exception as exc:
+        raise ModelFileError(d / RECORD, f"invalid model configuration ({exc})") from exc
+    if cfg.num_classes != get_scheme(rec["scheme"]).num_classes:
+        raise ModelFileError(d / RECORD, "class count does not match the class scheme")
+    path = d / WEIGHTS
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(path, "the weights file is missing") from None
+    except Exception as exc:
+        raise ModelFileError(path, f"cannot load weights ({type(exc).__name__}: {exc})",
+                             "the file is corrupt or not a tunnelclean state_dict") from exc
+    model = RandLANet(cfg)
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise ModelFileError(path, f"weights do not fit the recorded network ({exc})") from exc
+    model.eval().to(device)
+    return model, rec

@@ -1,0 +1,235 @@
+"""Training RandLA-Net on synthetic tiles: class-weighted cross-entropy, Adam with exponential
+decay, per-epoch metrics on train and validation, checkpoints that resume, early stopping.
+
+Randomness is derived from (seed, epoch, step), so a run resumed from its last checkpoint
+reproduces the uninterrupted run exactly (on the same device and thread count).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from schemas.classes import get_scheme
+from schemas.model import ModelConfig, model_preset
+from schemas.train import DEFAULT_VOXEL, TrainParams
+from tunnelclean._version import code_version
+from tunnelclean.errors import ConfigError
+from tunnelclean.io.common import atomic_path
+from tunnelclean.metrics import confusion, scores
+from tunnelclean.model.data import PatchDataset, collate, to_device
+from tunnelclean.model.dataset import dataset_info, list_samples, load_tiles
+from tunnelclean.model.predict import predict_tile
+from tunnelclean.model.randlanet import RandLANet, count_parameters
+from tunnelclean.model.store import save_model, write_record
+
+__all__ = ["train", "resolve_device", "class_weights"]
+
+log = logging.getLogger(__name__)
+
+LAST = "last.pt"
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda asked for, but no CUDA device is available")
+    return torch.device(name)
+
+
+def class_weights(tiles, num_classes: int) -> np.ndarray:
+    """Inverse square-root frequency weights (mean 1) against class imbalance."""
+    counts = np.zeros(num_classes)
+    for t in tiles:
+        counts += np.bincount(t.labels, minlength=num_classes)
+    freq = counts / max(counts.sum(), 1)
+    w = 1.0 / np.sqrt(np.maximum(freq, 1e-6))
+    return w / w.mean()
+
+
+def _seed_torch(seed: int, epoch: int) -> None:
+    torch.manual_seed(int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0]))
+
+
+def _evaluate(model, tiles, cfg, device, num_classes, weights, seed) -> tuple[np.ndarray, float]:
+    model.eval()
+    cm = np.zeros((num_classes, num_classes), dtype=np.int64)
+    losses = []
+    for i, tile in enumerate(tiles):
+        p = predict_tile(model, tile, cfg, device=device, seed=seed + i)
+        cm += confusion(tile.labels, p.argmax(1), num_classes)
+        lp = np.log(np.clip(p[np.arange(len(tile)), tile.labels], 1e-7, 1))
+        losses.append(-(weights[tile.labels] * lp).sum() / weights[tile.labels].sum())
+    return cm, float(np.mean(losses))
+
+
+def _plot(history: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    for key, a in zip(("loss", "oa", "miou"), ax):
+        a.plot(ep, [h[f"train_{key}"] for h in history], "o-", label="train")
+        a.plot(ep, [h[f"val_{key}"] for h in history], "s-", label="validation")
+        a.set_xlabel("epoch")
+        a.set_title({"loss": "loss", "oa": "overall accuracy", "miou": "mIoU"}[key])
+        a.grid(alpha=0.3)
+        a.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _write_log(history: list[dict], out: Path) -> None:
+    import pandas as pd
+
+    df = pd.DataFrame(history)
+    with atomic_path(out / "metrics.csv") as tmp:
+        df.to_csv(tmp, index=False)
+    with atomic_path(out / "metrics.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
+
+
+def train(params: TrainParams, progress=None) -> dict:
+    """Train (or resume) and return the training record; writes weights, record, log and plot."""
+    t_start = time.perf_counter()
+    out = Path(params.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if params.threads:
+        torch.set_num_threads(params.threads)
+    device = resolve_device(params.device)
+    info = dataset_info(params.data)
+    vinfo = dataset_info(params.val)
+    scheme_name = params.scheme or info["scheme"]
+    if scheme_name is None:
+        raise ConfigError("cannot tell the class scheme of the data; pass scheme")
+    if vinfo["scheme"] not in (None, scheme_name):
+        raise ConfigError(f"validation data is scheme {vinfo['scheme']!r}, training {scheme_name!r}")
+    scheme = get_scheme(scheme_name)
+    cfg = model_preset(params.preset, num_classes=scheme.num_classes, **params.model)
+    voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
+    train_files = list_samples(params.data)
+    val_files = list_samples(params.val)[: params.max_val_tiles]
+    if set(map(str, train_files)) & set(map(str, val_files)):
+        raise ConfigError("training and validation share files; validation must be separate data")
+    t0 = time.perf_counter()
+    workers = max(1, min(os.cpu_count() or 1, 4))
+    tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers)
+    val_tiles = load_tiles(val_files, scheme, voxel, cfg.features, workers=workers)
+    load_s = time.perf_counter() - t0
+    weights = class_weights(tiles, scheme.num_classes)
+    wt = torch.tensor(weights, dtype=torch.float32, device=device)
+
+    model = RandLANet(cfg).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=params.lr)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=params.lr_decay)
+    history: list[dict] = []
+    best, best_epoch, bad, start_epoch = -1.0, -1, 0, 0
+    prior_wall = 0.0
+    last = out / LAST
+    if params.resume and last.exists():
+        ck = torch.load(last, map_location=device, weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optim"])
+        sched.load_state_dict(ck["sched"])
+        history = [dict(h) for h in ck["history"]]
+        best, best_epoch, bad = float(ck["best"]), int(ck["best_epoch"]), int(ck["bad"])
+        start_epoch = int(ck["epoch"]) + 1
+        prior_wall = float(ck.get("wall_s", 0.0))
+        log.info("resuming from epoch %d (best val mIoU %.4f)", start_epoch, best)
+
+    record = {
+        "name": params.name or out.name, "scheme": scheme.name, "classes": list(scheme.classes),
+        "codes": list(scheme.codes), "model": cfg.model_dump(mode="json"), "preset": params.preset,
+        "features": list(cfg.features), "voxel": voxel, "seed": params.seed,
+        "params": params.model_dump(mode="json"), "train_data": info, "val_data": vinfo,
+        "train_files": [p.name for p in train_files], "val_files": [p.name for p in val_files],
+        "n_train_voxels": int(sum(len(t) for t in tiles)),
+        "n_val_voxels": int(sum(len(t) for t in val_tiles)),
+        "class_weights": weights.tolist(), "parameters": count_parameters(model),
+        "code_version": code_version(), "device": str(device), "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "cpus": os.cpu_count()},
+        "trained_on": "synthetic data only",
+    }
+    stopped = "epochs"
+    for epoch in range(start_epoch, params.epochs):
+        te = time.perf_counter()
+        _seed_torch(params.seed, epoch)
+        ds = PatchDataset(tiles, cfg, params.steps_per_epoch * params.batch_size, params.seed, epoch)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_size=params.batch_size, shuffle=False, collate_fn=collate,
+            num_workers=params.loader_workers, persistent_workers=False,
+            prefetch_factor=4 if params.loader_workers else None)
+        model.train()
+        cm = np.zeros((scheme.num_classes,) * 2, dtype=np.int64)
+        loss_sum = 0.0
+        for step, batch in enumerate(loader):
+            batch = to_device(batch, device)
+            logits = model(batch)
+            loss = F.cross_entropy(logits.reshape(-1, cfg.num_classes), batch["labels"].reshape(-1),
+                                   weight=wt)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_sum += float(loss.detach())
+            cm += confusion(batch["labels"].cpu().numpy(), logits.argmax(-1).cpu().numpy(),
+                            scheme.num_classes)
+        sched.step()
+        tr = scores(cm, list(scheme.classes))
+        vcm, vloss = _evaluate(model, val_tiles, cfg, device, scheme.num_classes, weights,
+                               params.seed)
+        va = scores(vcm, list(scheme.classes))
+        row = {"epoch": epoch, "lr": opt.param_groups[0]["lr"],
+               "train_loss": loss_sum / max(1, params.steps_per_epoch), "train_oa": tr["oa"],
+               "train_miou": tr["miou"], "val_loss": vloss, "val_oa": va["oa"],
+               "val_miou": va["miou"], "epoch_s": time.perf_counter() - te}
+        row.update({f"val_iou_{k}": v for k, v in va["iou"].items()})
+        history.append(row)
+        improved = va["miou"] > best
+        if improved:
+            best, best_epoch, bad = va["miou"], epoch, 0
+            save_model(out, model, {**record, "best_epoch": epoch, "val_miou": best,
+                                    "val_confusion": vcm.tolist()})
+        else:
+            bad += 1
+        wall = prior_wall + time.perf_counter() - t_start
+        with atomic_path(last) as tmp:
+            torch.save({"model": model.state_dict(), "optim": opt.state_dict(),
+                        "sched": sched.state_dict(), "epoch": epoch, "best": best,
+                        "best_epoch": best_epoch, "bad": bad, "history": history, "wall_s": wall},
+                       tmp)
+        _write_log(history, out)
+        _plot(history, out / "training.png", f"{record['name']}: {scheme.name} scheme, preset {params.preset}")
+        if progress:
+            progress(row)
+        log.info("epoch %d: train mIoU %.4f, val mIoU %.4f (%.0f s)", epoch, tr["miou"], va["miou"],
+                 row["epoch_s"])
+        if bad >= params.patience:
+            stopped = "early stopping"
+            break
+        if params.max_minutes and wall / 60.0 >= params.max_minutes:
+            stopped = "time budget"
+            break
+    wall = prior_wall + time.perf_counter() - t_start
+    final = {**record, "history": history, "best_epoch": best_epoch, "val_miou": best,
+             "stopped": stopped, "wall_s": wall, "load_s": load_s}
+    if (out / "record.json").exists():
+        prev = json.loads((out / "record.json").read_text())
+        final["val_confusion"] = prev.get("val_confusion")
+    write_record(out, final)
+    return final
