@@ -113,3 +113,48 @@ def small_config():
                       "cables": {"enabled": True}, "pipes": {"enabled": True},
                       "fixtures": {"enabled": True}},
     })
+
+
+TINY_MODEL = dict(dims=[8, 16], ratios=[4, 4], dim_features=4, k=8, num_points=1024)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(session_tmp):
+    """A small wuxi-scheme network trained for a few steps on synthetic tiles (about 15 s): fast
+    enough for pipeline mechanics, good enough to predict both classes."""
+    import torch
+
+    from schemas.synth import SynthesizeParams
+    from schemas.train import TrainParams
+    from tunnelclean.model.train import train
+    from tunnelclean.synth.batch import synthesize_local
+
+    root = session_tmp / "tiny-model"
+    ov = {"length": 8.0, "resolution": 0.04, "density.mode": "uniform"}
+    synthesize_local(SynthesizeParams(preset="wuxi", n=2, out=root / "train", seed=11, workers=1,
+                                      overrides=ov))
+    synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=root / "val", seed=12, workers=1,
+                                      overrides=ov))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train(TrainParams(data=[root / "train"], val=[root / "val"], out=root / "model",
+                          model=TINY_MODEL, epochs=3, steps_per_epoch=10, batch_size=2, voxel=0.08,
+                          loader_workers=0, seed=1, threads=1))
+    finally:
+        torch.set_num_threads(threads)
+    return root / "model"
+
+
+@pytest.fixture(scope="session")
+def small_tunnel(session_tmp):
+    """A 30 m curved metro tunnel (LAZ, about 0.3 M points) with known truth, georeferenced."""
+    from schemas.synth import SynthesizeParams
+    from tunnelclean.synth.batch import synthesize_local
+
+    out = session_tmp / "small-tunnel"
+    ov = {"length": 30.0, "resolution": 0.04, "alignment.horizontal_radius": 300.0,
+          "pose.offset": [512000.0, 5402000.0, 200.0], "density.mode": "uniform"}
+    m = synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=out, seed=5, workers=1,
+                                          overrides=ov))
+    return out / m["samples"][0]["laz"]

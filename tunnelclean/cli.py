@@ -21,8 +21,8 @@ log = logging.getLogger("tunnelclean")
 
 
 def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("tunnelclean").setLevel(logging.INFO if verbose else logging.WARNING)
 
 
 def friendly(fn):
@@ -153,19 +153,188 @@ def train(
 
 @app.command()
 @friendly
+def denoise(
+    input: Path = typer.Argument(..., help="point cloud (LAS/LAZ, PLY, PCD, XYZ/TXT/CSV, NPZ, Parquet)"),
+    out: Path = typer.Option(..., help="output folder"),
+    method: str = typer.Option("randla", help="randla, point-transformer, ensemble, geometric, sor, radius"),
+    model: str = typer.Option("wuxi", help="shipped model (wuxi: metro lining/other; dpt: road "
+                              "pavement/lining/noise) or a model folder"),
+    voxel: Optional[float] = typer.Option(None, help="voxel size (m); default from the model"),
+    sensor: str = typer.Option("tls", help="tls or photogrammetry (voxel default without a model)"),
+    tile_length: float = typer.Option(40.0, help="tile length along the axis (m)"),
+    margin: float = typer.Option(2.0, help="context margin each side of a tile (m)"),
+    curved: str = typer.Option("auto", help="axis: auto, yes (curved) or no (straight)"),
+    stream: str = typer.Option("auto", help="auto, yes or no: bounded-memory streaming for LAS/LAZ"),
+    chunk_size: int = typer.Option(2_000_000, help="points per streamed chunk"),
+    stride: float = typer.Option(0.5, help="slab stride as a fraction of a patch (1 = no overlap)"),
+    workers: Optional[int] = typer.Option(None, help="Dask workers (prefect engine)"),
+    dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler, tcp://host:8786"),
+    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    engine: str = typer.Option("local", help="local (no server) or prefect (the denoise flow)"),
+    overwrite: bool = typer.Option(False, help="replace an existing output folder's files"),
+    sor_k: int = typer.Option(10, help="SOR: neighbours"),
+    sor_sigma: float = typer.Option(1.0, help="SOR: standard-deviation ratio"),
+    radius_nb: int = typer.Option(8, help="radius filter: minimum neighbours"),
+    radius_r: float = typer.Option(0.1, help="radius filter: radius (m)"),
+    geometric_threshold: float = typer.Option(0.05, help="geometric: residual threshold (m)"),
+    ensemble_model: Optional[str] = typer.Option(None, help="ensemble: model file"),
+    verbose: bool = typer.Option(False, "-v", "--verbose"),
+):
+    """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
+    from schemas.denoise import DenoiseParams
+
+    _setup_logging(verbose)
+    params = DenoiseParams(input=input, out=out, method=method, model=model, voxel=voxel,
+                           sensor=sensor, tile_length=tile_length, margin=margin, curved=curved,
+                           stream=stream, chunk_size=chunk_size, stride=stride, workers=workers,
+                           dask_address=dask_address, device=device, overwrite=overwrite,
+                           sor_k=sor_k, sor_sigma=sor_sigma, radius_nb=radius_nb, radius_r=radius_r,
+                           geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
+    if engine == "prefect":
+        from flows.denoise import run_denoise
+
+        summary = run_denoise(params)
+    else:
+        from tunnelclean.denoise import denoise as run
+
+        summary = run(params, progress=lambda t, n: typer.echo(
+            f"  tile {getattr(t, 'index', t.get('index') if isinstance(t, dict) else t) + 1}/{n}",
+            err=True))
+    _print_denoise(summary, out)
+
+
+def _print_denoise(summary: dict, out: Path) -> None:
+    typer.echo(f"{summary['points']:,} points -> {out}/")
+    for k, name in summary["outputs"].items():
+        typer.echo(f"  {k:9s} {out / name}")
+    typer.echo("  counts:  " + ", ".join(f"{k} {v:,}" for k, v in summary["counts_by_class"].items()))
+    if summary.get("total_s"):
+        typer.echo(f"  time:    {summary['total_s']:.1f} s, peak memory {summary['peak_rss_mb']:.0f} MB")
+    for w in summary.get("warnings", []):
+        typer.echo(f"  note:    {w}")
+
+
+def _floats(text: str | None) -> list[float] | None:
+    return None if not text else [float(v) for v in text.split(",") if v.strip()]
+
+
+def _windows(text: str | None) -> list[tuple[float, float]] | None:
+    """``"-135:-45,80:100"`` -> [(-135, -45), (80, 100)]"""
+    if not text:
+        return None
+    out = []
+    for part in text.split(","):
+        lo, hi = part.split(":")
+        out.append((float(lo), float(hi)))
+    return out
+
+
+@app.command()
+@friendly
+def sections(
+    input: Path = typer.Argument(..., help="cloud: raw, labelled or clean output of denoise"),
+    out: Path = typer.Option(..., help="output folder (sections.parquet, plots)"),
+    spacing: Optional[float] = typer.Option(1.0, help="station spacing along the axis (m)"),
+    chainages: Optional[str] = typer.Option(None, help="explicit stations, e.g. 10,12.5,20"),
+    by_ring: bool = typer.Option(False, "--by-ring", help="one section per ring (point_source_id)"),
+    ring_field: str = typer.Option("point_source_id", help="ring attribute for --by-ring"),
+    thickness: float = typer.Option(0.1, help="slab thickness (m)"),
+    lining_only: bool = typer.Option(False, "--lining-only", help="fit only lining points"),
+    compare_lining_only: bool = typer.Option(False, "--compare-lining-only",
+                                             help="fit only lining points of --compare-with"),
+    lining_codes: str = typer.Option("64", help="classification codes that are lining"),
+    fit: str = typer.Option("circle", help="circle, ellipse or both"),
+    robust: str = typer.Option("none", help="none, soft_l1 or huber (for raw clouds)"),
+    design_radius: Optional[float] = typer.Option(None, help="design radius (m) to compare with"),
+    exclude_angles: Optional[str] = typer.Option(None, help="angle windows to drop, e.g. -135:-45"),
+    compare_with: Optional[Path] = typer.Option(None, help="second cloud on the same stations "
+                                                "(Table 3: raw vs clean)"),
+    source: Optional[str] = typer.Option(None, help="label of the input (raw/clean/reference)"),
+    compare_source: Optional[str] = typer.Option(None, help="label of --compare-with"),
+    centreline: Optional[Path] = typer.Option(None, help="reuse centreline.json from another run"),
+    poor_rmse: float = typer.Option(0.02, help="RMSE (m) above which a fit is flagged poor"),
+    overwrite: bool = typer.Option(False),
+    engine: str = typer.Option("local", help="local or prefect (the sections flow)"),
+):
+    """Slice cross-sections along the axis and fit circles / ellipses into a Parquet table."""
+    from schemas.sections import SectionsParams
+
+    if by_ring:
+        spacing = None
+    params = SectionsParams(
+        input=input, out=out, spacing=spacing, chainages=_floats(chainages), by_ring=by_ring,
+        ring_field=ring_field, thickness=thickness, lining_only=lining_only,
+        compare_lining_only=compare_lining_only,
+        lining_codes=[int(v) for v in lining_codes.split(",")], fit=fit, robust=robust,
+        design_radius=design_radius, exclude_angles=_windows(exclude_angles),
+        compare_with=compare_with, source=source, compare_source=compare_source,
+        centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)
+    if engine == "prefect":
+        from flows.sections import sections_flow
+
+        res = sections_flow(params)
+    else:
+        from tunnelclean.sectioning import run_sections
+
+        res = run_sections(params)
+    typer.echo(json.dumps(res, indent=1, default=str))
+
+
+@app.command()
+@friendly
+def compare(
+    old: Path = typer.Argument(..., help="sections.parquet of the earlier inspection"),
+    new: Path = typer.Argument(..., help="sections.parquet of the later inspection"),
+    out: Path = typer.Option(Path("."), help="output folder"),
+    threshold: float = typer.Option(0.005, help="alert when a change exceeds this (m) ..."),
+    sigma_factor: float = typer.Option(3.0, help="... and this many combined sigma"),
+    fit: str = typer.Option("circle"),
+):
+    """Per-station change in radius, centre and ovalisation between two inspection epochs."""
+    from schemas.sections import CompareParams
+    from tunnelclean.sectioning import compare_epochs
+
+    res = compare_epochs(CompareParams(old=old, new=new, out=out, threshold=threshold,
+                                       sigma_factor=sigma_factor, fit=fit))
+    typer.echo(json.dumps(res, indent=1, default=str))
+
+
+@app.command()
+@friendly
 def demo(
     out: Path = typer.Option(Path("out/demo"), help="output folder"),
     seed: int = typer.Option(7, help="seed of the embedded synthetic tunnel"),
-    overwrite: bool = typer.Option(True, help="replace an earlier demo"),
+    model: str = typer.Option("wuxi", help="model to clean it with"),
 ):
-    """The main job on its embedded default: a synthetic curved tunnel, generated and written."""
+    """The main job on its embedded default: a synthetic curved metro tunnel with known truth,
+    generated on the fly, cleaned with the shipped default model, scored against the truth."""
+    import numpy as np
+
+    from schemas.classes import get_scheme
+    from schemas.denoise import DenoiseParams
     from schemas.synth import SynthesizeParams
+    from tunnelclean.denoise import denoise as run
+    from tunnelclean.io import read
+    from tunnelclean.metrics import confusion, scores
     from tunnelclean.synth.batch import synthesize_local
 
-    params = SynthesizeParams(preset="demo", n=1, out=out, seed=seed, workers=1, overwrite=overwrite)
-    summary = synthesize_local(params)
-    s = summary["samples"][0]
-    typer.echo(f"synthetic tunnel: {out / s['laz']} ({s['n_points']:,} points); truth in {out / s['json']}")
+    src = out / "input"
+    man = synthesize_local(SynthesizeParams(preset="demo", n=1, out=src, seed=seed, workers=1,
+                                            overwrite=True))
+    laz = src / man["samples"][0]["laz"]
+    typer.echo(f"generated {laz} ({man['total_points']:,} points, curved, known truth)")
+    summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=model, overwrite=True))
+    _print_denoise(summary, out / "cleaned")
+    scheme = get_scheme(summary["scheme"])
+    truth = scheme.codes_to_index(read(laz).attributes["classification"])
+    pred = scheme.codes_to_index(read(out / "cleaned" / summary["outputs"]["labelled"])
+                                 .attributes["classification"])
+    sc = scores(confusion(truth, pred, scheme.num_classes), list(scheme.classes))
+    iou = ", ".join(f"{k} {v:.2%}" for k, v in sc["iou"].items())
+    typer.echo(f"  accuracy against the known truth ({scheme.name} scheme): OA {sc['oa']:.2%}, "
+               f"mIoU {sc['miou']:.2%} (IoU {iou})")
+    kept = np.isin(pred, [scheme.index(c) for c in scheme.keep])
+    typer.echo(f"  kept {kept.sum():,} of {len(pred):,} points in the clean cloud")
 
 
 def main() -> None:  # pragma: no cover

@@ -1,0 +1,168 @@
+"""The denoise pipeline: output invariants, streamed = in memory, tiled = untiled, formats,
+bad input leaves nothing behind, flow on Dask = local run."""
+from __future__ import annotations
+
+import json
+
+import laspy
+import numpy as np
+import pytest
+
+from schemas.denoise import DenoiseParams
+from tunnelclean.denoise import denoise
+from tunnelclean.denoise.methods import MethodSpec, get_method
+from tunnelclean.errors import ModelFileError, NotATunnelError, OutputExistsError
+from tunnelclean.io import PointCloud, read, write
+
+
+def _run(inp, out, model, **kw):
+    return denoise(DenoiseParams(input=inp, out=out, model=str(model), **kw))
+
+
+def _records_without(las, drop=("classification", "noise_prob")):
+    names = [n for n in las.point_format.dimension_names if n not in drop]
+    return np.rec.fromarrays([np.asarray(las[n]) for n in names], names=names)
+
+
+def test_outputs_keep_every_point_in_order_and_partition_it(small_tunnel, tiny_model, tmp_path):
+    s = _run(small_tunnel, tmp_path / "o", tiny_model)
+    src = laspy.read(small_tunnel)
+    lab = laspy.read(tmp_path / "o" / s["outputs"]["labelled"])
+    clean = laspy.read(tmp_path / "o" / s["outputs"]["clean"])
+    noise = laspy.read(tmp_path / "o" / s["outputs"]["noise"])
+    n = len(src.points)
+    assert len(lab.points) == n == s["points"]
+    # every attribute but classification is unchanged, in input order
+    assert np.array_equal(_records_without(lab), _records_without(src))
+    assert set(np.unique(lab.classification)) <= {64, 7}
+    p = np.asarray(lab.noise_prob)
+    assert p.min() >= 0 and p.max() <= 1
+    assert np.all((p > 0.5) == (np.asarray(lab.classification) == 7))
+    # clean + noise are exactly the input records: none lost, duplicated or moved
+    both = np.concatenate([_records_without(clean), _records_without(noise)])
+    assert len(clean.points) > 0 and len(noise.points) > 0
+    a = np.sort(both.view(np.dtype((np.void, both.itemsize))))
+    b = np.sort(_records_without(src).view(np.dtype((np.void, both.itemsize))))
+    assert np.array_equal(a, b)
+    assert np.all(np.asarray(clean.classification) == 64)
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["counts_by_class"]["lining"] == len(clean.points)
+    assert summary["input_sha256"].startswith("sha256:")
+    assert {"axis", "segment", "write"} <= set(summary["timings_s"]) and summary["peak_rss_mb"] > 0
+
+
+def test_streamed_equals_in_memory(small_tunnel, tiny_model, tmp_path):
+    a = _run(small_tunnel, tmp_path / "mem", tiny_model, stream="no", tile_length=12.0)
+    b = _run(small_tunnel, tmp_path / "str", tiny_model, stream="yes", tile_length=12.0,
+             chunk_size=50_000)
+    la = laspy.read(tmp_path / "mem" / a["outputs"]["labelled"])
+    lb = laspy.read(tmp_path / "str" / b["outputs"]["labelled"])
+    assert len(a["tiles"]) >= 3
+    assert la.points.array.tobytes() == lb.points.array.tobytes()
+
+
+def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
+    from tunnelclean.denoise.stages import fit_centreline, grid_origin_of, segment_points
+
+    one = _run(small_tunnel, tmp_path / "one", tiny_model, tile_length=100.0)
+    assert len(one["tiles"]) == 1
+    # the untiled route: the method on the whole cloud directly
+    cloud = read(small_tunnel)
+    xyz = cloud.world
+    method = get_method(MethodSpec(model=str(tiny_model)))
+    from tunnelclean.denoise.stages import axis_sample_step, decide
+
+    cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
+    pr, _ = segment_points(method, xyz, cl.to_local(xyz), {}, method.voxel,
+                           grid_origin_of(small_tunnel), seed=0)
+    codes, _, _ = decide(pr, method.scheme)
+    tiled = laspy.read(tmp_path / "one" / one["outputs"]["labelled"]).classification
+    assert np.array_equal(np.asarray(tiled), codes)
+    # short tiles change only the context at the seams
+    many = _run(small_tunnel, tmp_path / "many", tiny_model, tile_length=10.0, margin=2.0)
+    assert len(many["tiles"]) == 3
+    small = laspy.read(tmp_path / "many" / many["outputs"]["labelled"]).classification
+    assert np.mean(np.asarray(small) == np.asarray(tiled)) > 0.97
+
+
+def test_other_formats_round_trip(small_tunnel, tiny_model, tmp_path):
+    cloud = read(small_tunnel)
+    ply = write(tmp_path / "t.ply", PointCloud(xyz=cloud.world[::4],
+                                                 attributes={"intensity": np.arange(len(cloud))[::4]
+                                                             .astype(np.float64)}))
+    s = _run(ply, tmp_path / "o", tiny_model)
+    assert s["outputs"]["labelled"] == "t.labelled.ply"
+    lab = read(tmp_path / "o" / "t.labelled.ply")
+    assert len(lab) == len(cloud.world[::4])
+    assert np.allclose(lab.world, cloud.world[::4])
+    assert np.array_equal(lab.attributes["intensity"], np.arange(len(cloud))[::4])
+
+
+@pytest.mark.parametrize("shape", ["plane", "ball", "few"])
+def test_not_a_tunnel_fails_cleanly(tmp_path, tiny_model, rng, shape):
+    n = 20_000 if shape != "few" else 50
+    if shape == "plane":
+        xyz = np.c_[rng.random((n, 2)) * 20, np.zeros(n)]
+    else:
+        xyz = rng.normal(size=(n, 3))
+        xyz /= np.linalg.norm(xyz, axis=1, keepdims=True)
+    inp = write(tmp_path / f"{shape}.laz", PointCloud(xyz=xyz * 3))
+    out = tmp_path / "out"
+    with pytest.raises(NotATunnelError):
+        _run(inp, out, tiny_model)
+    assert not out.exists() or not any(out.iterdir())
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+
+def test_existing_output_and_bad_model(small_tunnel, tiny_model, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(OutputExistsError, match="--overwrite"):
+        _run(small_tunnel, out, tiny_model)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    bad = tmp_path / "badmodel"
+    bad.mkdir()
+    (bad / "record.json").write_text((tiny_model / "record.json").read_text())
+    (bad / "model.pt").write_bytes(b"\x00corrupt")
+    with pytest.raises(ModelFileError, match="model.pt"):
+        _run(small_tunnel, tmp_path / "o2", bad)
+    assert not (tmp_path / "o2").exists() or not any((tmp_path / "o2").iterdir())
+
+
+def test_interrupted_run_leaves_nothing_that_looks_complete(small_tunnel, tiny_model, tmp_path,
+                                                            monkeypatch):
+    import tunnelclean.denoise.run as run_mod
+
+    calls = {"n": 0}
+    real = run_mod.segment_points
+
+    def dying(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("killed mid-inference")
+        return real(*a, **k)
+
+    monkeypatch.setattr(run_mod, "segment_points", dying)
+    with pytest.raises(KeyboardInterrupt):
+        _run(small_tunnel, tmp_path / "o", tiny_model, tile_length=10.0)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+    assert not [p for p in tmp_path.iterdir() if "partial" in p.name]
+
+
+def test_model_loaded_once_per_process(tiny_model):
+    spec = MethodSpec(model=str(tiny_model))
+    assert get_method(spec) is get_method(spec)
+
+
+@pytest.mark.server
+def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, prefect_server):
+    from flows.denoise import run_denoise
+
+    local = _run(small_tunnel, tmp_path / "local", tiny_model, tile_length=12.0)
+    flow = run_denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "flow",
+                                     model=str(tiny_model), tile_length=12.0, workers=2))
+    a = laspy.read(tmp_path / "local" / local["outputs"]["labelled"])
+    b = laspy.read(tmp_path / "flow" / flow["outputs"]["labelled"])
+    assert a.points.array.tobytes() == b.points.array.tobytes()
+    assert flow["counts_by_class"] == local["counts_by_class"]

@@ -1,0 +1,134 @@
+"""Sections: the Parquet contract, raw-vs-clean Table 3, epoch comparison with alerts, the real
+scans (skipped where ../shared is absent)."""
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from schemas.sections import CompareParams, SectionsParams
+from schemas.synth import SynthesizeParams
+from schemas.tables import SECTIONS
+from tunnelclean.cli import app
+from tunnelclean.io import PointCloud, read, write
+from tunnelclean.sectioning import compare_epochs, run_sections
+from tunnelclean.synth.batch import synthesize_local
+
+REQUIRED = ["station", "ring", "fit", "x_c", "y_c", "r", "se_r", "chi2_red", "r2", "rmse",
+            "n_points", "source"]
+
+
+@pytest.fixture(scope="module")
+def epochs(tmp_path_factory):
+    """Two epochs of one straight tunnel; the second with a 3 cm inward bulge at s = 6 m."""
+    root = tmp_path_factory.mktemp("epochs")
+    ov = {"length": 12.0, "resolution": 0.02, "density.mode": "uniform", "pose.yaw_deg": 15.0,
+          "noise.ratio_lining": 0.0, "noise.ratio_pavement": 0.0, "noise.stray_ratio": 0.0,
+          "joints.bolt_pockets": False, "deformation.ovalisation": 0.0}
+    paths = []
+    for k in range(2):
+        out = root / f"e{k}"
+        m = synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=out, seed=21, workers=1,
+                                              overrides=ov))
+        paths.append(out / m["samples"][0]["laz"])
+    # epoch 1: push the lining inward by 8 mm between s = 5.5 and 6.5 m (a local deformation)
+    from tunnelclean.geometry.axis import fit_axis
+
+    c = read(paths[1])
+    xyz = c.world
+    cl = fit_axis(xyz)
+    loc = cl.to_local(xyz)
+    cls = c.attributes["classification"]
+    band = (loc[:, 0] > 5.5) & (loc[:, 0] < 6.5) & (cls == 64)
+    d = np.hypot(loc[band, 1], loc[band, 2])
+    loc[band, 1] *= (d - 0.008) / d
+    loc[band, 2] *= (d - 0.008) / d
+    moved = PointCloud(xyz=cl.to_world(loc), attributes={"classification": cls})
+    write(paths[1], moved)
+    return paths
+
+
+def test_sections_table_contract(epochs, tmp_path):
+    res = run_sections(SectionsParams(input=epochs[0], out=tmp_path, spacing=1.0,
+                                      lining_only=True, design_radius=2.75, fit="both"))
+    t = pq.read_table(res["sections"])
+    assert t.schema.equals(SECTIONS, check_metadata=False)
+    df = t.to_pandas()
+    assert set(REQUIRED) <= set(df.columns)
+    assert set(df.fit) == {"circle", "ellipse"} and set(df.source) == {"raw"}
+    ok = df[(df.status == "ok") & (df.fit == "circle")]
+    assert len(ok) >= 10
+    assert np.allclose(ok.dr_design, ok.r - 2.75) and (ok.se_dr_design > 0).all()
+    assert np.abs(ok.r - 2.75).max() < 0.3     # wuxi radii are drawn from [2.65, 2.85]
+    assert (tmp_path / "along_chainage.png").stat().st_size > 10_000
+    assert (tmp_path / "section_fit.png").stat().st_size > 10_000
+
+
+def test_table3_raw_versus_clean(epochs, tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["sections", str(epochs[0]), "--out", str(tmp_path), "--spacing", "2",
+                            "--compare-with", str(epochs[0]), "--compare-lining-only",
+                            "--source", "raw", "--compare-source", "clean"])
+    assert r.exit_code == 0, r.output
+    t3 = pq.read_table(tmp_path / "table3.parquet").to_pandas()
+    assert len(t3) >= 5
+    # the raw fit is pulled inward by the track bed and clutter; the clean one is not
+    assert (t3.r_clean > t3.r_raw).all() and (t3.chi2_ratio < 0.5).all()
+    md = (tmp_path / "table3.md").read_text()
+    assert "| station (m) |" in md and "Median |dr|" in md
+
+
+def test_epoch_comparison_flags_the_deformed_stations(epochs, tmp_path):
+    secs = []
+    for k, p in enumerate(epochs):
+        out = tmp_path / f"s{k}"
+        secs.append(run_sections(SectionsParams(input=p, out=out, spacing=0.5, lining_only=True,
+                                                plots=False))["sections"])
+    res = compare_epochs(CompareParams(old=secs[0], new=secs[1], out=tmp_path / "cmp",
+                                       threshold=0.004))
+    df = pq.read_table(res["table"]).to_pandas()
+    flagged = set(np.round(df.station[df.alert], 1))
+    assert flagged and flagged <= {5.5, 6.0, 6.5}
+    assert 6.0 in flagged
+    inside = df[np.isclose(df.station, 6.0)]
+    assert inside.dr.iloc[0] == pytest.approx(-0.008, abs=0.0015)
+    assert (tmp_path / "cmp" / "epoch_change.png").exists()
+    same = compare_epochs(CompareParams(old=secs[0], new=secs[0], out=tmp_path / "same"))
+    assert same["alerts"] == 0
+
+
+def test_lining_only_needs_labels(tmp_path, rng):
+    th = rng.uniform(0, 2 * np.pi, 20_000)
+    s = rng.uniform(0, 10, 20_000)
+    xyz = np.c_[s, 2.75 * np.cos(th), 2.75 * np.sin(th)]
+    p = write(tmp_path / "raw.xyz", PointCloud(xyz=xyz))
+    r = CliRunner().invoke(app, ["sections", str(p), "--out", str(tmp_path / "o"), "--lining-only"])
+    assert r.exit_code == 2 and "classification" in r.output and "raw.xyz" in r.output
+
+
+@pytest.mark.real
+def test_ringo_horseshoe_sections_are_flagged_not_faked(real_dir, tmp_path):
+    res = run_sections(SectionsParams(input=real_dir / "ringo.laz", out=tmp_path, spacing=0.5,
+                                      thickness=0.2, fit="both", plots=True))
+    df = pq.read_table(res["sections"]).to_pandas()
+    circ = df[df.fit == "circle"]
+    assert len(circ) >= 240
+    # a horseshoe is not a circle: no circle fit may pass as good
+    assert (circ.status != "ok").mean() > 0.95
+    ell = df[(df.fit == "ellipse") & df.status.isin(["ok", "poor_fit"])]
+    assert len(ell) >= 200 and ell.rmse.median() < circ.rmse.median()
+
+
+@pytest.mark.real
+def test_moshnet_reference_rings_near_design(real_dir, tmp_path):
+    res = run_sections(SectionsParams(input=real_dir / "moshnet-1-1.laz", out=tmp_path, by_ring=True,
+                                      lining_only=True, lining_codes=[1, 2, 3, 4, 5, 6],
+                                      source="reference", compare_with=real_dir / "moshnet-1-1.laz",
+                                      compare_source="raw", design_radius=2.75, plots=False))
+    df = pq.read_table(res["sections"]).to_pandas()
+    ref = df[df.source == "reference"]
+    assert len(ref) == 21 and (ref.status == "ok").all()
+    assert np.abs(ref.r - 2.75).max() < 0.006
+    t3 = pq.read_table(res["table3"]).to_pandas()
+    assert np.median(np.abs(t3.dr)) > 0.05      # clutter drags the raw fit by centimetres

@@ -1,0 +1,89 @@
+"""Segmentation methods behind one interface, so the denoise pipeline runs any of them.
+
+``method.predict(local, world, extra)`` returns class probabilities (n, C) under the method's
+class scheme for the voxels of one tile; ``local`` are tunnel-frame coordinates (s, x, z).
+Methods are built once per process and cached (:func:`get_method`): a Dask worker loads the
+model once, not once per tile.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from schemas.classes import ClassScheme, get_scheme
+from schemas.model import ModelConfig
+
+__all__ = ["MethodSpec", "get_method", "NetworkMethod"]
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A small, hashable description of a method (what tasks pass around, never a model)."""
+
+    method: str = "randla"
+    model: str = "wuxi"
+    device: str = "auto"
+    stride: float = 0.5
+    options: str = "{}"          # JSON of method-specific parameters
+
+    @property
+    def opts(self) -> dict:
+        return json.loads(self.options)
+
+
+class NetworkMethod:
+    """RandLA-Net or its Point Transformer variant, from a model folder."""
+
+    def __init__(self, spec: MethodSpec):
+        import torch
+
+        from tunnelclean.model.store import load_model, resolve_model_dir
+        from tunnelclean.model.train import resolve_device
+
+        self.device = resolve_device(spec.device)
+        self.model_dir = resolve_model_dir(spec.model)
+        self.model, self.record = load_model(self.model_dir, device=self.device)
+        self.model.fuse_for_inference()
+        self.cfg = ModelConfig.model_validate(self.record["model"])
+        want = {"randla": "lfa", "point-transformer": "point_transformer"}[spec.method]
+        if self.cfg.aggregator != want:
+            from tunnelclean.errors import ModelFileError
+
+            raise ModelFileError(self.model_dir, f"is a {self.cfg.aggregator} network, "
+                                 f"not what --method {spec.method} needs")
+        self.scheme: ClassScheme = get_scheme(self.record["scheme"])
+        self.voxel = float(self.record["voxel"])
+        self.stride = spec.stride
+        self.name = spec.method
+        h = hashlib.sha256((self.model_dir / "model.pt").read_bytes()).hexdigest()
+        self.describe = {"method": spec.method, "model": self.record.get("name", str(spec.model)),
+                         "model_dir": str(self.model_dir), "weights_sha256": h,
+                         "scheme": self.scheme.name, "voxel": self.voxel,
+                         "val_miou": self.record.get("val_miou")}
+        self._torch = torch
+
+    def predict(self, local: np.ndarray, world: np.ndarray, extra: dict, seed: int = 0) -> np.ndarray:
+        from tunnelclean.model.data import make_tile
+        from tunnelclean.model.predict import predict_tile
+
+        tile = make_tile(local, extra=extra)
+        p = predict_tile(self.model, tile, self.cfg, device=self.device, stride=self.stride,
+                         seed=seed)
+        out = np.empty_like(p)
+        out[tile.order] = p
+        return out
+
+
+@functools.lru_cache(maxsize=4)
+def get_method(spec: MethodSpec):
+    """The method for ``spec``, built once per process."""
+    if spec.method in ("randla", "point-transformer"):
+        return NetworkMethod(spec)
+    from tunnelclean.baselines import build_baseline
+
+    return build_baseline(spec)

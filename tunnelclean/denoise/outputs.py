@@ -1,0 +1,130 @@
+"""Writing the denoise outputs: labelled (every point, input order), clean (kept) and noise
+(removed), in the input's format, to temporary names renamed only when the whole run succeeds."""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.errors import OutputExistsError
+from tunnelclean.io import PointCloud, format_of, write
+from tunnelclean.io.las import LEGACY_TO_MODERN_FORMAT, _laz_backend
+
+__all__ = ["OutputSet", "output_names", "prepare_out_dir"]
+
+NOISE_DIM = "noise_prob"
+
+
+def output_names(input_path: Path) -> dict[str, str]:
+    """``<stem>.labelled.<ext>``, ``<stem>.clean.<ext>``, ``<stem>.noise.<ext>``: LAS input gives
+    LAZ, other formats keep theirs."""
+    p = Path(input_path)
+    ext = ".laz" if format_of(p) == "las" else p.suffix.lower()
+    return {k: f"{p.stem}.{k}{ext}" for k in ("labelled", "clean", "noise")}
+
+
+def prepare_out_dir(out: Path, overwrite: bool) -> Path:
+    """Check the output folder; returns the staging folder outputs are written into first."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise OutputExistsError(f"{out}: output folder exists and is not empty; pass --overwrite "
+                                "or choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
+    if stage.exists():
+        shutil.rmtree(stage)
+    stage.mkdir()
+    return stage
+
+
+def publish(stage: Path, out: Path) -> None:
+    """Move the finished outputs from the staging folder into ``out`` (summary.json last)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = sorted(stage.iterdir(), key=lambda p: p.name == "summary.json")
+    for f in files:
+        os.replace(f, out / f.name)
+    shutil.rmtree(stage, ignore_errors=True)
+
+
+class _LasStreams:
+    """Three chunked LAS/LAZ writers sharing one output header (classification + noise_prob)."""
+
+    def __init__(self, stage: Path, names: dict, in_header):
+        import laspy
+
+        self.laspy = laspy
+        self.paths = {k: stage / v for k, v in names.items()}
+        self.in_header = in_header
+        self.fmt = in_header.point_format.id
+        self.writers = None
+
+    def _convert(self, rec, codes, prob):
+        laspy = self.laspy
+        las = laspy.LasData(header=copy.deepcopy(self.in_header), points=rec)
+        if self.fmt in LEGACY_TO_MODERN_FORMAT:
+            las = laspy.convert(las, point_format_id=LEGACY_TO_MODERN_FORMAT[self.fmt],
+                                file_version="1.4")
+        if NOISE_DIM not in las.point_format.dimension_names:
+            las.add_extra_dim(laspy.ExtraBytesParams(
+                name=NOISE_DIM, type=np.float32,
+                description="P(not lining/pavement)"))
+        las.classification = codes
+        las[NOISE_DIM] = prob
+        return las
+
+    def write(self, rec, codes, keep, prob) -> None:
+        las = self._convert(rec, codes, prob)
+        if self.writers is None:
+            header = copy.deepcopy(las.header)
+            header.point_count = 0
+            self.writers = {
+                k: self.laspy.open(p, mode="w", header=copy.deepcopy(header),
+                                   do_compress=p.suffix.lower() == ".laz", laz_backend=_laz_backend())
+                for k, p in self.paths.items()}
+        pts = las.points
+        self.writers["labelled"].write_points(pts)
+        if keep.any():
+            self.writers["clean"].write_points(pts[np.flatnonzero(keep)])
+        if (~keep).any():
+            self.writers["noise"].write_points(pts[np.flatnonzero(~keep)])
+
+    def close(self) -> None:
+        for w in (self.writers or {}).values():
+            w.close()
+
+
+class OutputSet:
+    """Collects outputs chunk by chunk (streamed LAS) or at once (any format)."""
+
+    def __init__(self, stage: Path, input_path: Path, las_header=None):
+        self.stage = Path(stage)
+        self.names = output_names(input_path)
+        self.las = _LasStreams(self.stage, self.names, las_header) if las_header is not None else None
+        self.counts = {"labelled": 0, "clean": 0, "noise": 0}
+
+    def write_chunk(self, cloud: PointCloud, codes, keep, prob) -> None:
+        keep = np.asarray(keep, bool)
+        if self.las is not None and cloud.las is not None:
+            self.las.write(cloud.las.points, codes, keep, prob)
+        else:
+            extra = {NOISE_DIM: prob}
+            write(self.stage / self.names["labelled"], cloud, classification=codes, extra=extra)
+            write(self.stage / self.names["clean"], cloud.subset(keep), classification=codes[keep],
+                  extra={NOISE_DIM: prob[keep]})
+            write(self.stage / self.names["noise"], cloud.subset(~keep),
+                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]})
+        self.counts["labelled"] += len(codes)
+        self.counts["clean"] += int(keep.sum())
+        self.counts["noise"] += int((~keep).sum())
+
+    def close(self) -> None:
+        if self.las is not None:
+            self.las.close()
+
+    def write_summary(self, summary: dict) -> None:
+        (self.stage / "summary.json").write_text(json.dumps(summary, indent=1, default=str))

@@ -1,0 +1,105 @@
+"""The denoise stages as plain functions on arrays; the in-memory run, the streamed run and the
+Prefect tasks all call these, so they agree point for point."""
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+
+import numpy as np
+
+from tunnelclean.geometry.axis import Centreline, fit_axis
+from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
+from tunnelclean.geometry.voxel import voxel_downsample
+
+__all__ = ["axis_sample_step", "fit_centreline", "plan", "segment_points", "voxelize_tile",
+           "predict_voxels", "tiles_for", "Timer", "decide", "peak_rss_mb", "grid_origin_of"]
+
+log = logging.getLogger(__name__)
+
+AXIS_SAMPLE = 200_000
+
+
+def axis_sample_step(n: int) -> int:
+    """Every k-th point (by input index) feeds the axis fit: the same sample in memory or streamed."""
+    return max(1, int(np.ceil(n / AXIS_SAMPLE)))
+
+
+def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto") -> Centreline:
+    mode = {"auto": "auto", "yes": True, "no": False}[curved]
+    return fit_axis(sample_xyz, curved=mode)
+
+
+def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[TileSpec]:
+    return plan_tiles(s_min, s_max, tile_length, margin)
+
+
+def voxelize_tile(world: np.ndarray, voxel: float, grid_origin: np.ndarray):
+    """The tile's voxels on the global grid (so neighbouring tiles' voxels line up)."""
+    return voxel_downsample(world, voxel, origin=grid_origin)
+
+
+def predict_voxels(method, local: np.ndarray, world: np.ndarray, extra: dict, seed: int):
+    """Class probabilities of a tile's voxel representatives."""
+    return method.predict(local, world, extra, seed=seed)
+
+
+def segment_points(method, world: np.ndarray, local: np.ndarray, extra: dict, voxel: float,
+                   grid_origin: np.ndarray, seed: int) -> tuple[np.ndarray, int]:
+    """Per-point class probabilities of one tile's points: voxelise on the global grid, predict
+    the voxels, map back through the inverse index."""
+    g = voxelize_tile(world, voxel, grid_origin)
+    ex = {k: v[g.index] for k, v in extra.items()}
+    p = predict_voxels(method, local[g.index], world[g.index], ex, seed)
+    return p[g.inverse], len(g)
+
+
+def decide(probs: np.ndarray, scheme) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Class codes, keep mask and removal probability (1 - P(kept classes)) per point."""
+    idx = probs.argmax(axis=1)
+    keep_cls = np.array([c in scheme.keep for c in scheme.classes])
+    remove_p = 1.0 - probs[:, keep_cls].sum(axis=1)
+    return scheme.index_to_codes(idx), keep_cls[idx], np.clip(remove_p, 0, 1).astype(np.float32)
+
+
+def tiles_for(s: np.ndarray, tiles: list[TileSpec]):
+    """(tile, indices of the points it processes, mask of those it owns) for every tile."""
+    core = core_tile(s, tiles)
+    for t in tiles:
+        mem = np.flatnonzero(tile_members(s, t, t.index == 0, t.index == len(tiles) - 1))
+        yield t, mem, core[mem] == t.index
+
+
+class Timer:
+    """Wall time per stage, in the order they ran."""
+
+    def __init__(self):
+        self.stages: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - t0
+            log.info("%s: %.2f s", name, self.stages[name])
+
+
+def grid_origin_of(path, xyz_min=None) -> np.ndarray:
+    """Voxel-grid origin: the floor of the header minimum for LAS/LAZ (known before reading any
+    point), else of the coordinates' minimum."""
+    from tunnelclean.io import format_of
+
+    if format_of(path) == "las":
+        import laspy
+
+        with laspy.open(path) as r:
+            return np.floor(np.asarray(r.header.mins, dtype=np.float64))
+    return np.floor(np.asarray(xyz_min, dtype=np.float64))
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -1,0 +1,164 @@
+"""The file-based denoise stages: each reads its inputs from paths and writes its outputs to
+paths, with memory bounded by one tile plus one chunk. The streamed run calls them in a loop;
+the Prefect flow runs each as a task (tiles in parallel on Dask)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.denoise.outputs import OutputSet
+from tunnelclean.denoise.stages import (axis_sample_step, decide, fit_centreline, plan,
+                                        predict_voxels, tiles_for, voxelize_tile)
+from tunnelclean.geometry.axis import Centreline
+from tunnelclean.geometry.tiling import TileSpec
+from tunnelclean.io import iter_chunks
+from tunnelclean.model.dataset import extra_features
+
+__all__ = ["axis_file", "bin_tiles", "voxel_file", "infer_file", "merge_files", "write_outputs"]
+
+
+def _count(path, chunk_size) -> int:
+    from tunnelclean.io import format_of
+
+    if format_of(path) == "las":
+        import laspy
+
+        with laspy.open(path) as r:
+            return int(r.header.point_count)
+    return sum(len(c) for c in iter_chunks(path, chunk_size))
+
+
+def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Path:
+    """Fit the centreline on every k-th point (streamed) and save it as JSON."""
+    n = _count(input_path, chunk_size)
+    k = axis_sample_step(n)
+    parts, start = [], 0
+    for ch in iter_chunks(input_path, chunk_size):
+        parts.append(ch.world[(-start) % k::k])
+        start += len(ch)
+    cl = fit_centreline(np.concatenate(parts), curved)
+    out = Path(work) / "centreline.json"
+    out.write_text(json.dumps({**cl.to_dict(), "n": n}))
+    return out
+
+
+def load_centreline(path: Path) -> Centreline:
+    return Centreline.from_dict(json.loads(Path(path).read_text()))
+
+
+def bin_tiles(input_path: Path, centreline: Path, tile_length: float, margin: float,
+              chunk_size: int, work: Path, features: list[str]) -> dict:
+    """Write one ``tile_NNNNN.npz`` per tile (input indices, world and tunnel coordinates,
+    ownership, extra features); returns the tile plan."""
+    work = Path(work)
+    cl = load_centreline(centreline)
+    s_lo, s_hi = np.inf, -np.inf
+    for ch in iter_chunks(input_path, chunk_size):
+        s = cl.to_local(ch.world)[:, 0]
+        s_lo, s_hi = min(s_lo, float(s.min())), max(s_hi, float(s.max()))
+    tiles = plan(s_lo, s_hi, tile_length, margin)
+    start = 0
+    for c, ch in enumerate(iter_chunks(input_path, chunk_size)):
+        xyz = ch.world
+        loc = cl.to_local(xyz)
+        ex = extra_features(ch, features)
+        gidx = np.arange(start, start + len(xyz))
+        for t, mem, owned in tiles_for(loc[:, 0], tiles):
+            if len(mem):
+                np.savez(work / f"part_t{t.index:05d}_c{c:06d}.npz", idx=gidx[mem], xyz=xyz[mem],
+                         loc=loc[mem], own=owned, **{f"x_{kk}": v[mem] for kk, v in ex.items()})
+        start += len(xyz)
+    out = []
+    for t in tiles:
+        files = sorted(work.glob(f"part_t{t.index:05d}_c*.npz"))
+        if not files:
+            continue
+        arrs = [dict(np.load(f)) for f in files]
+        cat = {key: np.concatenate([a[key] for a in arrs]) for key in arrs[0]}
+        path = work / f"tile_{t.index:05d}.npz"
+        np.savez(path, **cat)
+        for f in files:
+            f.unlink()
+        out.append({"index": t.index, "path": str(path), "points": int(len(cat["idx"])),
+                    "tile": t.to_dict()})
+    return {"tiles": out, "n": start, "plan": [t.to_dict() for t in tiles]}
+
+
+def voxel_file(tile_path: Path, voxel: float, grid_origin) -> dict:
+    """Voxelise one tile: representatives' coordinates and features plus the inverse index."""
+    d = dict(np.load(tile_path))
+    g = voxelize_tile(d["xyz"], voxel, np.asarray(grid_origin))
+    path = Path(str(tile_path).replace("tile_", "voxels_"))
+    np.savez(path, inverse=g.inverse, loc=d["loc"][g.index], xyz=d["xyz"][g.index],
+             **{k: v[g.index] for k, v in d.items() if k.startswith("x_")})
+    return {"path": str(path), "voxels": int(len(g))}
+
+
+def infer_file(voxel_path: Path, method, seed: int) -> dict:
+    """Class probabilities of one tile's voxels (``probs_NNNNN.npy``)."""
+    d = dict(np.load(voxel_path))
+    ex = {k[2:]: v for k, v in d.items() if k.startswith("x_")}
+    p = predict_voxels(method, d["loc"], d["xyz"], ex, seed)
+    path = Path(str(voxel_path).replace("voxels_", "probs_")).with_suffix(".npy")
+    np.save(path, p.astype(np.float32))
+    return {"path": str(path)}
+
+
+def merge_files(tiles: list[dict], voxels: list[dict], probs: list[dict], n: int, scheme,
+                work: Path) -> dict:
+    """Every point's class code, keep flag and removal probability, from the tile whose core
+    holds it, into memory maps in input order."""
+    work = Path(work)
+    codes = np.lib.format.open_memmap(work / "codes.npy", mode="w+", dtype=np.uint8, shape=(n,))
+    keep = np.lib.format.open_memmap(work / "keep.npy", mode="w+", dtype=bool, shape=(n,))
+    prob = np.lib.format.open_memmap(work / "prob.npy", mode="w+", dtype=np.float32, shape=(n,))
+    filled = np.lib.format.open_memmap(work / "filled.npy", mode="w+", dtype=bool, shape=(n,))
+    for t, v, pr in zip(tiles, voxels, probs):
+        d = np.load(t["path"])
+        inv = np.load(v["path"])["inverse"]
+        p = np.load(pr["path"])[inv]
+        own = d["own"]
+        c, k, r = decide(p[own], scheme)
+        gi = d["idx"][own]
+        codes[gi], keep[gi], prob[gi] = c, k, r
+        filled[gi] = True
+    missing = int((~np.asarray(filled)).sum())
+    if missing:
+        raise RuntimeError(f"{missing} points were not covered by any tile core")
+    for m in (codes, keep, prob):
+        m.flush()
+    return {"codes": str(work / "codes.npy"), "keep": str(work / "keep.npy"),
+            "prob": str(work / "prob.npy")}
+
+
+def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int) -> tuple[OutputSet, dict]:
+    """Stream the input again and write labelled, clean and noise outputs with the labels."""
+    import laspy
+
+    from tunnelclean.io import format_of
+
+    header = None
+    if format_of(input_path) == "las":
+        with laspy.open(input_path) as r:
+            header = r.header
+    codes = np.load(merged["codes"], mmap_mode="r")
+    keep = np.load(merged["keep"], mmap_mode="r")
+    prob = np.load(merged["prob"], mmap_mode="r")
+    outs = OutputSet(stage, input_path, header)
+    counts: dict = {}
+    start = 0
+    for ch in iter_chunks(input_path, chunk_size):
+        sl = slice(start, start + len(ch))
+        c = np.asarray(codes[sl])
+        outs.write_chunk(ch, c, np.asarray(keep[sl]), np.asarray(prob[sl]))
+        for code, cnt in zip(*np.unique(c, return_counts=True)):
+            counts[int(code)] = counts.get(int(code), 0) + int(cnt)
+        start += len(ch)
+    outs.close()
+    return outs, counts
+
+
+def tile_specs(plan_dicts: list[dict]) -> list[TileSpec]:
+    return [TileSpec(**d) for d in plan_dicts]

@@ -1,0 +1,113 @@
+"""Cross-sections along the tunnel axis: stations, slabs, projection, fits, one row per fit.
+
+Stations are chainages on the centreline: regular spacing, explicit values, or one per ring
+(``point_source_id`` or any integer attribute; the station is the ring's median chainage and
+the slab is the ring itself). Slab points are projected onto the cross-section plane at the
+station (left / up axes of the centreline frame) before fitting.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from tunnelclean.geometry.axis import Centreline
+from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
+
+__all__ = ["Section", "stations_regular", "slice_sections", "fit_sections", "angle_mask"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Section:
+    station: float
+    ring: int | None
+    xy: np.ndarray            # (m, 2) projected points in the section plane (x left, y up)
+    origin: np.ndarray        # frame origin (world)
+    left: np.ndarray
+    up: np.ndarray
+    thickness: float
+
+
+def stations_regular(cl: Centreline, spacing: float, s_min: float, s_max: float) -> np.ndarray:
+    first = np.ceil(s_min / spacing) * spacing
+    return np.arange(first, s_max + 1e-9, spacing)
+
+
+def angle_mask(xy: np.ndarray, exclude: list[tuple[float, float]] | None) -> np.ndarray:
+    """Keep points outside the excluded angle windows (degrees, measured about the frame origin
+    from the left axis, counter-clockwise; e.g. (-135, -45) drops the invert)."""
+    keep = np.ones(len(xy), bool)
+    if not exclude:
+        return keep
+    ang = np.degrees(np.arctan2(xy[:, 1], xy[:, 0]))
+    for lo, hi in exclude:
+        keep &= ~((ang >= lo) & (ang <= hi))
+    return keep
+
+
+def slice_sections(xyz: np.ndarray, cl: Centreline, local: np.ndarray | None = None,
+                   spacing: float | None = 1.0, chainages=None, rings: np.ndarray | None = None,
+                   thickness: float = 0.1) -> list[Section]:
+    """Sections of world points ``xyz``. Exactly one of ``spacing``, ``chainages``, ``rings``."""
+    if local is None:
+        local = cl.to_local(xyz)
+    s = local[:, 0]
+    order = np.argsort(s, kind="stable")
+    s_sorted = s[order]
+    out = []
+
+    def section(st, idx, ring):
+        c, _, left, up = cl.frame_at(np.array([st]))
+        rel = xyz[idx].astype(np.float64) - c[0]
+        xy = np.stack([rel @ left[0], rel @ up[0]], 1)
+        return Section(float(st), ring, xy, c[0], left[0], up[0], thickness)
+
+    if rings is not None:
+        rings = np.asarray(rings)
+        for r in np.unique(rings):
+            idx = np.flatnonzero(rings == r)
+            out.append(section(float(np.median(s[idx])), idx, int(r)))
+            out[-1].thickness = float(np.ptp(s[idx]))
+        return out
+    st = np.asarray(chainages, float) if chainages is not None else \
+        stations_regular(cl, spacing, s.min(), s.max())
+    for v in st:
+        a = np.searchsorted(s_sorted, v - thickness / 2)
+        b = np.searchsorted(s_sorted, v + thickness / 2)
+        out.append(section(v, order[a:b], None))
+    return out
+
+
+def fit_sections(sections: list[Section], fit: str = "circle", robust: str | None = None,
+                 design_radius: float | None = None, mask_fn=None, min_points: int = 20,
+                 poor_rmse: float = 0.02) -> list[dict]:
+    """One row per section (see :data:`schemas.tables.SECTIONS`). A fit whose RMSE exceeds
+    ``poor_rmse`` (m) keeps its numbers but is flagged ``poor_fit``: the shape is not a
+    circle (or ellipse), or clutter remains."""
+    rows = []
+    for sec in sections:
+        xy = sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]
+        f = fit_circle(xy, robust=robust, min_points=min_points) if fit == "circle" else \
+            fit_ellipse(xy, robust=robust, min_points=min_points)
+        row = f.to_row()
+        if row["status"] == "ok" and row["rmse"] > poor_rmse:
+            row["status"] = "poor_fit"
+        if fit == "circle":
+            row.update(a=np.nan, b=np.nan, se_a=np.nan, se_b=np.nan, angle_deg=np.nan,
+                       se_angle_deg=np.nan, ovalisation=np.nan)
+        centre = sec.origin + row["x_c"] * sec.left + row["y_c"] * sec.up
+        row.update(station=sec.station, ring=sec.ring, cx=centre[0], cy=centre[1], cz=centre[2],
+                   frame_ox=sec.origin[0], frame_oy=sec.origin[1], frame_oz=sec.origin[2],
+                   frame_lx=sec.left[0], frame_ly=sec.left[1], frame_lz=sec.left[2],
+                   frame_ux=sec.up[0], frame_uy=sec.up[1], frame_uz=sec.up[2],
+                   thickness=sec.thickness)
+        if design_radius is not None:
+            row.update(design_radius=design_radius, dr_design=row["r"] - design_radius,
+                       se_dr_design=row["se_r"])
+        else:
+            row.update(design_radius=np.nan, dr_design=np.nan, se_dr_design=np.nan)
+        rows.append(row)
+    return rows

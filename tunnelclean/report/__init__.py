@@ -1,0 +1,1 @@
+"""Figures and tables for engineers: cross-section fits, profiles along chainage, comparisons."""

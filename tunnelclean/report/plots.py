@@ -1,0 +1,120 @@
+"""PNG figures an engineer reads at a glance (matplotlib, Agg backend, written atomically)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.io.common import atomic_path
+
+__all__ = ["plot_section_fit", "plot_profile_along", "plot_epoch_change", "save"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save(fig, path: Path, dpi: int = 110) -> Path:
+    with atomic_path(Path(path)) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png", bbox_inches="tight")
+    _plt().close(fig)
+    return Path(path)
+
+
+def plot_section_fit(section, row, path: Path, overlay=None, labels=("raw", None)) -> Path:
+    """A cross-section: points, fitted circle/ellipse and residuals by angle (method's Fig. 15);
+    ``overlay`` (grey) is the same station from a second cloud, e.g. raw under cleaned."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
+    xy = section.xy
+    if overlay is not None:
+        ax[0].scatter(overlay.xy[:, 0], overlay.xy[:, 1], s=1, c="0.7", label=labels[1])
+    ax[0].scatter(xy[:, 0], xy[:, 1], s=1, c="tab:blue", label=labels[0])
+    t = np.linspace(0, 2 * np.pi, 721)
+    if row["fit"] == "circle":
+        ax[0].plot(row.x_c + row.r * np.cos(t), row.y_c + row.r * np.sin(t), "r-", lw=1,
+                   label=f"circle r = {row.r:.4f} m")
+        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - row.r
+    else:
+        a, b, th = row.a, row.b, np.radians(row.angle_deg)
+        ex = np.stack([a * np.cos(t), b * np.sin(t)], 1) @ np.array(
+            [[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+        ax[0].plot(row.x_c + ex[:, 0], row.y_c + ex[:, 1], "r-", lw=1,
+                   label=f"ellipse a = {a:.4f}, b = {b:.4f} m")
+        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - np.sqrt(a * b)
+    ax[0].set_aspect("equal")
+    ax[0].set_xlabel("across (m)")
+    ax[0].set_ylabel("up (m)")
+    ring = "" if row.get("ring") is None or (isinstance(row.get("ring"), float) and np.isnan(row.ring)) \
+        else f", ring {int(row.ring)}"
+    ax[0].set_title(f"station {row.station:.2f} m{ring}: {row.status}")
+    ax[0].legend(loc="lower right", fontsize=8, markerscale=6)
+    ang = np.degrees(np.arctan2(xy[:, 1] - row.y_c, xy[:, 0] - row.x_c))
+    ax[1].scatter(ang, 1000 * d, s=1, c="tab:blue")
+    ax[1].axhline(0, color="r", lw=1)
+    lim = max(10.0, 1000 * np.nanpercentile(np.abs(d), 99) * 1.2) if len(d) else 10.0
+    ax[1].set_ylim(-lim, lim)
+    ax[1].set_xlabel("angle about the centre (deg)")
+    ax[1].set_ylabel("radial residual (mm)")
+    ax[1].set_title(f"RMSE {1000 * row.rmse:.2f} mm, chi2_red {row.chi2_red:.1f}, "
+                    f"R^2 {row.r2:.6f}, n = {int(row.n_points)}")
+    ax[1].grid(alpha=0.3)
+    return save(fig, path)
+
+
+def plot_profile_along(df, path: Path) -> Path:
+    """Radius and centre along chainage with 1-sigma error bars, one series per source/fit."""
+    plt = _plt()
+    fig, ax = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
+    for (src, fit), g in df.groupby(["source", "fit"]):
+        g = g.sort_values("station")
+        ok = g.status.isin(["ok", "poor_fit"])
+        lab = f"{src} {fit}"
+        ax[0].errorbar(g.station[ok], g.r[ok], yerr=g.se_r[ok], fmt="o-", ms=3, lw=0.8,
+                       capsize=2, label=lab)
+        ax[1].errorbar(g.station[ok], 1000 * g.x_c[ok], yerr=1000 * g.se_x_c[ok], fmt="o-", ms=3,
+                       lw=0.8, capsize=2, label=lab)
+        ax[2].errorbar(g.station[ok], 1000 * g.y_c[ok], yerr=1000 * g.se_y_c[ok], fmt="o-", ms=3,
+                       lw=0.8, capsize=2, label=lab)
+        poor = g.status == "poor_fit"
+        if poor.any():
+            ax[0].scatter(g.station[poor], g.r[poor], marker="x", c="k", zorder=5)
+    dr = df.design_radius.dropna()
+    if len(dr):
+        ax[0].axhline(dr.iloc[0], color="k", ls="--", lw=1, label=f"design {dr.iloc[0]:.3f} m")
+    ax[0].set_ylabel("radius (m)")
+    ax[1].set_ylabel("centre across (mm)")
+    ax[2].set_ylabel("centre up (mm)")
+    ax[2].set_xlabel("chainage (m)")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    ax[0].set_title("cross-section fits along the tunnel (x: poor fit)")
+    return save(fig, path)
+
+
+def plot_epoch_change(res, path: Path, threshold: float) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(2, 1, figsize=(12, 6.5), sharex=True)
+    x = res.station
+    ax[0].errorbar(x, 1000 * res.dr, yerr=1000 * res.se_dr, fmt="o", ms=3, capsize=2)
+    ax[1].errorbar(x, 1000 * res.centre_shift, yerr=1000 * res.se_centre_shift, fmt="o", ms=3,
+                   capsize=2)
+    for a in ax:
+        a.axhline(1000 * threshold, color="r", ls="--", lw=1)
+        a.grid(alpha=0.3)
+    ax[0].axhline(-1000 * threshold, color="r", ls="--", lw=1)
+    al = res.alert.astype(bool)
+    ax[0].scatter(x[al], 1000 * res.dr[al], c="r", zorder=5, label="alert")
+    ax[0].set_ylabel("radius change (mm)")
+    ax[1].set_ylabel("centre shift (mm)")
+    ax[1].set_xlabel("chainage (m)")
+    ax[0].legend()
+    ax[0].set_title(f"change between epochs: {int(al.sum())} alert(s) at threshold "
+                    f"{1000 * threshold:.1f} mm")
+    return save(fig, path)

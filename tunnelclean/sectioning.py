@@ -1,0 +1,226 @@
+"""Cross-section extraction to Parquet: fits per station, the raw-vs-clean comparison (the
+method's Table 3), design deviation, and the change between two inspection epochs."""
+from __future__ import annotations
+
+import json
+import logging
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from schemas.sections import CompareParams, SectionsParams
+from schemas.tables import COMPARISON, EPOCH_CHANGE, SECTIONS, conform
+from tunnelclean.errors import InputFileError, OutputExistsError
+from tunnelclean.geometry.axis import Centreline, fit_axis
+from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
+from tunnelclean.io import atomic_path, file_hash, read
+
+__all__ = ["run_sections", "compare_sources", "compare_epochs", "source_of", "write_table",
+           "markdown_table"]
+
+log = logging.getLogger(__name__)
+
+
+def source_of(path: Path) -> str:
+    name = Path(path).name
+    for tag in ("clean", "labelled", "noise", "reference"):
+        if f".{tag}." in name:
+            return tag
+    return "raw"
+
+
+def write_table(df: pd.DataFrame, schema, path: Path) -> Path:
+    import pyarrow.parquet as pq
+
+    table = conform(df, schema)
+    with atomic_path(Path(path)) as tmp:
+        pq.write_table(table, tmp)
+    return Path(path)
+
+
+def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
+    if p.centreline:
+        d = json.loads(Path(p.centreline).read_text())
+        return Centreline.from_dict(d)
+    mode = {"auto": "auto", "yes": True, "no": False}[p.curved]
+    return fit_axis(xyz[:: max(1, len(xyz) // 200_000)], curved=mode)
+
+
+def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id: str,
+              lining_only: bool) -> tuple[pd.DataFrame, list]:
+    cloud = read(path)
+    xyz = cloud.world
+    keep = np.ones(len(xyz), bool)
+    if lining_only:
+        cls = cloud.attributes.get("classification")
+        if cls is None:
+            raise InputFileError(path, "has no classification; --lining-only needs a labelled cloud")
+        keep = np.isin(cls, p.lining_codes)
+        if not keep.any():
+            raise InputFileError(path, f"no points with classification in {p.lining_codes}")
+    rings = None
+    if p.by_ring:
+        if p.ring_field not in cloud.attributes:
+            raise InputFileError(path, f"has no {p.ring_field!r} attribute for --by-ring")
+        rings = np.asarray(cloud.attributes[p.ring_field])[keep]
+    sections = slice_sections(xyz[keep], cl, spacing=p.station_spacing, chainages=p.chainages,
+                              rings=rings, thickness=p.thickness)
+    mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
+    fits = ["circle", "ellipse"] if p.fit == "both" else [p.fit]
+    robust = None if p.robust == "none" else p.robust
+    rows = []
+    for f in fits:
+        rows += fit_sections(sections, fit=f, robust=robust, design_radius=p.design_radius,
+                             mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse)
+    df = pd.DataFrame(rows)
+    df["source"] = source
+    df["input_hash"] = file_hash(path)
+    df["run_id"] = run_id
+    return df, sections
+
+
+def run_sections(p: SectionsParams) -> dict:
+    """Fit every station; writes sections.parquet (+ table3 when comparing, + plots)."""
+    out = Path(p.out)
+    if (out / "sections.parquet").exists() and not p.overwrite:
+        raise OutputExistsError(f"{out}/sections.parquet exists; pass --overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+    run_id = p.run_id or uuid.uuid4().hex[:12]
+    first = read(p.input)
+    cl = _centreline(p, first.world)
+    with atomic_path(out / "centreline.json") as tmp:
+        tmp.write_text(json.dumps(cl.to_dict()))
+    del first
+    src = p.source or source_of(p.input)
+    df, secs = _fits_for(p, p.input, src, cl, run_id, p.lining_only)
+    frames = [df]
+    result = {"out": str(out), "run_id": run_id, "sections": str(out / "sections.parquet")}
+    other_secs = None
+    src2 = None
+    if p.compare_with:
+        src2 = p.compare_source or source_of(p.compare_with)
+        if src2 == src:
+            src2 = f"{src2}-2"
+        df2, other_secs = _fits_for(p, p.compare_with, src2, cl, run_id, p.compare_lining_only)
+        frames.append(df2)
+        table3 = compare_sources(df, df2)
+        write_table(table3, COMPARISON, out / "table3.parquet")
+        with atomic_path(out / "table3.md") as tmp:
+            tmp.write_text(markdown_table(table3, src, src2))
+        result["table3"] = str(out / "table3.parquet")
+    allrows = pd.concat(frames, ignore_index=True)
+    write_table(allrows, SECTIONS, out / "sections.parquet")
+    if p.plots:
+        from tunnelclean.report.plots import plot_profile_along, plot_section_fit
+
+        plot_profile_along(allrows, out / "along_chainage.png")
+        first_fit = "circle" if p.fit in ("circle", "both") else "ellipse"
+        rows_src = allrows[(allrows.source == src) & (allrows.fit == first_fit)].reset_index(drop=True)
+        pick = _representative(rows_src)
+        if pick is not None:
+            other = None
+            if other_secs is not None:
+                match = [i for i, sec in enumerate(other_secs)
+                         if (sec.ring is not None and sec.ring == secs[pick].ring)
+                         or (sec.ring is None and abs(sec.station - secs[pick].station) < 1e-6)]
+                other = other_secs[match[0]] if match else None
+            plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png",
+                             overlay=other, labels=(src, src2 if p.compare_with else None))
+    ok = allrows[allrows.status == "ok"]
+    result.update(n_sections=int(len(allrows)), n_ok=int(len(ok)),
+                  statuses=allrows.status.value_counts().to_dict())
+    return result
+
+
+def _representative(sub: pd.DataFrame) -> int | None:
+    good = sub.index[sub.status.isin(["ok", "poor_fit"])]
+    return int(good[len(good) // 2]) if len(good) else None
+
+
+def compare_sources(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
+    """Side by side fits of the same stations (Table 3): radius change, centre shift, chi2 ratio."""
+    by_ring = a.ring.notna().all() and b.ring.notna().all() and len(a) and len(b)
+    keys = ["ring", "fit"] if by_ring else ["station", "fit"]
+    m = a.merge(b, on=keys, suffixes=("_raw", "_clean"))
+    out = pd.DataFrame({
+        "station": m.station_raw if by_ring else m.station,
+        "ring": m.ring if by_ring else m.ring_raw, "fit": m.fit,
+        "r_raw": m.r_raw, "r_clean": m.r_clean, "dr": m.r_clean - m.r_raw,
+        "se_dr": np.hypot(m.se_r_raw, m.se_r_clean),
+        "x_c_raw": m.x_c_raw, "y_c_raw": m.y_c_raw, "x_c_clean": m.x_c_clean,
+        "y_c_clean": m.y_c_clean,
+        "centre_shift": np.hypot(m.x_c_clean - m.x_c_raw, m.y_c_clean - m.y_c_raw),
+        "chi2_raw": m.chi2_red_raw, "chi2_clean": m.chi2_red_clean,
+        "chi2_ratio": m.chi2_red_clean / m.chi2_red_raw, "rmse_raw": m.rmse_raw,
+        "rmse_clean": m.rmse_clean, "n_raw": m.n_points_raw, "n_clean": m.n_points_clean,
+        "status_raw": m.status_raw, "status_clean": m.status_clean,
+    })
+    return out
+
+
+def markdown_table(t: pd.DataFrame, a: str = "raw", b: str = "clean", max_rows: int = 60) -> str:
+    """The Table 3 comparison as Markdown (millimetres), with the medians at the bottom."""
+    head = (f"| station (m) | ring | r {a} (m) | r {b} (m) | dr (mm) | centre shift (mm) | "
+            f"chi2 {a} | chi2 {b} | chi2 ratio |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    lines = []
+    for _, r in t.head(max_rows).iterrows():
+        ring = "" if pd.isna(r.ring) else int(r.ring)
+        lines.append(f"| {r.station:.2f} | {ring} | {r.r_raw:.4f} | {r.r_clean:.4f} | "
+                     f"{1000 * r.dr:+.1f} | {1000 * r.centre_shift:.1f} | {r.chi2_raw:.1f} | "
+                     f"{r.chi2_clean:.1f} | {r.chi2_ratio:.3f} |")
+    med = (f"\nMedian |dr| {1000 * np.nanmedian(np.abs(t.dr)):.1f} mm, median centre shift "
+           f"{1000 * np.nanmedian(t.centre_shift):.1f} mm, median chi2 ratio "
+           f"{np.nanmedian(t.chi2_ratio):.3f} over {len(t)} stations.\n")
+    return head + "\n".join(lines) + "\n" + med
+
+
+def compare_epochs(p: CompareParams) -> dict:
+    """Per-station change between two inspection runs, combined uncertainty, alerts."""
+    import pyarrow.parquet as pq
+
+    out = Path(p.out)
+    out.mkdir(parents=True, exist_ok=True)
+    old = pq.read_table(p.old).to_pandas()
+    new = pq.read_table(p.new).to_pandas()
+    for name, df in (("old", old), ("new", new)):
+        df.drop(df[df.fit != p.fit].index, inplace=True)
+        if df.empty:
+            raise InputFileError(getattr(p, name), f"has no {p.fit} fits")
+    by_ring = old.ring.notna().all() and new.ring.notna().all()
+    old = old.groupby("ring" if by_ring else "station", as_index=False).first() if by_ring else old
+    new = new.groupby("ring" if by_ring else "station", as_index=False).first() if by_ring else new
+    if by_ring:
+        m = old.merge(new, on="ring", suffixes=("_old", "_new"))
+        m["station"] = m.station_new
+    else:
+        o = old.sort_values("station")
+        n = new.sort_values("station")
+        m = pd.merge_asof(n, o, on="station", direction="nearest", tolerance=p.station_tolerance,
+                          suffixes=("_new", "_old")).dropna(subset=["r_old"])
+        m["ring"] = pd.NA
+    dr = m.r_new - m.r_old
+    se_dr = np.hypot(m.se_r_new, m.se_r_old)
+    dx, dy = m.x_c_new - m.x_c_old, m.y_c_new - m.y_c_old
+    shift = np.hypot(dx, dy)
+    se_shift = np.sqrt((np.hypot(m.se_x_c_new, m.se_x_c_old) * dx) ** 2 +
+                       (np.hypot(m.se_y_c_new, m.se_y_c_old) * dy) ** 2) / np.maximum(shift, 1e-12)
+    alert_r = (dr.abs() > p.threshold) & (dr.abs() > p.sigma_factor * se_dr)
+    alert_c = (shift > p.threshold) & (shift > p.sigma_factor * se_shift)
+    bad = (m.status_new != "ok") | (m.status_old != "ok")
+    reason = np.where(bad, "fit not ok", np.where(alert_r & alert_c, "radius and centre",
+                      np.where(alert_r, "radius", np.where(alert_c, "centre", ""))))
+    res = pd.DataFrame({
+        "station": m.station, "ring": m.ring, "fit": p.fit, "r_old": m.r_old, "r_new": m.r_new,
+        "dr": dr, "se_dr": se_dr, "dx_c": dx, "dy_c": dy, "centre_shift": shift,
+        "se_centre_shift": se_shift, "ovalisation_old": m.ovalisation_old,
+        "ovalisation_new": m.ovalisation_new, "dovalisation": m.ovalisation_new - m.ovalisation_old,
+        "alert": (alert_r | alert_c) & ~bad, "reason": reason,
+    })
+    path = write_table(res, EPOCH_CHANGE, out / "epoch_change.parquet")
+    from tunnelclean.report.plots import plot_epoch_change
+
+    plot_epoch_change(res, out / "epoch_change.png", p.threshold)
+    return {"table": str(path), "stations": int(len(res)), "alerts": int(res.alert.sum()),
+            "max_abs_dr_mm": float(1000 * res.dr.abs().max()) if len(res) else float("nan")}
