@@ -88,6 +88,12 @@ SCHEMES = {
         fold={"lining": "lining", "pavement": "other", "noise": "other", "ancillary": "other"},
         keep=("lining",),
     ),
+    # what a filter tells: points kept (structure) and points removed
+    "filter": ClassScheme(
+        name="filter", classes=("lining", "noise"), codes=(64, 7),
+        fold={"lining": "lining", "pavement": "lining", "noise": "noise", "ancillary": "noise"},
+        keep=("lining",),
+    ),
     "full": ClassScheme(
         name="full", classes=("lining", "pavement", "noise", "ancillary"), codes=(64, 2, 7, 65),
         fold={"lining": "lining", "pavement": "pavement", "noise": "noise", "ancillary": "ancillary"},

@@ -49,7 +49,7 @@ EVALUATION = pa.schema([
     ("cloud", pa.string()), ("method", pa.string()), ("scheme", pa.string()),
     ("oa", _f), ("miou", _f), ("iou", pa.string()), ("noise_precision", _f),
     ("noise_recall", _f), ("confusion", pa.string()), ("wall_s", _f), ("peak_rss_mb", _f),
-    ("points", pa.int64()),
+    ("points", pa.int64()), ("oa_kept_removed", _f), ("miou_kept_removed", _f),
 ])
 
 

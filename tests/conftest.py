@@ -2,7 +2,9 @@
 synthetic clouds, and the real scans from ../shared (skipped where absent)."""
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -16,6 +18,7 @@ import pytest
 
 # Prefect reads its settings at import: isolate them before anything imports prefect.
 _SESSION_TMP = Path(tempfile.mkdtemp(prefix="tunnelclean-tests-"))
+atexit.register(shutil.rmtree, _SESSION_TMP, True)
 os.environ["PREFECT_HOME"] = str(_SESSION_TMP / "prefect-home")
 os.environ["PREFECT_RESULTS_LOCAL_STORAGE_PATH"] = str(_SESSION_TMP / "prefect-results")
 os.environ["DO_NOT_TRACK"] = "1"

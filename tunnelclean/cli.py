@@ -301,6 +301,124 @@ def compare(
 
 @app.command()
 @friendly
+def evaluate(
+    clouds: list[Path] = typer.Argument(..., help="labelled clouds or folders of them"),
+    out: Path = typer.Option(..., help="output folder (evaluation.parquet, table4.md, figures)"),
+    scheme: str = typer.Option("wuxi", help="class scheme to score in: wuxi, dpt or full"),
+    labels: str = typer.Option("codes", help="'codes' (LAS class codes) or a mapping such as "
+                               "'0:other,1-6:lining' (moshnet)"),
+    methods: str = typer.Option(",".join(["randla", "point-transformer", "ensemble", "geometric",
+                                          "sor:10:1", "sor:5:1", "sor:5:2"]),
+                                help="comma list; sor:K:sigma, radius:n:r, geometric:threshold"),
+    max_files: Optional[int] = typer.Option(None, help="at most this many files per folder"),
+    no_figures: bool = typer.Option(False, "--no-figures"),
+    engine: str = typer.Option("local", help="local or prefect (the evaluate flow)"),
+):
+    """Run each method on labelled clouds and score it: the method's Table 4 and more."""
+    from schemas.evaluate import EvaluateParams
+
+    params = EvaluateParams(clouds=clouds, out=out, scheme=scheme, labels=labels,
+                            methods=[m.strip() for m in methods.split(",") if m.strip()],
+                            max_files=max_files, figures=not no_figures)
+    if engine == "prefect":
+        from flows.evaluate import evaluate_flow
+
+        evaluate_flow(params)
+    else:
+        from tunnelclean.evaluation import evaluate as run
+
+        run(params, progress=lambda r: typer.echo(
+            f"  {r['cloud']}: {r['method']:32s} OA {100 * r['oa']:6.2f}  mIoU {100 * r['miou']:6.2f}"
+            f"  ({r['wall_s']:.1f} s)", err=True))
+    typer.echo((out / "table4.md").read_text())
+
+
+@app.command("train-ensemble")
+@friendly
+def train_ensemble_cmd(
+    data: list[Path] = typer.Option(..., help="synthetic training folder(s)"),
+    val: list[Path] = typer.Option(..., help="synthetic validation folder(s)"),
+    out: Path = typer.Option(..., help="model folder, e.g. data/models/ensemble-wuxi"),
+    n_train: int = typer.Option(20_000, help="training points for the stack"),
+    n_search: int = typer.Option(6_000, help="points for each base model's grid search"),
+    seed: int = typer.Option(0),
+):
+    """Train the stacked-ensemble baseline on the same synthetic data as the network."""
+    from tunnelclean.baselines.ensemble import train_ensemble
+
+    _setup_logging(True)
+    rec = train_ensemble(data, val, out, n_train=n_train, n_search=n_search, seed=seed)
+    typer.echo(json.dumps({k: rec[k] for k in ("val_oa", "val_miou", "wall_s")}, indent=1))
+
+
+@app.command()
+@friendly
+def inspect(
+    input: Path = typer.Argument(..., help="the scan (or a folder holding one)"),
+    tunnel: str = typer.Option("tunnel", help="tunnel id (runs/<tunnel>/<epoch>/<run id>)"),
+    epoch: Optional[str] = typer.Option(None, help="inspection epoch label (default: scan date)"),
+    runs: Path = typer.Option(Path("runs"), help="root of the run folders and the stage cache"),
+    model: str = typer.Option("wuxi"),
+    method: str = typer.Option("randla"),
+    voxel: Optional[float] = typer.Option(None),
+    tile_length: float = typer.Option(40.0),
+    section_spacing: float = typer.Option(1.0),
+    by_ring: bool = typer.Option(False, "--by-ring"),
+    fit: str = typer.Option("circle"),
+    design_radius: Optional[float] = typer.Option(None),
+    alert_threshold: float = typer.Option(0.005, help="epoch change alert threshold (m)"),
+    refresh: Optional[list[str]] = typer.Option(None, help="stage(s) to recompute, e.g. inference"),
+    workers: Optional[int] = typer.Option(None),
+    dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler"),
+):
+    """One inspection campaign end to end (the inspect flow): denoise, sections, comparison
+    with the previous epoch, report. Cached stages are reused on re-runs."""
+    from flows.inspect import run_inspect
+    from schemas.inspect import InspectParams
+
+    res = run_inspect(InspectParams(
+        input=input, tunnel=tunnel, epoch=epoch, runs=runs, model=model, method=method,
+        voxel=voxel, tile_length=tile_length, section_spacing=section_spacing, by_ring=by_ring,
+        fit=fit, design_radius=design_radius, alert_threshold=alert_threshold,
+        refresh=refresh or [], workers=workers, dask_address=dask_address))
+    typer.echo(json.dumps(res, indent=1, default=str))
+
+
+@app.command("run")
+@friendly
+def run_stage(
+    stage: str = typer.Argument(..., help="stage to run again: " + ", ".join(
+        ["axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare", "report"])),
+    from_: Path = typer.Option(..., "--from", help="an earlier run folder (holds run.json)"),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="change a parameter, e.g. "
+                                             "--set section_spacing=0.5"),
+    epoch: Optional[str] = typer.Option(None, help="file the new run under another epoch"),
+):
+    """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
+    --set changes) go through the inspect flow again; every other stage comes from the cache."""
+    from flows.inspect import run_inspect
+    from schemas.inspect import STAGES, InspectParams
+    from tunnelclean.errors import InputFileError
+
+    if stage not in STAGES:
+        raise TunnelcleanError(f"unknown stage {stage!r}; stages: {', '.join(STAGES)}")
+    rj = Path(from_) / "run.json"
+    if not rj.exists():
+        raise InputFileError(rj, "no run record here", "point --from at a run folder")
+    rec = json.loads(rj.read_text())
+    params = dict(rec["params"])
+    params.update(_parse_sets(set_) or {})
+    params["refresh"] = sorted(set(params.get("refresh", [])) | {stage})
+    if epoch:
+        params["epoch"] = epoch
+    else:
+        params["epoch"] = rec["epoch"]
+    res = run_inspect(InspectParams.model_validate(params))
+    typer.echo(json.dumps(res, indent=1, default=str))
+
+
+@app.command()
+@friendly
 def demo(
     out: Path = typer.Option(Path("out/demo"), help="output folder"),
     seed: int = typer.Option(7, help="seed of the embedded synthetic tunnel"),

@@ -43,8 +43,14 @@ def method_spec(p: DenoiseParams) -> MethodSpec:
                       options=json.dumps(opts, sort_keys=True))
 
 
-def resolve_voxel(p: DenoiseParams, method) -> float:
-    return p.voxel or getattr(method, "voxel", None) or SENSOR_VOXEL[p.sensor]
+def resolve_voxel(p: DenoiseParams, method) -> float | None:
+    """The voxel size: as asked, else the model's (it was trained at it); filters without a
+    model work on the raw points (None), as their users run them."""
+    if p.voxel:
+        return p.voxel
+    if p.method in ("sor", "radius", "geometric"):
+        return None
+    return getattr(method, "voxel", None) or SENSOR_VOXEL[p.sensor]
 
 
 def should_stream(p: DenoiseParams) -> bool:

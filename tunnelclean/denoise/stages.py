@@ -34,8 +34,14 @@ def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[
     return plan_tiles(s_min, s_max, tile_length, margin)
 
 
-def voxelize_tile(world: np.ndarray, voxel: float, grid_origin: np.ndarray):
-    """The tile's voxels on the global grid (so neighbouring tiles' voxels line up)."""
+def voxelize_tile(world: np.ndarray, voxel: float | None, grid_origin: np.ndarray):
+    """The tile's voxels on the global grid (so neighbouring tiles' voxels line up); ``None``
+    keeps every point (identity grid)."""
+    if voxel is None:
+        from tunnelclean.geometry.voxel import VoxelGrid
+
+        ident = np.arange(len(world), dtype=np.int64)
+        return VoxelGrid(ident, ident, np.ones(len(world), np.int64), 0.0)
     return voxel_downsample(world, voxel, origin=grid_origin)
 
 

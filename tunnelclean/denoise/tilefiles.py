@@ -86,22 +86,25 @@ def bin_tiles(input_path: Path, centreline: Path, tile_length: float, margin: fl
     return {"tiles": out, "n": start, "plan": [t.to_dict() for t in tiles]}
 
 
-def voxel_file(tile_path: Path, voxel: float, grid_origin) -> dict:
+def voxel_file(tile_path: Path, voxel: float | None, grid_origin, out: Path | None = None) -> dict:
     """Voxelise one tile: representatives' coordinates and features plus the inverse index."""
     d = dict(np.load(tile_path))
     g = voxelize_tile(d["xyz"], voxel, np.asarray(grid_origin))
-    path = Path(str(tile_path).replace("tile_", "voxels_"))
+    path = Path(out) if out else Path(str(tile_path).replace("tile_", "voxels_"))
     np.savez(path, inverse=g.inverse, loc=d["loc"][g.index], xyz=d["xyz"][g.index],
              **{k: v[g.index] for k, v in d.items() if k.startswith("x_")})
     return {"path": str(path), "voxels": int(len(g))}
 
 
-def infer_file(voxel_path: Path, method, seed: int) -> dict:
-    """Class probabilities of one tile's voxels (``probs_NNNNN.npy``)."""
+def infer_file(voxel_path, method, seed: int, out: Path | None = None) -> dict:
+    """Class probabilities of one tile's voxels (``probs_NNNNN.npy``); ``voxel_path`` may be
+    the voxel stage's record."""
+    if isinstance(voxel_path, dict):
+        voxel_path = voxel_path["path"]
     d = dict(np.load(voxel_path))
     ex = {k[2:]: v for k, v in d.items() if k.startswith("x_")}
     p = predict_voxels(method, d["loc"], d["xyz"], ex, seed)
-    path = Path(str(voxel_path).replace("voxels_", "probs_")).with_suffix(".npy")
+    path = Path(out) if out else Path(str(voxel_path).replace("voxels_", "probs_")).with_suffix(".npy")
     np.save(path, p.astype(np.float32))
     return {"path": str(path)}
 

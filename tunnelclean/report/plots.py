@@ -118,3 +118,71 @@ def plot_epoch_change(res, path: Path, threshold: float) -> Path:
     ax[0].set_title(f"change between epochs: {int(al.sum())} alert(s) at threshold "
                     f"{1000 * threshold:.1f} mm")
     return save(fig, path)
+
+
+_CLASS_COLOURS = {"lining": "#4C72B0", "pavement": "#8C8C8C", "noise": "#DD3333",
+                  "ancillary": "#E59400", "other": "#DD3333"}
+
+
+def plot_confusions(df, scheme, path: Path) -> Path:
+    """One row-normalised confusion matrix per method."""
+    import json
+
+    plt = _plt()
+    n = len(df)
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.4), squeeze=False)
+    names = list(scheme.classes)
+    for ax, (_, r) in zip(axes[0], df.iterrows()):
+        cm = np.asarray(json.loads(r.confusion), dtype=float)
+        norm = cm / np.maximum(cm.sum(axis=1, keepdims=True), 1)
+        ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
+        for i in range(len(names)):
+            for j in range(len(names)):
+                ax.text(j, i, f"{100 * norm[i, j]:.1f}", ha="center", va="center",
+                        color="white" if norm[i, j] > 0.6 else "black", fontsize=8)
+        ax.set_xticks(range(len(names)), names, rotation=45, fontsize=8)
+        ax.set_yticks(range(len(names)), names, fontsize=8)
+        ax.set_title(f"{r.method}\nOA {100 * r.oa:.1f}, mIoU {100 * r.miou:.1f}", fontsize=8)
+        ax.set_xlabel("predicted", fontsize=8)
+    axes[0][0].set_ylabel("truth", fontsize=8)
+    return save(fig, path)
+
+
+def plot_side_by_side(local, truth, preds: dict, scheme, path: Path, slab: float = 1.0) -> Path:
+    """Truth against each method (the method's Figures 17 and 18): a cross-section slab in the
+    middle of the cloud, and a zoom on the lining near the pavement junction where filters erode
+    the edge. Mislabelled points are drawn larger, in black outline."""
+    plt = _plt()
+    s = local[:, 0]
+    mid = np.median(s)
+    m = np.abs(s - mid) < slab / 2
+    xy = local[m][:, 1:3]
+    cols = np.array([_CLASS_COLOURS.get(c, "k") for c in scheme.classes])
+    panels = [("truth", truth[m])] + [(k, v[m]) for k, v in preds.items()]
+    fig, axes = plt.subplots(2, len(panels), figsize=(3.6 * len(panels), 7.4), squeeze=False)
+    low = xy[:, 1] < np.percentile(xy[:, 1], 12)
+    zx = xy[low, 0]
+    cx = np.percentile(zx, 97) if len(zx) else 0.0
+    cz = np.percentile(xy[:, 1], 6)
+    for k, (name, lab) in enumerate(panels):
+        lab = np.maximum(lab, 0)
+        wrong = (lab != np.maximum(truth[m], 0)) if k else np.zeros(len(lab), bool)
+        for row, (xlim, ylim) in enumerate([(None, None), ((cx - 0.9, cx + 0.9), (cz - 0.4, cz + 1.4))]):
+            ax = axes[row][k]
+            ax.scatter(xy[~wrong, 0], xy[~wrong, 1], s=0.6, c=cols[lab[~wrong]])
+            ax.scatter(xy[wrong, 0], xy[wrong, 1], s=3, c=cols[lab[wrong]], edgecolors="k",
+                       linewidths=0.3)
+            ax.set_aspect("equal")
+            if xlim:
+                ax.set_xlim(*xlim)
+                ax.set_ylim(*ylim)
+            if row == 0:
+                ax.set_title(name + ("" if not k else f"\n{100 * (1 - wrong.mean()):.1f} % right"),
+                             fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    handles = [plt.Line2D([], [], ls="", marker="o", color=c, label=n)
+               for n, c in zip(scheme.classes, cols)]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9)
+    fig.suptitle(f"{slab:g} m slab at chainage {mid:.1f} m; bottom: zoom at the lining-pavement edge")
+    return save(fig, path)

@@ -1,0 +1,212 @@
+"""Flow: one inspection campaign of one tunnel, end to end.
+
+ingest -> voxel -> axis -> tiles -> inference (Dask) -> merge -> outputs -> sections ->
+comparison with the previous epoch of the same tunnel (when there is one) -> report.
+
+Every run writes to its own folder ``<runs>/<tunnel>/<epoch>/<run id>/`` (outputs are hard links
+into the content-addressed cache ``<runs>/.cache``), so two runs at once never touch each other's
+files, and a re-run with only the section spacing changed reuses the cached inference.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import shutil
+import time
+import uuid
+from pathlib import Path
+
+from prefect import flow, get_run_logger, task
+from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
+                               create_table_artifact)
+
+from flows.pipeline import denoise_stages, stage
+from flows.runners import dask_runner
+from schemas.denoise import SENSOR_VOXEL
+from schemas.inspect import InspectParams
+from tasks.stages import key_of
+
+__all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan"]
+
+
+def resolve_scan(path: Path) -> Path:
+    from tunnelclean.errors import InputFileError
+    from tunnelclean.io import READ_FORMATS
+
+    path = Path(path)
+    if path.is_dir():
+        scans = sorted(p for p in path.iterdir() if p.suffix.lower() in READ_FORMATS)
+        if len(scans) != 1:
+            raise InputFileError(path, f"holds {len(scans)} point clouds; an inspection takes one")
+        return scans[0]
+    return path
+
+
+def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
+    """The newest completed run of an earlier epoch of the same tunnel."""
+    base = Path(runs) / tunnel
+    best = None
+    for rj in base.glob("*/*/run.json"):
+        try:
+            r = json.loads(rj.read_text())
+        except ValueError:
+            continue
+        if r.get("status") != "complete" or r["epoch"] >= epoch:
+            continue
+        if best is None or (r["epoch"], r["finished"]) > (best[0], best[1]):
+            best = (r["epoch"], r["finished"], rj.parent)
+    return best[2] if best else None
+
+
+def _link(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+@task(name="compare-epochs")
+def compare_stage(old_sections: str, new_sections: str, out: str, threshold: float, fit: str) -> dict:
+    from schemas.sections import CompareParams
+    from tunnelclean.sectioning import compare_epochs
+
+    return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,
+                                        threshold=threshold, fit=fit if fit != "both" else "circle"))
+
+
+@task(name="report")
+def report_stage(run_dir: str, record: dict) -> dict:
+    """The run's Markdown report, and Prefect artifacts: summary, section table, output links."""
+    import pyarrow.parquet as pq
+
+    run = Path(run_dir)
+    sec = pq.read_table(run / "sections.parquet").to_pandas()
+    ok = sec[sec.status == "ok"]
+    counts = record["counts_by_class"]
+    lines = [f"# Inspection {record['tunnel']} / {record['epoch']} (run {record['run_id']})", "",
+             f"- scan: `{record['input']}` ({record['points']:,} points, sha256 "
+             f"`{record['input_sha256'][7:19]}`)",
+             f"- method: {record['method']['method']} / model `{record['method'].get('model', '')}`",
+             "- points per class: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()),
+             f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
+             f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
+             f"- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
+    cmp = record.get("comparison")
+    if cmp:
+        lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
+                     f"{cmp['stations']} stations, max |dr| {cmp['max_abs_dr_mm']:.1f} mm")
+    else:
+        lines.append("- no earlier epoch of this tunnel to compare with")
+    md = "\n".join(lines) + "\n"
+    (run / "report.md").write_text(md)
+    key = f"{record['tunnel']}-{record['epoch']}".lower().replace("_", "-").replace(".", "-")
+    try:
+        create_markdown_artifact(md, key=f"inspection-{key}", description="inspection summary")
+        cols = ["station", "ring", "fit", "status", "r", "se_r", "x_c", "y_c", "rmse", "n_points"]
+        create_table_artifact(sec[cols].head(500).round(5).astype(object)
+                              .where(sec[cols].head(500).notna(), None).to_dict("records"),
+                              key=f"sections-{key}", description="cross-section fits")
+        for kind, name in record["outputs"].items():
+            create_link_artifact(f"file://{(run / name).resolve()}", link_text=name,
+                                 key=f"{kind}-{key}")
+    except Exception as exc:  # artifacts are a courtesy; the files are the product
+        get_run_logger().warning("could not create artifacts: %s", exc)
+    return {"report": str(run / "report.md")}
+
+
+@flow(name="inspect")
+def inspect_flow(params: InspectParams) -> dict:
+    """Run one inspection; returns the run record (also ``run.json`` in the run folder)."""
+    from tunnelclean._version import code_version
+    from tunnelclean.denoise.methods import MethodSpec
+    from tunnelclean.denoise.stages import peak_rss_mb
+
+    log = get_run_logger()
+    t0 = time.perf_counter()
+    scan = resolve_scan(params.input)
+    epoch = params.epoch or dt.datetime.fromtimestamp(scan.stat().st_mtime, dt.timezone.utc
+                                                      ).strftime("%Y-%m-%d")
+    run_id = f"{dt.datetime.now(dt.timezone.utc).strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
+    runs = Path(params.runs)
+    run = runs / params.tunnel / epoch / run_id
+    run.mkdir(parents=True)
+    cache = runs / ".cache"
+    record = {"tunnel": params.tunnel, "epoch": epoch, "run_id": run_id, "input": str(scan),
+              "params": params.model_dump(mode="json"), "status": "running",
+              "code_version": code_version()}
+    (run / "run.json").write_text(json.dumps(record, indent=1))
+    timings = {}
+
+    from prefect.artifacts import create_progress_artifact, update_progress_artifact
+
+    try:
+        progress_id = create_progress_artifact(0.0, description="tiles segmented")
+    except Exception:
+        progress_id = None
+
+    def progress(done, total):
+        if progress_id is not None:
+            try:
+                update_progress_artifact(progress_id, 100.0 * done / total)
+            except Exception:
+                pass
+
+    ts = time.perf_counter()
+    spec = MethodSpec(method=params.method, model=params.model, device=params.device)
+    res = denoise_stages(str(scan), spec, params.voxel, SENSOR_VOXEL["tls"], params.tile_length,
+                         params.margin, params.curved, params.chunk_size, params.seed, cache,
+                         params.refresh, progress=progress)
+    timings["denoise"] = time.perf_counter() - ts
+    outs = res["outputs"]
+    for kind, path in outs["paths"].items():
+        _link(Path(path), run / outs["names"][kind])
+    ts = time.perf_counter()
+    sec_params = {"input": str(run / outs["names"]["clean"]), "source": "clean",
+                  "compare_with": str(scan), "compare_source": "raw",
+                  "spacing": params.section_spacing, "thickness": params.section_thickness,
+                  "by_ring": params.by_ring, "fit": params.fit,
+                  "design_radius": params.design_radius,
+                  "centreline": res["axis"]["centreline"]}
+    k_sec = key_of("sections", res["keys"]["outputs"], res["ingest"]["sha256"],
+                   {k: v for k, v in sec_params.items() if k not in ("input", "compare_with",
+                                                                    "centreline")})
+    secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
+        k_sec, str(cache / "sections" / k_sec),
+                                             {**sec_params, "run_id": k_sec})
+    timings["sections"] = time.perf_counter() - ts
+    for f in Path(secs["out"]).iterdir():
+        if not f.name.startswith("."):
+            _link(f, run / f.name)
+    from schemas.classes import get_scheme
+
+    scheme = get_scheme(res["method"]["scheme"])
+    by_code = {str(c): int(outs["counts"].get(str(c), 0)) for c in scheme.codes}
+    record.update(
+        points=res["tile"]["n"], input_sha256=res["ingest"]["sha256"], method=res["method"]["describe"],
+        counts_by_class={n: by_code[str(c)] for n, c in zip(scheme.classes, scheme.codes)},
+        outputs=outs["names"], sections="sections.parquet", stage_keys={**res["keys"], "sections": k_sec})
+    prev = find_previous(runs, params.tunnel, epoch)
+    if prev is not None and (prev / "sections.parquet").exists():
+        ts = time.perf_counter()
+        cmp = compare_stage(str(prev / "sections.parquet"), str(run / "sections.parquet"),
+                            str(run / "comparison"), params.alert_threshold, params.fit)
+        timings["compare"] = time.perf_counter() - ts
+        record["comparison"] = {**cmp, "previous_run": str(prev),
+                                "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}
+    record["timings_s"] = timings
+    report_stage(str(run), record)
+    record.update(status="complete", total_s=time.perf_counter() - t0, peak_rss_mb=peak_rss_mb(),
+                  finished=dt.datetime.now(dt.timezone.utc).isoformat())
+    tmp = run / ".run.json.tmp"
+    tmp.write_text(json.dumps(record, indent=1, default=str))
+    os.replace(tmp, run / "run.json")
+    log.info("inspection %s/%s done in %.1f s: %s", params.tunnel, epoch, record["total_s"], run)
+    return {"run_dir": str(run), **{k: record[k] for k in ("tunnel", "epoch", "run_id", "points",
+                                                            "counts_by_class", "total_s")},
+            "comparison": record.get("comparison"), "timings_s": timings}
+
+
+def run_inspect(params: InspectParams) -> dict:
+    return inspect_flow.with_options(task_runner=dask_runner(params.workers, params.dask_address))(params)

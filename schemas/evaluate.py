@@ -1,0 +1,47 @@
+"""Parameters of the evaluate flow (a Table 4 for any labelled cloud)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.common import Strict
+
+__all__ = ["EvaluateParams", "DEFAULT_METHODS", "parse_labels"]
+
+DEFAULT_METHODS = ["randla", "point-transformer", "ensemble", "geometric", "sor:10:1", "sor:5:1",
+                   "sor:5:2"]
+
+
+class EvaluateParams(Strict):
+    clouds: list[Path]                        # labelled clouds, or folders of them
+    out: Path
+    scheme: Literal["dpt", "wuxi", "full"] = "wuxi"
+    labels: str = "codes"                     # "codes" (LAS class codes) or e.g. "0:other,1-6:lining"
+    methods: list[str] = Field(default_factory=lambda: list(DEFAULT_METHODS))
+    models: dict[str, str] = Field(default_factory=dict)   # method -> model (default per scheme)
+    max_files: int | None = Field(None, ge=1)  # per folder
+    figures: bool = True
+    isolate: bool = True                      # one process per run (honest peak memory)
+    overwrite: bool = True
+
+
+def parse_labels(spec: str, scheme) -> "callable":
+    """A function mapping a cloud's classification values to class indices of ``scheme``."""
+    import numpy as np
+
+    if spec == "codes":
+        return scheme.codes_to_index
+    lut = np.full(65536, -1, dtype=np.int64)
+    for part in spec.split(","):
+        vals, name = part.split(":")
+        if "-" in vals:
+            lo, hi = (int(v) for v in vals.split("-"))
+            rng = range(lo, hi + 1)
+        else:
+            rng = [int(vals)]
+        idx = scheme.index(name.strip())
+        for v in rng:
+            lut[v] = idx
+    return lambda codes: lut[np.asarray(codes, dtype=np.int64)]

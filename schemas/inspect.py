@@ -1,0 +1,55 @@
+"""Parameters of the inspect flow (one inspection campaign of one tunnel, end to end) and of the
+inbox watcher that triggers it."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from schemas.common import Strict
+
+__all__ = ["InspectParams", "WatchParams", "STAGES"]
+
+STAGES = ("axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare", "report")
+
+
+class InspectParams(Strict):
+    input: Path                               # a scan, or a folder holding one scan
+    tunnel: str = Field("tunnel", pattern=r"^[A-Za-z0-9_.-]+$")
+    epoch: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$")   # default: scan date (UTC)
+    runs: Path = Path("runs")                 # run folders: runs/<tunnel>/<epoch>/<run id>/
+    model: str = "wuxi"
+    method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
+    voxel: float | None = Field(None, gt=0)
+    tile_length: float = Field(40.0, gt=0)
+    margin: float = Field(2.0, ge=0)
+    curved: Literal["auto", "yes", "no"] = "auto"
+    section_spacing: float = Field(1.0, gt=0)
+    section_thickness: float = Field(0.1, gt=0)
+    by_ring: bool = False
+    fit: Literal["circle", "ellipse", "both"] = "circle"
+    design_radius: float | None = Field(None, gt=0)
+    alert_threshold: float = Field(0.005, gt=0)   # m
+    chunk_size: int = Field(2_000_000, ge=10_000)
+    workers: int | None = Field(None, ge=1)
+    dask_address: str | None = None
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    refresh: list[str] = Field(default_factory=list)   # stages to recompute despite the cache
+    seed: int = Field(0, ge=0)
+
+    @field_validator("refresh")
+    @classmethod
+    def _known(cls, v):
+        bad = [s for s in v if s not in STAGES]
+        if bad:
+            raise ValueError(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+        return v
+
+
+class WatchParams(Strict):
+    inbox: Path                               # folder that receives new scans
+    tunnel: str = Field("tunnel", pattern=r"^[A-Za-z0-9_.-]+$")
+    patterns: list[str] = Field(default_factory=lambda: ["*.laz", "*.las", "*.ply", "*.xyz"])
+    state: Path | None = None                 # where seen files are remembered (default: inbox)
+    min_age_s: float = Field(5.0, ge=0)       # a file must be this old (finished copying)

@@ -1,0 +1,198 @@
+"""The pipeline stages as cached Prefect tasks, shared by the denoise and inspect flows.
+
+Caching is explicit and content-addressed: the flow computes each stage's key from the input
+file's SHA-256, the stage's own parameters, the keys of the stages it depends on, the model's
+weights hash and the code version (never Prefect's default hashing of the inputs). A stage writes
+its files into ``<cache root>/<stage>/<key>/`` (built under a temporary name, renamed when
+complete) and returns only paths. A cached record whose folder has gone is treated as a miss, so
+the cache can be deleted at any time (the flows refresh a stage whose folder is missing).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+from prefect import task
+
+from tunnelclean._version import code_version
+from tunnelclean.denoise import tilefiles as tf
+from tunnelclean.denoise.methods import MethodSpec, get_method
+
+__all__ = ["stage_key", "is_built", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
+           "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
+           "ingest_task", "hash_file_cached"]
+
+COMPLETE = ".complete"
+
+
+def key_of(stage: str, *parts) -> str:
+    """A stage's cache key: its name, parameters and upstream keys, and the code version."""
+    blob = json.dumps([stage, code_version(), *parts], sort_keys=True, default=str)
+    return f"{stage}-{hashlib.sha256(blob.encode()).hexdigest()[:24]}"
+
+
+def stage_key(context, parameters: dict) -> str:
+    """Prefect cache key function: the key the flow computed for this stage."""
+    return parameters["key"]
+
+
+def is_built(cache_dir: str | Path) -> bool:
+    """Whether a stage's folder is complete (a cached record whose folder is gone must rerun)."""
+    return (Path(cache_dir) / COMPLETE).exists()
+
+
+class _Building:
+    """Build a cache folder under a temporary name; rename it into place when complete."""
+
+    def __init__(self, cache_dir: str):
+        self.final = Path(cache_dir)
+        self.tmp = self.final.parent / f".{self.final.name}.tmp-{uuid.uuid4().hex[:8]}"
+
+    def __enter__(self) -> Path:
+        self.tmp.mkdir(parents=True)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        (self.tmp / COMPLETE).write_text("")
+        if self.final.exists():
+            shutil.rmtree(self.final, ignore_errors=True)
+        os.replace(self.tmp, self.final)
+        return False
+
+    def rebase(self, obj):
+        """Replace the temporary folder by the final one in every path of a result."""
+        s = json.dumps(obj)
+        return json.loads(s.replace(str(self.tmp), str(self.final)))
+
+
+def _cached(name: str, **kw):
+    return task(name=name, cache_key_fn=stage_key, persist_result=True, **kw)
+
+
+def hash_file_cached(path: Path, cache_root: Path) -> str:
+    """SHA-256 of a file, remembered by (path, size, mtime) so re-runs do not re-read it."""
+    from tunnelclean.io import file_hash
+
+    path = Path(path).resolve()
+    st = path.stat()
+    memo = Path(cache_root) / "hashes.json"
+    ident = f"{path}|{st.st_size}|{st.st_mtime_ns}"
+    try:
+        table = json.loads(memo.read_text())
+    except (FileNotFoundError, ValueError):
+        table = {}
+    if ident not in table:
+        table[ident] = file_hash(path)
+        memo.parent.mkdir(parents=True, exist_ok=True)
+        tmp = memo.with_suffix(f".tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(table))
+        os.replace(tmp, memo)
+    return table[ident]
+
+
+@task(name="ingest")
+def ingest_task(input_path: str, cache_root: str) -> dict:
+    from tunnelclean.io import format_of, read
+
+    fmt = format_of(input_path)
+    if fmt != "las":
+        read(input_path)      # validate now: a clear error before any work
+    else:
+        import laspy
+
+        from tunnelclean.io.las import read_las
+
+        with laspy.open(input_path) as r:
+            if r.header.point_count == 0:
+                read_las(Path(input_path))   # raises the package's EmptyCloudError
+    return {"input": input_path, "sha256": hash_file_cached(Path(input_path), Path(cache_root)),
+            "format": fmt}
+
+
+@task(name="method")
+def method_info_task(spec: MethodSpec) -> dict:
+    m = get_method(spec)
+    return {"voxel": getattr(m, "voxel", None), "scheme": m.scheme.name,
+            "features": list(getattr(getattr(m, "cfg", None), "features", ["xyz"])),
+            "describe": m.describe}
+
+
+@_cached("axis")
+def axis_stage(key: str, cache_dir: str, input_path: str, curved: str, chunk_size: int) -> dict:
+    b = _Building(cache_dir)
+    with b as d:
+        path = tf.axis_file(Path(input_path), curved, chunk_size, d)
+    return b.rebase({"centreline": str(path)})
+
+
+@_cached("tile")
+def tile_stage(key: str, cache_dir: str, input_path: str, centreline: str, tile_length: float,
+               margin: float, chunk_size: int, features: list[str]) -> dict:
+    b = _Building(cache_dir)
+    with b as d:
+        res = tf.bin_tiles(Path(input_path), Path(centreline), tile_length, margin, chunk_size, d,
+                           features)
+    return b.rebase(res)
+
+
+@_cached("voxel", task_run_name="voxel-tile-{index}")
+def voxel_stage(key: str, cache_dir: str, tile_path: str, voxel, grid_origin: list[float],
+                index: int) -> dict:
+    b = _Building(cache_dir)
+    with b as d:
+        res = tf.voxel_file(Path(tile_path), voxel, grid_origin, out=d / "voxels.npz")
+    return b.rebase(res)
+
+
+@_cached("inference", task_run_name="inference-tile-{index}")
+def inference_stage(key: str, cache_dir: str, voxel_path, spec: MethodSpec, seed: int,
+                    index: int) -> dict:
+    # get_method caches per worker process: the model is loaded once per worker, not per tile
+    b = _Building(cache_dir)
+    with b as d:
+        res = tf.infer_file(voxel_path, get_method(spec), seed, out=d / "probs.npy")
+    return b.rebase(res)
+
+
+@_cached("merge")
+def merge_stage(key: str, cache_dir: str, tiles: list[dict], voxels: list[dict],
+                probs: list[dict], n: int, scheme: str) -> dict:
+    from schemas.classes import get_scheme
+
+    b = _Building(cache_dir)
+    with b as d:
+        res = tf.merge_files(tiles, voxels, probs, n, get_scheme(scheme), d)
+    return b.rebase(res)
+
+
+@_cached("outputs")
+def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk_size: int) -> dict:
+    b = _Building(cache_dir)
+    with b as d:
+        outs, counts = tf.write_outputs(Path(input_path), merged, d, chunk_size)
+        res = {"dir": str(d), "names": outs.names, "counts": {str(k): v for k, v in counts.items()},
+               "paths": {k: str(d / v) for k, v in outs.names.items()}}
+    return b.rebase(res)
+
+
+@_cached("sections")
+def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
+    from schemas.sections import SectionsParams
+    from tunnelclean.sectioning import run_sections
+
+    b = _Building(cache_dir)
+    with b as d:
+        res = run_sections(SectionsParams.model_validate({**params, "out": str(d), "overwrite": True}))
+    return b.rebase(res)
+
+
+STAGE_TASKS = {"axis": axis_stage, "tile": tile_stage, "voxel": voxel_stage,
+               "inference": inference_stage, "merge": merge_stage, "outputs": outputs_stage,
+               "sections": sections_stage}

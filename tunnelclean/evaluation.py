@@ -1,0 +1,168 @@
+"""Evaluation of every method on labelled clouds: the method's Table 4 (approach, OA, mIoU) plus
+per-class IoU, noise precision/recall, confusion matrices, wall time and peak memory, and the
+side-by-side figures of truth against each method's labels."""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from schemas.classes import get_scheme
+from schemas.evaluate import EvaluateParams, parse_labels
+from schemas.tables import EVALUATION
+from tunnelclean.io import atomic_path, read
+from tunnelclean.metrics import confusion, scores
+
+__all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]
+
+log = logging.getLogger(__name__)
+
+LABELS = {"randla": "RandLA-Net (shipped)", "point-transformer": "Point Transformer variant",
+          "ensemble": "stacked ensemble", "geometric": "geometric (robust profile)",
+          "radius": "radius outlier removal"}
+
+
+def method_params(method: str, scheme: str, models: dict) -> dict:
+    """DenoiseParams fields for a method token (``sor:10:1`` = SOR with K=10, sigma=1)."""
+    parts = method.split(":")
+    name = parts[0]
+    kw = {"method": name}
+    if name == "sor":
+        kw.update(sor_k=int(parts[1]) if len(parts) > 1 else 10,
+                  sor_sigma=float(parts[2]) if len(parts) > 2 else 1.0)
+    elif name == "radius":
+        kw.update(radius_nb=int(parts[1]) if len(parts) > 1 else 8,
+                  radius_r=float(parts[2]) if len(parts) > 2 else 0.1)
+    elif name == "geometric":
+        kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1 else 0.05, model=scheme)
+    default_model = {"randla": scheme, "point-transformer": f"{scheme}-pt",
+                     "ensemble": scheme}.get(name, scheme)
+    kw["model"] = models.get(name, default_model)
+    if name == "ensemble":
+        kw["ensemble_model"] = models.get("ensemble", f"ensemble-{scheme}")
+    return kw
+
+
+def label(method: str) -> str:
+    parts = method.split(":")
+    if parts[0] == "sor":
+        return f"SOR (K={parts[1] if len(parts) > 1 else 10}, sigma={parts[2] if len(parts) > 2 else 1})"
+    return LABELS.get(parts[0], parts[0])
+
+
+def run_one(job: dict) -> dict:
+    """Denoise one cloud with one method (in its own process when isolated)."""
+    from schemas.denoise import DenoiseParams
+    from tunnelclean.denoise import denoise
+
+    t0 = time.perf_counter()
+    s = denoise(DenoiseParams(input=job["cloud"], out=job["out"], overwrite=True, **job["kw"]))
+    return {"labelled": str(Path(job["out"]) / s["outputs"]["labelled"]),
+            "wall_s": time.perf_counter() - t0, "peak_rss_mb": s["peak_rss_mb"],
+            "scheme": s["scheme"]}
+
+
+def _files(p: EvaluateParams) -> dict[str, list[Path]]:
+    groups = {}
+    for c in p.clouds:
+        c = Path(c)
+        if c.is_dir():
+            files = sorted(c.glob("*.laz")) + sorted(c.glob("*.las"))
+            groups[c.name] = files[: p.max_files]
+        else:
+            groups[c.stem] = [c]
+    return groups
+
+
+def evaluate(p: EvaluateParams, progress=None) -> dict:
+    out = Path(p.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scheme = get_scheme(p.scheme)
+    to_idx = parse_labels(p.labels, scheme)
+    rows, preds = [], {}
+    groups = _files(p)
+    pool = ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1) if p.isolate else None
+    try:
+        for gname, files in groups.items():
+            truths = [to_idx(read(f).attributes["classification"]) for f in files]
+            for m in p.methods:
+                kw = method_params(m, p.scheme, p.models)
+                cm = np.zeros((scheme.num_classes,) * 2, dtype=np.int64)
+                cmb = np.zeros((2, 2), dtype=np.int64)
+                wall, rss, n = 0.0, 0.0, 0
+                for f, truth in zip(files, truths):
+                    job = {"cloud": str(f), "out": str(out / "runs" / gname / m.replace(":", "_") / f.stem),
+                           "kw": kw}
+                    res = (pool.submit(run_one, job).result() if pool else run_one(job))
+                    codes = read(res["labelled"]).attributes["classification"]
+                    pred = scheme.codes_to_index(codes)
+                    ok = truth >= 0
+                    cm += confusion(truth[ok], pred[ok], scheme.num_classes)
+                    keep = np.array([c in scheme.keep for c in scheme.classes])
+                    cmb += confusion((~keep[truth[ok]]).astype(int), (~keep[pred[ok]]).astype(int), 2)
+                    wall += res["wall_s"]
+                    rss = max(rss, res["peak_rss_mb"])
+                    n += int(ok.sum())
+                    if len(files) == 1:
+                        preds[(gname, m)] = pred
+                sc = scores(cm, list(scheme.classes))
+                bi = scores(cmb, ["kept", "removed"])
+                removed = [c for c in scheme.classes if c not in scheme.keep][0]
+                rows.append({"cloud": gname, "method": label(m), "scheme": scheme.name,
+                             "oa": sc["oa"], "miou": sc["miou"], "iou": json.dumps(sc["iou"]),
+                             "noise_precision": sc["precision"][removed],
+                             "noise_recall": sc["recall"][removed], "confusion": json.dumps(cm.tolist()),
+                             "wall_s": wall, "peak_rss_mb": rss, "points": n,
+                             "oa_kept_removed": bi["oa"], "miou_kept_removed": bi["miou"]})
+                if progress:
+                    progress(rows[-1])
+            if p.figures and len(files) == 1:
+                _figures(files[0], truths[0], {label(m): preds[(gname, m)] for m in p.methods},
+                         scheme, out / f"sidebyside_{gname}.png")
+    finally:
+        if pool:
+            pool.shutdown()
+    df = pd.DataFrame(rows)
+    from tunnelclean.sectioning import write_table
+
+    write_table(df, EVALUATION, out / "evaluation.parquet")
+    with atomic_path(out / "evaluation.csv") as tmp:
+        df.to_csv(tmp, index=False)
+    with atomic_path(out / "table4.md") as tmp:
+        tmp.write_text(table4_markdown(df))
+    if p.figures:
+        from tunnelclean.report.plots import plot_confusions
+
+        for gname in groups:
+            plot_confusions(df[df.cloud == gname], scheme, out / f"confusion_{gname}.png")
+    return {"out": str(out), "rows": rows}
+
+
+def table4_markdown(df: pd.DataFrame) -> str:
+    """The method's Table 4 layout (approach, OA, mIoU) per cloud, with the extra columns."""
+    lines = []
+    for cloud, g in df.groupby("cloud", sort=False):
+        lines.append(f"\n**{cloud}** ({g.points.iloc[0]:,} labelled points, {g.scheme.iloc[0]} scheme)\n")
+        lines.append("| approach | OA (%) | mIoU (%) | IoU per class (%) | kept/removed mIoU (%) "
+                     "| time (s) | peak memory (MB) |")
+        lines.append("|---|---:|---:|---|---:|---:|---:|")
+        for _, r in g.iterrows():
+            iou = ", ".join(f"{k} {100 * v:.2f}" for k, v in json.loads(r.iou).items())
+            lines.append(f"| {r.method} | {100 * r.oa:.2f} | {100 * r.miou:.2f} | {iou} | "
+                         f"{100 * r.miou_kept_removed:.2f} | {r.wall_s:.1f} | {r.peak_rss_mb:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _figures(path: Path, truth: np.ndarray, preds: dict, scheme, png: Path) -> None:
+    from tunnelclean.geometry.axis import fit_axis
+    from tunnelclean.report.plots import plot_side_by_side
+
+    xyz = read(path).world
+    cl = fit_axis(xyz[:: max(1, len(xyz) // 200_000)])
+    loc = cl.to_local(xyz)
+    plot_side_by_side(loc, truth, preds, scheme, png)
