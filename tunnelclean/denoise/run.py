@@ -19,8 +19,8 @@ from tunnelclean._version import code_version
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish
 from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_centreline,
-                                        grid_origin_of, peak_rss_mb, plan, segment_points,
-                                        tiles_for)
+                                        grid_origin_of, peak_rss_mb, plan, sample_range,
+                                        segment_points, tiles_for)
 from tunnelclean.errors import MissingFileError
 from tunnelclean.io import file_hash, format_of, read
 from tunnelclean.model.dataset import extra_features
@@ -37,8 +37,8 @@ def method_spec(p: DenoiseParams) -> MethodSpec:
             "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
             "ensemble_model": p.ensemble_model}
     model = p.model
-    if p.method == "point-transformer" and model == "wuxi":
-        model = "wuxi-pt"
+    if p.method == "point-transformer" and model in ("wuxi", "dpt"):
+        model = f"{model}-pt"          # the shipped Point Transformer variants
     return MethodSpec(method=p.method, model=model, device=p.device, stride=p.stride,
                       options=json.dumps(opts, sort_keys=True))
 
@@ -111,9 +111,10 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
         extra = extra_features(cloud, getattr(getattr(method, "cfg", None), "features", ["xyz"]))
     n = len(xyz)
     with timer.stage("axis"):
-        cl = fit_centreline(xyz[:: axis_sample_step(n)], p.curved)
+        sample = xyz[:: axis_sample_step(n)]
+        cl = fit_centreline(sample, p.curved)
         local = cl.to_local(xyz)
-        tiles = plan(local[:, 0].min(), local[:, 0].max(), p.tile_length, p.margin)
+        tiles = plan(*sample_range(cl, sample), p.tile_length, p.margin)
     grid_origin = grid_origin_of(p.input, xyz.min(axis=0))
     probs = None
     n_vox = 0

@@ -12,7 +12,7 @@ from tunnelclean.geometry.axis import Centreline, fit_axis
 from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
 from tunnelclean.geometry.voxel import voxel_downsample
 
-__all__ = ["axis_sample_step", "fit_centreline", "plan", "segment_points", "voxelize_tile",
+__all__ = ["axis_sample_step", "fit_centreline", "plan", "sample_range", "segment_points", "voxelize_tile",
            "predict_voxels", "tiles_for", "Timer", "decide", "peak_rss_mb", "grid_origin_of"]
 
 log = logging.getLogger(__name__)
@@ -32,6 +32,13 @@ def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto") -> Centreline:
 
 def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[TileSpec]:
     return plan_tiles(s_min, s_max, tile_length, margin)
+
+
+def sample_range(cl: Centreline, sample_xyz: np.ndarray) -> tuple[float, float]:
+    """Chainage range of the axis sample: the tile plan's ends (points beyond them belong to
+    the end tiles, whose cores are open-ended), known before the full cloud is read."""
+    s = cl.to_local(sample_xyz)[:, 0]
+    return float(s.min()), float(s.max())
 
 
 def voxelize_tile(world: np.ndarray, voxel: float | None, grid_origin: np.ndarray):

@@ -10,7 +10,7 @@ import numpy as np
 
 from tunnelclean.denoise.outputs import OutputSet
 from tunnelclean.denoise.stages import (axis_sample_step, decide, fit_centreline, plan,
-                                        predict_voxels, tiles_for, voxelize_tile)
+                                        predict_voxels, sample_range, tiles_for, voxelize_tile)
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.tiling import TileSpec
 from tunnelclean.io import iter_chunks
@@ -38,9 +38,11 @@ def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Pat
     for ch in iter_chunks(input_path, chunk_size):
         parts.append(ch.world[(-start) % k::k])
         start += len(ch)
-    cl = fit_centreline(np.concatenate(parts), curved)
+    sample = np.concatenate(parts)
+    cl = fit_centreline(sample, curved)
+    s_min, s_max = sample_range(cl, sample)
     out = Path(work) / "centreline.json"
-    out.write_text(json.dumps({**cl.to_dict(), "n": n}))
+    out.write_text(json.dumps({**cl.to_dict(), "n": n, "s_min": s_min, "s_max": s_max}))
     return out
 
 
@@ -54,11 +56,8 @@ def bin_tiles(input_path: Path, centreline: Path, tile_length: float, margin: fl
     ownership, extra features); returns the tile plan."""
     work = Path(work)
     cl = load_centreline(centreline)
-    s_lo, s_hi = np.inf, -np.inf
-    for ch in iter_chunks(input_path, chunk_size):
-        s = cl.to_local(ch.world)[:, 0]
-        s_lo, s_hi = min(s_lo, float(s.min())), max(s_hi, float(s.max()))
-    tiles = plan(s_lo, s_hi, tile_length, margin)
+    meta = json.loads(Path(centreline).read_text())
+    tiles = plan(meta["s_min"], meta["s_max"], tile_length, margin)
     start = 0
     for c, ch in enumerate(iter_chunks(input_path, chunk_size)):
         xyz = ch.world

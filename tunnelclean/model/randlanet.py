@@ -31,7 +31,10 @@ class Dense(nn.Module):
         self.act = act
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.lin(x)
+        return self.finish(self.lin(x))
+
+    def finish(self, y: torch.Tensor) -> torch.Tensor:
+        """Batch norm and activation of an already computed linear output."""
         if self.bn is not None:
             shape = y.shape
             y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
@@ -95,13 +98,21 @@ class LocalFeatureAggregation(nn.Module):
         s = gather(s_feat, idx) + F.linear(rel, w[:, h:], pool.score.bias)
         return s
 
+    def _encode_positions(self, xyz, idx):
+        """lse1 of [dist, centre - nb, centre, nb]: split by linearity into a per-point term
+        (W_rel + W_centre) xyz, a gathered per-point term (W_nb - W_rel) xyz and the distance
+        term, so no (B, N, K, 10) tensor and no 10-wide product over N*K rows is formed."""
+        w, b = self.lse1.lin.weight, self.lse1.lin.bias
+        w_d, w_r, w_c, w_n = w[:, :1], w[:, 1:4], w[:, 4:7], w[:, 7:10]
+        nb = gather(xyz, idx)                                   # (B, N, K, 3)
+        dist = torch.linalg.vector_norm(xyz.unsqueeze(2) - nb, dim=-1, keepdim=True)
+        own = F.linear(xyz, w_r + w_c, b).unsqueeze(2)          # (B, N, 1, h)
+        other = gather(F.linear(xyz, w_n - w_r), idx)           # (B, N, K, h)
+        return self.lse1.finish(own + other + dist * w_d[:, 0])
+
     def forward(self, xyz, feat, idx):
         x = self.mlp1(feat)                                     # (B, N, h)
-        nb = gather(xyz, idx)                                   # (B, N, K, 3)
-        centre = xyz.unsqueeze(2).expand_as(nb)
-        rel = centre - nb
-        dist = torch.linalg.vector_norm(rel, dim=-1, keepdim=True)
-        r = self.lse1(torch.cat([dist, rel, centre, nb], dim=-1))        # (B, N, K, h)
+        r = self._encode_positions(xyz, idx)                    # (B, N, K, h)
         cat1 = torch.cat([gather(x, idx), r], dim=-1)
         x = self.pool1(cat1, self._split_scores(self.pool1, x, idx, r))  # (B, N, h)
         r2 = self.lse2(r)
