@@ -13,7 +13,6 @@ import types
 from pathlib import Path
 
 import numpy as np
-import torch
 from torch import nn
 
 __all__ = ["load_open3d_randlanet", "copy_weights"]
@@ -68,5 +67,4 @@ def copy_weights(o3d_model: nn.Module, ours: nn.Module) -> None:
             if k.startswith("decoder."):      # ConvTranspose2d stores (in, out)
                 v = v.t()
         mapped[nk] = v.contiguous()
-    missing, unexpected = ours.load_state_dict(mapped, strict=True), None
-    return missing
+    ours.load_state_dict(mapped, strict=True)

@@ -92,7 +92,7 @@ def report_stage(run_dir: str, record: dict) -> dict:
              "- points per class: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()),
              f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
              f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
-             f"- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
+             "- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
     cmp = record.get("comparison")
     if cmp:
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "

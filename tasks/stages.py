@@ -105,13 +105,10 @@ def ingest_task(input_path: str, cache_root: str) -> dict:
     if fmt != "las":
         read(input_path)      # validate now: a clear error before any work
     else:
-        import laspy
+        from tunnelclean.io.las import read_header, read_las
 
-        from tunnelclean.io.las import read_las
-
-        with laspy.open(input_path) as r:
-            if r.header.point_count == 0:
-                read_las(Path(input_path))   # raises the package's EmptyCloudError
+        if read_header(Path(input_path)).point_count == 0:
+            read_las(Path(input_path))       # raises the package's EmptyCloudError
     return {"input": input_path, "sha256": hash_file_cached(Path(input_path), Path(cache_root)),
             "format": fmt}
 

@@ -3,7 +3,6 @@ model that learns, resume equals an uninterrupted run, safe model files."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Synthetic generator: Table 1 ratios and distributions, geometry truth, determinism, writing."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest

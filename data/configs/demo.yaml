@@ -2,8 +2,8 @@
 # generate and clean in seconds.
 name: demo
 scheme: full
-length: 60.0
-resolution: 0.02
+length: 40.0
+resolution: 0.025
 roughness: 0.002
 profile:
   kind: circle

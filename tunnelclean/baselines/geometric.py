@@ -22,20 +22,41 @@ class GeometricFilter:
                          "scheme": scheme}
 
     def _profile_residual(self, xy: np.ndarray) -> np.ndarray:
+        # the lining is the outer shell: start from the outer 40 % of the points (by distance
+        # from the axis), refit robustly on everything within 10 cm of that first profile
+        rho = np.hypot(xy[:, 0], xy[:, 1])
+        outer = xy[rho >= np.percentile(rho, 60)]
+        c0 = fit_circle(outer, robust="soft_l1", f_scale=0.01)
+        if c0.status == "ok":
+            near = np.abs(np.hypot(xy[:, 0] - c0.x_c, xy[:, 1] - c0.y_c) - c0.r) < 0.1
+            if near.sum() >= 30:
+                xy_fit = xy[near]
+            else:
+                xy_fit = outer
+        else:
+            xy_fit = xy
+        best = self._fit_both(xy_fit)
+        if best is None:
+            return np.full(len(xy), np.inf)
+        kind, p = best
+        if kind == "circle":
+            return np.abs(np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2])
+        from tunnelclean.geometry.fitting import _sampson
+
+        return np.abs(_sampson(xy, p))
+
+    def _fit_both(self, xy: np.ndarray):
+        """The better of a robust circle and a robust ellipse: (kind, parameters)."""
         c = fit_circle(xy, robust="soft_l1", f_scale=0.01)
         best = None
         if c.status == "ok":
-            best = (np.median(np.abs(c.residuals)), np.abs(
-                np.hypot(xy[:, 0] - c.x_c, xy[:, 1] - c.y_c) - c.r))
+            best = (np.median(np.abs(c.residuals)), ("circle", np.array([c.x_c, c.y_c, c.r])))
         e = fit_ellipse(xy, robust="soft_l1", f_scale=0.01)
         if e.status == "ok":
             med = np.median(np.abs(e.residuals))
             if best is None or med < 0.8 * best[0]:
-                from tunnelclean.geometry.fitting import _sampson
-
-                p = np.array([e.x_c, e.y_c, e.a, e.b, np.radians(e.angle_deg)])
-                best = (med, np.abs(_sampson(xy, p)))
-        return best[1] if best is not None else np.full(len(xy), np.inf)
+                best = (med, ("ellipse", np.array([e.x_c, e.y_c, e.a, e.b, np.radians(e.angle_deg)])))
+        return None if best is None else best[1]
 
     def _pavement(self, xy: np.ndarray) -> np.ndarray:
         """Points on the dominant horizontal layer in the lower third of the section."""

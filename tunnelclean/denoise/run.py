@@ -58,10 +58,9 @@ def should_stream(p: DenoiseParams) -> bool:
         return p.stream == "yes"
     if format_of(p.input) != "las":
         return False
-    import laspy
+    from tunnelclean.io.las import read_header
 
-    with laspy.open(p.input) as r:
-        return r.header.point_count > p.memory_points
+    return read_header(p.input).point_count > p.memory_points
 
 
 def _summary(p, method, voxel, cl, tiles, counts, n, timer, n_voxels, streamed, warnings) -> dict:

@@ -105,10 +105,9 @@ def grid_origin_of(path, xyz_min=None) -> np.ndarray:
     from tunnelclean.io import format_of
 
     if format_of(path) == "las":
-        import laspy
+        from tunnelclean.io.las import read_header
 
-        with laspy.open(path) as r:
-            return np.floor(np.asarray(r.header.mins, dtype=np.float64))
+        return np.floor(np.asarray(read_header(path).mins, dtype=np.float64))
     return np.floor(np.asarray(xyz_min, dtype=np.float64))
 
 

@@ -23,10 +23,9 @@ def _count(path, chunk_size) -> int:
     from tunnelclean.io import format_of
 
     if format_of(path) == "las":
-        import laspy
+        from tunnelclean.io.las import read_header
 
-        with laspy.open(path) as r:
-            return int(r.header.point_count)
+        return int(read_header(path).point_count)
     return sum(len(c) for c in iter_chunks(path, chunk_size))
 
 
@@ -137,14 +136,10 @@ def merge_files(tiles: list[dict], voxels: list[dict], probs: list[dict], n: int
 
 def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int) -> tuple[OutputSet, dict]:
     """Stream the input again and write labelled, clean and noise outputs with the labels."""
-    import laspy
-
     from tunnelclean.io import format_of
+    from tunnelclean.io.las import read_header
 
-    header = None
-    if format_of(input_path) == "las":
-        with laspy.open(input_path) as r:
-            header = r.header
+    header = read_header(input_path) if format_of(input_path) == "las" else None
     codes = np.load(merged["codes"], mmap_mode="r")
     keep = np.load(merged["keep"], mmap_mode="r")
     prob = np.load(merged["prob"], mmap_mode="r")

@@ -12,7 +12,8 @@ from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
 from tunnelclean.io.common import atomic_path, check_coordinates
 
-__all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "LEGACY_TO_MODERN_FORMAT"]
+__all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header",
+           "LEGACY_TO_MODERN_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,17 @@ def _xyz_of(rec, header, dtype, origin):
     if np.dtype(dtype) == np.float64 and not np.any(origin):
         return xyz
     return (xyz - origin).astype(dtype)
+
+
+def read_header(path: Path):
+    """The LAS/LAZ header alone (no points read); a damaged file raises CorruptFileError."""
+    import laspy
+
+    try:
+        with laspy.open(path) as r:
+            return r.header
+    except Exception as exc:
+        raise _open_error(Path(path), exc) from exc
 
 
 def default_origin(header) -> np.ndarray:

@@ -100,7 +100,7 @@ def patch_features(cfg: ModelConfig, xyz: np.ndarray, extra: dict, neigh0: np.nd
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
-def build_layers(xyz: np.ndarray, cfg: ModelConfig) -> dict:
+def build_layers(xyz: np.ndarray, cfg: ModelConfig, workers: int = 1) -> dict:
     """Per-layer coordinates, K-neighbours, pooling neighbours and nearest-upsampling indices.
 
     Random sampling keeps the first ``N_i / ratio`` points of layer i (the patch arrived in random
@@ -112,11 +112,11 @@ def build_layers(xyz: np.ndarray, cfg: ModelConfig) -> dict:
     out = {"xyz": [], "neigh": [], "pool": [], "up": []}
     for r in cfg.ratios:
         k = min(cfg.k, len(pc))
-        _, nb = cKDTree(pc).query(pc, k=k)
+        _, nb = cKDTree(pc).query(pc, k=k, workers=workers)
         nb = nb.reshape(len(pc), k)
         m = max(1, len(pc) // r)
         sub = pc[:m]
-        _, up = cKDTree(sub).query(pc, k=1)
+        _, up = cKDTree(sub).query(pc, k=1, workers=workers)
         out["xyz"].append(pc)
         out["neigh"].append(nb.astype(np.int64))
         out["pool"].append(nb[:m].astype(np.int64))
@@ -145,14 +145,14 @@ def augment(xyz: np.ndarray, rng: np.random.Generator, roll_deg: float = 8.0,
 
 
 def make_patch(tile: Tile, start: int, cfg: ModelConfig, rng: np.random.Generator,
-               train: bool, stats: dict | None = None) -> dict:
+               train: bool, stats: dict | None = None, workers: int = 1) -> dict:
     """One network input: slab at ``start``, normalised (chainage centred), optionally augmented."""
     idx = slab_indices(len(tile), start, cfg.num_points, rng)
     xyz = tile.local[idx].astype(np.float32).copy()
     xyz[:, 0] -= 0.5 * (xyz[:, 0].min() + xyz[:, 0].max())
     if train:
         xyz = augment(xyz, rng)
-    layers = build_layers(xyz, cfg)
+    layers = build_layers(xyz, cfg, workers)
     extra = {k: v[idx] for k, v in tile.extra.items()}
     feats = patch_features(cfg, layers["xyz"][0], extra, layers["neigh"][0], stats)
     patch = {"features": feats, "index": idx, **layers}

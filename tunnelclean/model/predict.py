@@ -22,7 +22,7 @@ def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="c
     starts = slab_starts(n, cfg.num_points, stride)
     rng = np.random.default_rng(seed)
     for a in range(0, len(starts), batch_size):
-        patches = [make_patch(tile, int(s), cfg, rng, train=False, stats=stats)
+        patches = [make_patch(tile, int(s), cfg, rng, train=False, stats=stats, workers=-1)
                    for s in starts[a:a + batch_size]]
         batch = to_device(collate(patches), device)
         p = torch.softmax(model(batch).float(), dim=-1).cpu().numpy()

@@ -38,7 +38,8 @@ class Dense(nn.Module):
         if self.bn is not None:
             shape = y.shape
             y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
-        return F.leaky_relu(y, 0.2) if self.act else y
+        # in place when no gradient is needed (inference): one allocation less per layer
+        return F.leaky_relu(y, 0.2, inplace=not torch.is_grad_enabled()) if self.act else y
 
     @torch.no_grad()
     def fuse_(self) -> None:
@@ -66,10 +67,9 @@ class AttentivePooling(nn.Module):
         self.score = nn.Linear(cin, cin)
         self.mlp = Dense(cin, cout)
 
-    def forward(self, x: torch.Tensor, pre: torch.Tensor | None = None) -> torch.Tensor:
-        # x: (B, N, K, C). ``pre`` is the score contribution already computed for part of C.
-        logits = self.score(x) if pre is None else pre
-        w = torch.softmax(logits, dim=2)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # x: (B, N, K, C); LocalFeatureAggregation uses an equivalent split form (_pool)
+        w = torch.softmax(self.score(x), dim=2)
         return self.mlp((w * x).sum(dim=2))
 
 
@@ -89,14 +89,17 @@ class LocalFeatureAggregation(nn.Module):
         self.shortcut = Dense(d_in, 2 * d_out, act=False)
 
     @staticmethod
-    def _split_scores(pool: AttentivePooling, feat: torch.Tensor, idx: torch.Tensor,
-                      rel: torch.Tensor):
-        """Scores of ``cat(gather(feat), rel)``: the feature half is applied before the gather."""
-        h = feat.shape[-1]
+    def _pool(pool: AttentivePooling, x: torch.Tensor, idx: torch.Tensor, r: torch.Tensor):
+        """Attentive pooling of ``cat(gather(x), r)`` without forming the concatenation: the
+        score layer's x half runs on N points before the gather, and the softmax-weighted sums
+        are taken per half (softmax is per channel, so the halves are independent)."""
+        h = x.shape[-1]
         w = pool.score.weight
-        s_feat = F.linear(feat, w[:, :h])                       # (B, N, C) on N points
-        s = gather(s_feat, idx) + F.linear(rel, w[:, h:], pool.score.bias)
-        return s
+        s = gather(F.linear(x, w[:, :h]), idx) + F.linear(r, w[:, h:], pool.score.bias)
+        a = torch.softmax(s, dim=2)
+        g = gather(x, idx)
+        pooled = torch.cat([(a[..., :h] * g).sum(dim=2), (a[..., h:] * r).sum(dim=2)], dim=-1)
+        return pool.mlp(pooled)
 
     def _encode_positions(self, xyz, idx):
         """lse1 of [dist, centre - nb, centre, nb]: split by linearity into a per-point term
@@ -113,11 +116,8 @@ class LocalFeatureAggregation(nn.Module):
     def forward(self, xyz, feat, idx):
         x = self.mlp1(feat)                                     # (B, N, h)
         r = self._encode_positions(xyz, idx)                    # (B, N, K, h)
-        cat1 = torch.cat([gather(x, idx), r], dim=-1)
-        x = self.pool1(cat1, self._split_scores(self.pool1, x, idx, r))  # (B, N, h)
-        r2 = self.lse2(r)
-        cat2 = torch.cat([gather(x, idx), r2], dim=-1)
-        x = self.pool2(cat2, self._split_scores(self.pool2, x, idx, r2))  # (B, N, d_out)
+        x = self._pool(self.pool1, x, idx, r)                   # (B, N, h)
+        x = self._pool(self.pool2, x, idx, self.lse2(r))       # (B, N, d_out)
         return F.leaky_relu(self.mlp2(x) + self.shortcut(feat), 0.01)
 
 

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from schemas.classes import get_scheme
-from schemas.model import ModelConfig, model_preset
+from schemas.model import model_preset
 from schemas.train import DEFAULT_VOXEL, TrainParams
 from tunnelclean._version import code_version
 from tunnelclean.errors import ConfigError

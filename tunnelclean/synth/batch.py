@@ -11,7 +11,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 
 from schemas.synth import SynthesizeParams, SynthParams, apply_overrides, load_preset
 from tunnelclean._version import code_version

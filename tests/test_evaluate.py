@@ -1,0 +1,95 @@
+"""Evaluation (Table 4 for any labelled cloud), baselines through the pipeline, the shipped
+model on the real scan and the README's main job."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from schemas.denoise import DenoiseParams
+from schemas.evaluate import EvaluateParams, parse_labels
+from schemas.classes import get_scheme
+from schemas.tables import EVALUATION
+from tunnelclean.cli import app
+from tunnelclean.denoise import denoise
+from tunnelclean.evaluation import evaluate
+from tunnelclean.io import read
+
+
+def test_label_mapping_spec():
+    f = parse_labels("0:other,1-6:lining", get_scheme("wuxi"))
+    assert f(np.array([0, 1, 6, 3, 7])).tolist() == [1, 0, 0, 0, -1]
+    g = parse_labels("codes", get_scheme("dpt"))
+    assert g(np.array([2, 64, 7, 65])).tolist() == [0, 1, 2, 2]
+
+
+@pytest.mark.parametrize("method", ["sor", "radius", "geometric"])
+def test_baselines_run_through_the_pipeline(small_tunnel, tmp_path, method):
+    s = denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "o", method=method,
+                              radius_r=0.15, radius_nb=4))
+    lab = read(tmp_path / "o" / s["outputs"]["labelled"])
+    codes = set(np.unique(lab.attributes["classification"]).tolist())
+    assert codes <= {64, 7} and 64 in codes
+    truth = lab.attributes["classification"]
+    src = read(small_tunnel).attributes["classification"]
+    if method == "geometric":      # the hand-coded baseline finds most of the lining
+        lin = src == 64
+        assert np.mean(truth[lin] == 64) > 0.9
+    assert s["voxel"] is None      # filters work on the raw points
+
+
+def test_evaluate_writes_table4_and_figures(small_tunnel, tiny_model, tmp_path):
+    res = evaluate(EvaluateParams(clouds=[small_tunnel], out=tmp_path, scheme="wuxi",
+                                  methods=["randla", "sor:10:1", "geometric"],
+                                  models={"randla": str(tiny_model)}, isolate=False))
+    t = pq.read_table(tmp_path / "evaluation.parquet")
+    assert t.schema.equals(EVALUATION, check_metadata=False)
+    df = t.to_pandas()
+    assert list(df.method) == ["RandLA-Net (shipped)", "SOR (K=10, sigma=1)",
+                               "geometric (robust profile)"]
+    for _, r in df.iterrows():
+        cm = np.array(json.loads(r.confusion))
+        assert cm.sum() == r.points
+        assert r.oa == pytest.approx(np.trace(cm) / cm.sum())
+        assert 0 <= r.miou <= 1 and r.wall_s > 0 and r.peak_rss_mb > 0
+    md = (tmp_path / "table4.md").read_text()
+    assert "| approach | OA (%) | mIoU (%) |" in md and "SOR (K=10, sigma=1)" in md
+    assert (tmp_path / f"confusion_{small_tunnel.stem}.png").exists()
+    assert (tmp_path / f"sidebyside_{small_tunnel.stem}.png").stat().st_size > 20_000
+    assert len(res["rows"]) == 3
+
+
+def test_cli_errors_are_one_line_with_exit_2(tmp_path):
+    r = CliRunner().invoke(app, ["denoise", str(tmp_path / "missing.laz"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "missing.laz" in r.output and "Traceback" not in r.output
+    bad = tmp_path / "bad.laz"
+    bad.write_bytes(b"LASF\x00\x01garbage" * 10)
+    r = CliRunner().invoke(app, ["denoise", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "bad.laz" in r.output and "corrupt" in r.output
+    r = CliRunner().invoke(app, ["denoise", str(bad), "--out", str(tmp_path / "o"), "--method", "nope"])
+    assert r.exit_code == 2 and "method" in r.output
+
+
+@pytest.mark.real
+def test_shipped_model_on_the_real_metro_scan(real_dir, tmp_path):
+    """moshnet-1-1 (real TLS, lining = classes 1..6): the shipped wuxi model, trained on
+    synthetic data only, beats the method's reported OA 89.68 % / mIoU 80.06 %."""
+    s = denoise(DenoiseParams(input=real_dir / "moshnet-1-1.laz", out=tmp_path / "o"))
+    pred = read(tmp_path / "o" / s["outputs"]["labelled"]).attributes["classification"] == 64
+    truth = read(real_dir / "moshnet-1-1.laz").attributes["classification"] > 0
+    from tunnelclean.metrics import confusion, scores
+
+    sc = scores(confusion(truth.astype(int), pred.astype(int), 2))
+    assert sc["oa"] > 0.93 and sc["miou"] > 0.87
+
+
+def test_main_job_runs_and_scores_against_its_truth(tmp_path):
+    r = CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "demo")])
+    assert r.exit_code == 0, r.output
+    assert "accuracy against the known truth" in r.output
+    miou = float(r.output.split("mIoU ")[1].split("%")[0])
+    assert miou > 95.0
+    assert (tmp_path / "demo" / "cleaned" / "summary.json").exists()
