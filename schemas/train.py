@@ -37,3 +37,5 @@ class TrainParams(Strict):
     max_minutes: float | None = Field(None, gt=0)   # stop after this wall time, at an epoch end
     resume: bool = True
     name: str | None = None
+    init_from: str | None = None          # fine-tune: start from this model's weights
+    labels: str = "codes"                 # how the data's classification maps to the scheme

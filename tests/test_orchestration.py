@@ -217,3 +217,18 @@ def test_external_dask_cluster_gives_the_serial_results(small_tunnel, tiny_model
     la = laspy.read(tmp_path / "d1" / a["outputs"]["labelled"])
     lb = laspy.read(tmp_path / "d2" / b["outputs"]["labelled"])
     assert la.points.array.tobytes() == lb.points.array.tobytes()
+
+
+def test_inbox_watcher_announces_each_new_scan_once(tmp_path, prefect_server):
+    from flows.watch import watch_inbox
+    from schemas.inspect import WatchParams
+
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    (inbox / "scan1.laz").write_bytes(b"x")
+    (inbox / "notes.txt").write_text("ignored")
+    p = WatchParams(inbox=inbox, tunnel="line-2", min_age_s=0)
+    assert [Path(f).name for f in watch_inbox(p)] == ["scan1.laz"]
+    assert watch_inbox(p) == []                       # remembered
+    (inbox / "scan2.laz").write_bytes(b"y")
+    assert [Path(f).name for f in watch_inbox(p)] == ["scan2.laz"]

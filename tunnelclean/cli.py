@@ -122,6 +122,10 @@ def train(
     threads: Optional[int] = typer.Option(None, help="torch threads"),
     num_points: Optional[int] = typer.Option(None, help="points per patch"),
     no_resume: bool = typer.Option(False, help="start over even if a checkpoint exists"),
+    init_from: Optional[str] = typer.Option(None, help="fine-tune: start from this model "
+                                            "(e.g. wuxi) on your own labelled clouds"),
+    labels: str = typer.Option("codes", help="label mapping of the data, e.g. '0:other,1-6:lining'"),
+    scheme: Optional[str] = typer.Option(None, help="class scheme (default: the data's)"),
     engine: str = typer.Option("local", help="local or prefect (the train flow)"),
     verbose: bool = typer.Option(True, "-v/-q", "--verbose/--quiet"),
 ):
@@ -136,7 +140,7 @@ def train(
                          steps_per_epoch=steps, batch_size=batch_size, lr=lr, lr_decay=lr_decay,
                          patience=patience, voxel=voxel, max_val_tiles=max_val_tiles,
                          max_minutes=max_minutes, seed=seed, device=device, threads=threads,
-                         resume=not no_resume)
+                         resume=not no_resume, init_from=init_from, labels=labels, scheme=scheme)
     if engine == "prefect":
         from flows.train import train_flow
 

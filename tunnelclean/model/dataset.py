@@ -72,12 +72,15 @@ def extra_features(cloud, features: list[str]) -> dict:
     return ex
 
 
-def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str]) -> Tile:
+def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str],
+              labels_spec: str = "codes") -> Tile:
+    from schemas.evaluate import parse_labels
+
     cloud = read(path)
     cls = cloud.attributes.get("classification")
     if cls is None:
         raise InputFileError(path, "has no classification to train on")
-    labels = scheme.codes_to_index(cls)
+    labels = parse_labels(labels_spec, scheme)(cls)
     if np.any(labels < 0):
         bad = sorted(set(np.asarray(cls)[labels < 0].tolist()))[:5]
         raise InputFileError(path, f"class codes {bad} are not in scheme {scheme.name!r}")
@@ -89,13 +92,13 @@ def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str]
 
 
 def _load_one(args):
-    path, scheme, voxel, features = args
-    return load_tile(Path(path), scheme, voxel, features)
+    path, scheme, voxel, features, labels_spec = args
+    return load_tile(Path(path), scheme, voxel, features, labels_spec)
 
 
 def load_tiles(files: list[Path], scheme: ClassScheme, voxel: float, features: list[str],
-               workers: int = 1) -> list[Tile]:
-    jobs = [(str(p), scheme, voxel, features) for p in files]
+               workers: int = 1, labels_spec: str = "codes") -> list[Tile]:
+    jobs = [(str(p), scheme, voxel, features, labels_spec) for p in files]
     if workers <= 1 or len(jobs) <= 1:
         return [_load_one(j) for j in jobs]
     import multiprocessing as mp

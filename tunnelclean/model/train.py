@@ -56,7 +56,7 @@ def class_weights(tiles, num_classes: int) -> np.ndarray:
 
 
 def _seed_torch(seed: int, epoch: int) -> None:
-    torch.manual_seed(int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0]))
+    torch.manual_seed(int(np.random.SeedSequence([seed, epoch + 1, 7]).generate_state(1)[0]))
 
 
 def _evaluate(model, tiles, cfg, device, num_classes, weights, seed) -> tuple[np.ndarray, float]:
@@ -119,21 +119,36 @@ def train(params: TrainParams, progress=None) -> dict:
     if vinfo["scheme"] not in (None, scheme_name):
         raise ConfigError(f"validation data is scheme {vinfo['scheme']!r}, training {scheme_name!r}")
     scheme = get_scheme(scheme_name)
-    cfg = model_preset(params.preset, num_classes=scheme.num_classes, **params.model)
-    voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
+    init = None
+    if params.init_from:
+        from schemas.model import ModelConfig
+        from tunnelclean.model.store import load_model
+
+        base, base_rec = load_model(params.init_from, scheme=scheme_name)
+        init = base.state_dict()
+        cfg = ModelConfig.model_validate(base_rec["model"])
+        voxel = params.voxel or base_rec["voxel"]
+    else:
+        cfg = model_preset(params.preset, num_classes=scheme.num_classes, **params.model)
+        voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
     train_files = list_samples(params.data)
     val_files = list_samples(params.val)[: params.max_val_tiles]
     if set(map(str, train_files)) & set(map(str, val_files)):
         raise ConfigError("training and validation share files; validation must be separate data")
     t0 = time.perf_counter()
     workers = max(1, min(os.cpu_count() or 1, 4))
-    tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers)
-    val_tiles = load_tiles(val_files, scheme, voxel, cfg.features, workers=workers)
+    tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers,
+                       labels_spec=params.labels)
+    val_tiles = load_tiles(val_files, scheme, voxel, cfg.features, workers=workers,
+                           labels_spec=params.labels)
     load_s = time.perf_counter() - t0
     weights = class_weights(tiles, scheme.num_classes)
     wt = torch.tensor(weights, dtype=torch.float32, device=device)
 
+    _seed_torch(params.seed, -1)          # initial weights from the run's seed
     model = RandLANet(cfg).to(device)
+    if init is not None:
+        model.load_state_dict(init)
     opt = torch.optim.Adam(model.parameters(), lr=params.lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=params.lr_decay)
     history: list[dict] = []
@@ -164,7 +179,8 @@ def train(params: TrainParams, progress=None) -> dict:
         "threads": torch.get_num_threads(),
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpus": os.cpu_count()},
-        "trained_on": "synthetic data only",
+        "trained_on": ("synthetic data only" if params.labels == "codes" and not params.init_from
+                       else f"fine-tuned from {params.init_from} on {[str(d) for d in params.data]}"),
     }
     stopped = "epochs"
     for epoch in range(start_epoch, params.epochs):
