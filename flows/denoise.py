@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import time
+from pathlib import Path
 
 from prefect import flow, get_run_logger
 
@@ -20,10 +21,8 @@ __all__ = ["denoise_flow", "run_denoise"]
 @flow(name="denoise")
 def denoise_flow(params: DenoiseParams) -> dict:
     """Clean ``params.input`` into ``params.out``; returns the run summary."""
-    from tunnelclean._version import code_version
     from tunnelclean.denoise.outputs import prepare_out_dir, publish
-    from tunnelclean.denoise.run import method_spec
-    from tunnelclean.denoise.stages import peak_rss_mb
+    from tunnelclean.denoise.run import build_summary, method_spec
 
     log = get_run_logger()
     t0 = time.perf_counter()
@@ -35,18 +34,13 @@ def denoise_flow(params: DenoiseParams) -> dict:
         outs = res["outputs"]
         for kind, path in outs["paths"].items():
             os.replace(path, stage / outs["names"][kind])
-        scheme = get_scheme(res["method"]["scheme"])
-        by_code = {str(c): int(outs["counts"].get(str(c), 0)) for c in scheme.codes}
-        summary = {
-            "input": str(params.input), "input_sha256": res["ingest"]["sha256"],
-            "points": res["tile"]["n"],
-            "counts_by_class": {n: by_code[str(c)] for n, c in zip(scheme.classes, scheme.codes)},
-            "counts_by_code": by_code, "method": res["method"]["describe"], "scheme": scheme.name,
-            "kept_classes": list(scheme.keep), "voxel": res["voxel"],
-            "voxels": int(sum(v["voxels"] for v in res["voxels"])),
-            "params": params.model_dump(mode="json"), "tiles": res["tile"]["plan"],
-            "streamed": True, "outputs": outs["names"], "total_s": time.perf_counter() - t0,
-            "peak_rss_mb": peak_rss_mb(), "code_version": code_version(), "engine": "prefect"}
+        cl = json.loads(Path(res["axis"]["centreline"]).read_text())
+        summary = build_summary(
+            params, res["method"]["describe"], get_scheme(res["method"]["scheme"]), res["voxel"],
+            {"curved": cl["curved"], "length": float(cl["s"][-1])}, res["tile"]["plan"],
+            outs["counts"], res["tile"]["n"], {"flow": time.perf_counter() - t0},
+            sum(v["voxels"] for v in res["voxels"]), True, [], res["ingest"]["sha256"])
+        summary.update(outputs=outs["names"], engine="prefect")
         shutil.rmtree(stage / ".cache", ignore_errors=True)
         (stage / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
         publish(stage, params.out)

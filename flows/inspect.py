@@ -180,12 +180,11 @@ def inspect_flow(params: InspectParams) -> dict:
         if not f.name.startswith("."):
             _link(f, run / f.name)
     from schemas.classes import get_scheme
+    from tunnelclean.denoise.run import class_counts
 
-    scheme = get_scheme(res["method"]["scheme"])
-    by_code = {str(c): int(outs["counts"].get(str(c), 0)) for c in scheme.codes}
     record.update(
         points=res["tile"]["n"], input_sha256=res["ingest"]["sha256"], method=res["method"]["describe"],
-        counts_by_class={n: by_code[str(c)] for n, c in zip(scheme.classes, scheme.codes)},
+        **class_counts(get_scheme(res["method"]["scheme"]), outs["counts"]),
         outputs=outs["names"], sections="sections.parquet", stage_keys={**res["keys"], "sections": k_sec})
     prev = find_previous(runs, params.tunnel, epoch)
     if prev is not None and (prev / "sections.parquet").exists():

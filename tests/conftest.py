@@ -32,6 +32,17 @@ REPO = Path(__file__).resolve().parent.parent
 REAL = REPO.parent / "shared" / "data" / "real"
 
 
+def nested(base: dict, **kw) -> dict:
+    """``base`` with overrides given as ``a__b__c=value`` (nested keys)."""
+    for k, v in kw.items():
+        node = base
+        parts = k.split("__")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    return base
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

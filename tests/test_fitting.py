@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import nested
 from schemas.synth import SynthParams
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
@@ -20,13 +21,7 @@ def _tunnel(**kw):
             "cavities": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
             "noise": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
             "pose": {"yaw_deg": 27.0, "offset": [512000.0, 5402000.0, 200.0]}}
-    for k, v in kw.items():
-        node = base
-        parts = k.split("__")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = v
-    return generate(SynthParams.model_validate(base), 3)
+    return generate(SynthParams.model_validate(nested(base, **kw)), 3)
 
 
 def _truth_alignment(t):

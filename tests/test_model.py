@@ -186,7 +186,6 @@ def test_train_refuses_validation_that_is_training_data(tiny_data, tmp_path):
 
 def test_optional_input_features(rng):
     """normals (unit, oriented towards the axis) and height above the lowest surface."""
-    from tunnelclean.model.data import patch_features
 
     cfg = ModelConfig(**TINY, num_classes=2, features=["xyz", "normals", "height", "intensity"])
     assert cfg.in_channels == 8

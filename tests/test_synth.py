@@ -7,6 +7,7 @@ import pytest
 from scipy import stats
 
 from schemas.classes import COMPONENTS
+from conftest import nested
 from schemas.synth import SynthParams, apply_overrides, load_preset
 from tunnelclean.errors import ConfigError
 from tunnelclean.synth import generate, sample_seed
@@ -21,13 +22,7 @@ def _params(**kw) -> SynthParams:
             "cavities": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
             "noise": {"ratio_lining": 0.0, "ratio_pavement": 0.0},
             "pose": {"yaw_deg": 0.0}}
-    for k, v in kw.items():
-        node = base
-        parts = k.split("__")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = v
-    return SynthParams.model_validate(base)
+    return SynthParams.model_validate(nested(base, **kw))
 
 
 def comp_mask(t, *names):

@@ -25,7 +25,7 @@ from tunnelclean.errors import MissingFileError
 from tunnelclean.io import file_hash, format_of, read
 from tunnelclean.model.dataset import extra_features
 
-__all__ = ["denoise", "method_spec", "resolve_voxel", "should_stream"]
+__all__ = ["denoise", "method_spec", "resolve_voxel", "should_stream", "build_summary", "class_counts"]
 
 log = logging.getLogger(__name__)
 
@@ -63,19 +63,31 @@ def should_stream(p: DenoiseParams) -> bool:
     return read_header(p.input).point_count > p.memory_points
 
 
-def _summary(p, method, voxel, cl, tiles, counts, n, timer, n_voxels, streamed, warnings) -> dict:
-    scheme = method.scheme
-    by_code = {str(code): int(counts.get(code, 0)) for code in scheme.codes}
+def class_counts(scheme, counts: dict) -> dict:
+    """Points per class name and per LAS code, from a {code: count} mapping."""
+    by_code = {str(c): int(counts.get(c, counts.get(str(c), 0))) for c in scheme.codes}
+    return {"counts_by_class": {n: by_code[str(c)] for n, c in zip(scheme.classes, scheme.codes)},
+            "counts_by_code": by_code}
+
+
+def build_summary(p: DenoiseParams, describe: dict, scheme, voxel, axis: dict, tiles: list[dict],
+                  counts: dict, n: int, timings: dict, n_voxels: int, streamed: bool,
+                  warnings: list[str], input_sha256: str | None = None) -> dict:
+    """The run's summary.json (the same fields from the CLI run and the flow)."""
     return {
-        "input": str(p.input), "input_sha256": file_hash(p.input), "points": int(n),
-        "counts_by_class": {name: by_code[str(code)] for name, code in zip(scheme.classes, scheme.codes)},
-        "counts_by_code": by_code, "method": method.describe, "scheme": scheme.name,
+        "input": str(p.input), "input_sha256": input_sha256 or file_hash(p.input), "points": int(n),
+        **class_counts(scheme, counts), "method": describe, "scheme": scheme.name,
         "kept_classes": list(scheme.keep), "voxel": voxel, "voxels": int(n_voxels),
-        "params": p.model_dump(mode="json"), "axis": {"curved": cl.curved, "length": cl.length},
-        "tiles": [t.to_dict() for t in tiles], "streamed": streamed,
-        "timings_s": timer.stages, "total_s": float(sum(timer.stages.values())),
+        "params": p.model_dump(mode="json"), "axis": axis, "tiles": tiles, "streamed": streamed,
+        "timings_s": timings, "total_s": float(sum(timings.values())),
         "peak_rss_mb": peak_rss_mb(), "code_version": code_version(), "warnings": warnings,
     }
+
+
+def _summary(p, method, voxel, cl, tiles, counts, n, timer, n_voxels, streamed, warnings) -> dict:
+    return build_summary(p, method.describe, method.scheme, voxel,
+                         {"curved": cl.curved, "length": cl.length}, [t.to_dict() for t in tiles],
+                         counts, n, timer.stages, n_voxels, streamed, warnings)
 
 
 def denoise(p: DenoiseParams, progress=None) -> dict:

@@ -116,6 +116,27 @@ def _check(xy, centre_guess, min_points, min_coverage):
     return "ok", cov
 
 
+def _start(xy: np.ndarray, out, min_n: int, min_points: int, min_coverage_deg: float):
+    """Common start of both fits: centre the points, Taubin circle, count and coverage checks.
+    Returns (centred points, shift, (cx, cy, r)), or None with ``out.status`` set."""
+    if len(xy) < min_n:
+        out.status = "too_few_points"
+        return None
+    shift = xy.mean(axis=0)
+    q = xy - shift
+    try:
+        cx, cy, r = taubin_circle(q)
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+        out.status = "failed"
+        return None
+    status, cov = _check(q, (cx, cy), min_points, min_coverage_deg)
+    out.coverage_deg = cov
+    if status != "ok" or not np.isfinite(r):
+        out.status = status if status != "ok" else "failed"
+        return None
+    return q, shift, (cx, cy, r)
+
+
 def fit_circle(xy: np.ndarray, robust: str | None = None, f_scale: float = 0.005,
                sigma: float = 0.001, min_points: int = MIN_POINTS,
                min_coverage_deg: float = MIN_COVERAGE_DEG) -> CircleFit:
@@ -125,21 +146,10 @@ def fit_circle(xy: np.ndarray, robust: str | None = None, f_scale: float = 0.005
 
     xy = np.asarray(xy, dtype=np.float64)
     out = CircleFit(n_points=len(xy))
-    if len(xy) < 3:
-        out.status = "too_few_points"
+    start = _start(xy, out, 3, min_points, min_coverage_deg)
+    if start is None:
         return out
-    shift = xy.mean(axis=0)
-    q = xy - shift
-    try:
-        cx, cy, r = taubin_circle(q)
-    except (np.linalg.LinAlgError, FloatingPointError, ValueError):
-        out.status = "failed"
-        return out
-    status, cov = _check(q, (cx, cy), min_points, min_coverage_deg)
-    out.coverage_deg = cov
-    if status != "ok" or not np.isfinite(r):
-        out.status = status if status != "ok" else "failed"
-        return out
+    q, shift, (cx, cy, r) = start
 
     def resid(p):
         return np.hypot(q[:, 0] - p[0], q[:, 1] - p[1]) - p[2]
@@ -224,24 +234,15 @@ def fit_ellipse(xy: np.ndarray, robust: str | None = None, f_scale: float = 0.00
 
     xy = np.asarray(xy, dtype=np.float64)
     out = EllipseFit(n_points=len(xy))
-    if len(xy) < 6:
-        out.status = "too_few_points"
+    start = _start(xy, out, 6, min_points, min_coverage_deg)
+    if start is None:
         return out
-    shift = xy.mean(axis=0)
-    q = xy - shift
+    q, shift, (cx, cy, r) = start
     try:
-        cx, cy, r = taubin_circle(q)
-        status, cov = _check(q, (cx, cy), min_points, min_coverage_deg)
-        out.coverage_deg = cov
-        if status != "ok":
-            out.status = status
-            return out
         p0 = _conic_to_params(_ellipse_direct(q))
         if not np.all(np.isfinite(p0)):
             raise ValueError("direct fit failed")
     except (np.linalg.LinAlgError, ValueError, IndexError, FloatingPointError):
-        if out.status != "ok":
-            return out
         p0 = np.array([cx, cy, r * 1.001, r * 0.999, 0.0])
     kw = dict(loss=robust, f_scale=f_scale, method="trf") if robust else dict(method="lm")
     sol = least_squares(lambda p: _sampson(q, p), p0, x_scale="jac", **kw)

@@ -1,6 +1,9 @@
 """Predicting a whole tile: slabs at half-patch strides, class probabilities averaged where they
-overlap (voting), so every voxel gets a prediction."""
+overlap (voting), so every voxel gets a prediction. The next batch's neighbour indices are built
+on a helper thread while the network runs on the current one (both release the GIL)."""
 from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -20,14 +23,24 @@ def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="c
     probs = np.zeros((n, cfg.num_classes), dtype=np.float32)
     votes = np.zeros(n, dtype=np.float32)
     starts = slab_starts(n, cfg.num_points, stride)
-    rng = np.random.default_rng(seed)
-    for a in range(0, len(starts), batch_size):
-        patches = [make_patch(tile, int(s), cfg, rng, train=False, stats=stats, workers=-1)
-                   for s in starts[a:a + batch_size]]
-        batch = to_device(collate(patches), device)
-        p = torch.softmax(model(batch).float(), dim=-1).cpu().numpy()
-        for b, patch in enumerate(patches):
-            idx = patch["index"]
-            np.add.at(probs, idx, p[b])
-            np.add.at(votes, idx, 1.0)
+    groups = [starts[a:a + batch_size] for a in range(0, len(starts), batch_size)]
+    # one generator per slab: results do not depend on batching or threading
+    seeds = np.random.SeedSequence([seed, n]).spawn(len(starts))
+
+    def build(g_index):
+        first = g_index * batch_size
+        return [make_patch(tile, int(s), cfg, np.random.default_rng(seeds[first + j]), train=False,
+                           stats=stats, workers=1) for j, s in enumerate(groups[g_index])]
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        nxt = pool.submit(build, 0) if groups else None
+        for g in range(len(groups)):
+            patches = nxt.result()
+            nxt = pool.submit(build, g + 1) if g + 1 < len(groups) else None
+            batch = to_device(collate(patches), device)
+            p = torch.softmax(model(batch).float(), dim=-1).cpu().numpy()
+            for b, patch in enumerate(patches):
+                idx = patch["index"]
+                np.add.at(probs, idx, p[b])
+                np.add.at(votes, idx, 1.0)
     return probs / np.maximum(votes, 1)[:, None]
