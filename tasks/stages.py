@@ -61,15 +61,32 @@ class _Building:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
         (self.tmp / COMPLETE).write_text("")
+        if is_built(self.final) and not _refreshing():
+            # a concurrent run built the same key first: its folder is identical, keep it
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
         if self.final.exists():
             shutil.rmtree(self.final, ignore_errors=True)
-        os.replace(self.tmp, self.final)
+        try:
+            os.replace(self.tmp, self.final)
+        except OSError:
+            if not is_built(self.final):
+                raise
+            shutil.rmtree(self.tmp, ignore_errors=True)
         return False
 
     def rebase(self, obj):
         """Replace the temporary folder by the final one in every path of a result."""
         s = json.dumps(obj)
         return json.loads(s.replace(str(self.tmp), str(self.final)))
+
+
+def _refreshing() -> bool:
+    """Whether the running task was asked to refresh its cache (then it replaces the folder)."""
+    from prefect.context import TaskRunContext
+
+    ctx = TaskRunContext.get()
+    return bool(ctx is not None and ctx.task.refresh_cache)
 
 
 def _cached(name: str, **kw):

@@ -38,13 +38,10 @@ def _open_error(path: Path, exc: Exception) -> CorruptFileError:
     )
 
 
-def _attributes_of(las) -> dict[str, np.ndarray]:
-    out = {}
-    for name in las.point_format.dimension_names:
-        if name in _COORDS:
-            continue
-        out[name] = np.asarray(las[name])
-    return out
+def _attributes_of(las):
+    from tunnelclean.io.cloud import LasAttributes
+
+    return LasAttributes(las)
 
 
 def _xyz_of(rec, header, dtype, origin):
