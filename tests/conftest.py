@@ -26,6 +26,9 @@ os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
 os.environ["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"] = "120"
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 os.environ.pop("PREFECT_API_URL", None)
+# one intra-op thread per process: tests run beside Dask workers and subprocesses on few cores,
+# where oversubscribed torch thread pools slow every operation down many times
+os.environ["OMP_NUM_THREADS"] = "1"
 os.environ.pop("PREFECT_PROFILES_PATH", None)
 
 REPO = Path(__file__).resolve().parent.parent

@@ -45,6 +45,7 @@ class NetworkMethod:
         from tunnelclean.model.train import resolve_device
 
         self.device = resolve_device(spec.device)
+        _match_dask_threads()
         self.model_dir = resolve_model_dir(spec.model)
         self.model, self.record = load_model(self.model_dir, device=self.device)
         self.model.fuse_for_inference()
@@ -76,6 +77,20 @@ class NetworkMethod:
         out = np.empty_like(p)
         out[tile.order] = p
         return out
+
+
+def _match_dask_threads() -> None:
+    """Inside a Dask worker, use as many torch threads as the worker has task threads: worker
+    processes share the machine's cores, and oversubscribed thread pools run far slower."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+    except (ImportError, ValueError):
+        return
+    import torch
+
+    torch.set_num_threads(max(1, int(getattr(w.state, "nthreads", 1))))
 
 
 @functools.lru_cache(maxsize=4)
