@@ -120,14 +120,16 @@ def run_sections(p: SectionsParams) -> dict:
         rows_src = allrows[(allrows.source == src) & (allrows.fit == first_fit)].reset_index(drop=True)
         pick = _representative(rows_src)
         if pick is not None:
-            other = None
-            if other_secs is not None:
-                match = [i for i, sec in enumerate(other_secs)
-                         if (sec.ring is not None and sec.ring == secs[pick].ring)
-                         or (sec.ring is None and abs(sec.station - secs[pick].station) < 1e-6)]
-                other = other_secs[match[0]] if match else None
-            plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png",
-                             overlay=other, labels=(src, src2 if p.compare_with else None))
+            match = [] if other_secs is None else [
+                i for i, sec in enumerate(other_secs)
+                if (sec.ring is not None and sec.ring == secs[pick].ring)
+                or (sec.ring is None and abs(sec.station - secs[pick].station) < 1e-6)]
+            if match:  # the cleaned cloud on top, the raw one grey underneath
+                rows2 = allrows[(allrows.source == src2) & (allrows.fit == first_fit)].reset_index(drop=True)
+                plot_section_fit(other_secs[match[0]], rows2.iloc[match[0]], out / "section_fit.png",
+                                 under=secs[pick], under_row=rows_src.iloc[pick], labels=(src2, src))
+            else:
+                plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png", labels=(src, None))
     ok = allrows[allrows.status == "ok"]
     result.update(n_sections=int(len(allrows)), n_ok=int(len(ok)),
                   statuses=allrows.status.value_counts().to_dict())

@@ -26,27 +26,37 @@ def save(fig, path: Path, dpi: int = 110) -> Path:
     return Path(path)
 
 
-def plot_section_fit(section, row, path: Path, overlay=None, labels=("raw", None)) -> Path:
+def _outline(row):
+    """Points of the fitted circle / ellipse of a sections row, and a legend text."""
+    t = np.linspace(0, 2 * np.pi, 721)
+    if row["fit"] == "circle":
+        return (np.stack([row.x_c + row.r * np.cos(t), row.y_c + row.r * np.sin(t)], 1),
+                f"circle r = {row.r:.4f} m")
+    a, b, th = row.a, row.b, np.radians(row.angle_deg)
+    ex = np.stack([a * np.cos(t), b * np.sin(t)], 1) @ np.array(
+        [[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+    return ex + [row.x_c, row.y_c], f"ellipse a = {a:.4f}, b = {b:.4f} m"
+
+
+def plot_section_fit(section, row, path: Path, under=None, under_row=None, labels=("raw", None)) -> Path:
     """A cross-section: points, fitted circle/ellipse and residuals by angle (method's Fig. 15);
-    ``overlay`` (grey) is the same station from a second cloud, e.g. raw under cleaned."""
+    ``under`` (grey, its fit dashed) is the same station from a second cloud, e.g. raw under
+    cleaned."""
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     xy = section.xy
-    if overlay is not None:
-        ax[0].scatter(overlay.xy[:, 0], overlay.xy[:, 1], s=1, c="0.7", label=labels[1])
+    if under is not None:
+        ax[0].scatter(under.xy[:, 0], under.xy[:, 1], s=1, c="0.7", label=labels[1])
+        if under_row is not None and np.isfinite(under_row.x_c):
+            line, text = _outline(under_row)
+            ax[0].plot(line[:, 0], line[:, 1], "k--", lw=1, label=f"{labels[1]}: {text}")
     ax[0].scatter(xy[:, 0], xy[:, 1], s=1, c="tab:blue", label=labels[0])
-    t = np.linspace(0, 2 * np.pi, 721)
+    line, text = _outline(row)
+    ax[0].plot(line[:, 0], line[:, 1], "r-", lw=1, label=f"{labels[0]}: {text}")
     if row["fit"] == "circle":
-        ax[0].plot(row.x_c + row.r * np.cos(t), row.y_c + row.r * np.sin(t), "r-", lw=1,
-                   label=f"circle r = {row.r:.4f} m")
         d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - row.r
     else:
-        a, b, th = row.a, row.b, np.radians(row.angle_deg)
-        ex = np.stack([a * np.cos(t), b * np.sin(t)], 1) @ np.array(
-            [[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
-        ax[0].plot(row.x_c + ex[:, 0], row.y_c + ex[:, 1], "r-", lw=1,
-                   label=f"ellipse a = {a:.4f}, b = {b:.4f} m")
-        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - np.sqrt(a * b)
+        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - np.sqrt(row.a * row.b)
     ax[0].set_aspect("equal")
     ax[0].set_xlabel("across (m)")
     ax[0].set_ylabel("up (m)")
@@ -61,7 +71,7 @@ def plot_section_fit(section, row, path: Path, overlay=None, labels=("raw", None
     ax[1].set_ylim(-lim, lim)
     ax[1].set_xlabel("angle about the centre (deg)")
     ax[1].set_ylabel("radial residual (mm)")
-    ax[1].set_title(f"RMSE {1000 * row.rmse:.2f} mm, chi2_red {row.chi2_red:.1f}, "
+    ax[1].set_title(f"{labels[0]}: RMSE {1000 * row.rmse:.2f} mm, chi2_red {row.chi2_red:.1f}, "
                     f"R^2 {row.r2:.6f}, n = {int(row.n_points)}")
     ax[1].grid(alpha=0.3)
     return save(fig, path)
