@@ -4,6 +4,10 @@
 #   prefect deploy --all --no-prompt
 #   prefect worker start --pool tunnelclean
 # Parameters are the flows' pydantic models (schemas/): a misspelt key is an error.
+# Deployment runs of synthesize, denoise and inspect run their tasks on Dask: a local cluster
+# sized to the worker's machine, or the cluster at $TUNNELCLEAN_DASK_ADDRESS when the worker's
+# environment (or a deployment's job_variables: {env: {TUNNELCLEAN_DASK_ADDRESS: tcp://host:8786}})
+# sets it; the dask_address / workers parameters apply to CLI runs.
 name: tunnelclean
 prefect-version: 3.9.4
 

@@ -11,14 +11,14 @@ from pathlib import Path
 from prefect import flow, get_run_logger
 
 from flows.pipeline import denoise_stages
-from flows.runners import dask_runner
+from flows.runners import dask_runner, deployment_runner
 from schemas.classes import get_scheme
 from schemas.denoise import SENSOR_VOXEL, DenoiseParams
 
 __all__ = ["denoise_flow", "run_denoise"]
 
 
-@flow(name="denoise")
+@flow(name="denoise", task_runner=deployment_runner())
 def denoise_flow(params: DenoiseParams) -> dict:
     """Clean ``params.input`` into ``params.out``; returns the run summary."""
     from tunnelclean.denoise.outputs import prepare_out_dir, publish

@@ -22,7 +22,7 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
                                create_table_artifact)
 
 from flows.pipeline import denoise_stages, stage
-from flows.runners import dask_runner
+from flows.runners import dask_runner, deployment_runner
 from schemas.denoise import SENSOR_VOXEL
 from schemas.inspect import InspectParams
 from tasks.stages import key_of
@@ -116,7 +116,7 @@ def report_stage(run_dir: str, record: dict) -> dict:
     return {"report": str(run / "report.md")}
 
 
-@flow(name="inspect")
+@flow(name="inspect", task_runner=deployment_runner())
 def inspect_flow(params: InspectParams) -> dict:
     """Run one inspection; returns the run record (also ``run.json`` in the run folder)."""
     from tunnelclean._version import code_version

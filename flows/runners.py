@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["dask_runner", "local_workers"]
+__all__ = ["dask_runner", "deployment_runner", "local_workers"]
 
 
 def local_workers(requested: int | None = None) -> int:
@@ -26,3 +26,11 @@ def dask_runner(workers: int | None = None, address: str | None = None):
         "n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
         "dashboard_address": None,
     })
+
+
+def deployment_runner():
+    """The task runner a flow has when it runs as a deployment (its parameters cannot choose one
+    there): the Dask cluster at ``$TUNNELCLEAN_DASK_ADDRESS`` when set (e.g. in the work pool's or
+    the deployment's ``job_variables.env``), else a local cluster sized to the machine. The CLI
+    replaces it by the runner its ``dask_address`` / ``workers`` parameters ask for."""
+    return dask_runner(None, os.environ.get("TUNNELCLEAN_DASK_ADDRESS") or None)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from prefect import flow, get_run_logger
 
-from flows.runners import dask_runner
+from flows.runners import dask_runner, deployment_runner
 from schemas.synth import SynthesizeParams
 from tasks.synthesize import generate_sample_task
 from tunnelclean.synth.batch import prepare_output, resolve_config, write_manifest
@@ -14,7 +14,7 @@ from tunnelclean.synth.batch import prepare_output, resolve_config, write_manife
 __all__ = ["synthesize", "run_synthesize"]
 
 
-@flow(name="synthesize", log_prints=False)
+@flow(name="synthesize", log_prints=False, task_runner=deployment_runner())
 def synthesize(params: SynthesizeParams) -> dict:
     """Generate ``params.n`` samples; returns the manifest (paths, hashes, counts)."""
     log = get_run_logger()

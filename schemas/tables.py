@@ -40,7 +40,7 @@ EPOCH_CHANGE = pa.schema([
     ("station", _f), ("ring", pa.int32()), ("fit", pa.string()),
     ("r_old", _f), ("r_new", _f), ("dr", _f), ("se_dr", _f),
     ("dx_c", _f), ("dy_c", _f), ("centre_shift", _f), ("se_centre_shift", _f),
-    ("ovalisation_old", _f), ("ovalisation_new", _f), ("dovalisation", _f),
+    ("ovalisation_old", _f), ("ovalisation_new", _f), ("dovalisation", _f), ("se_dovalisation", _f),
     ("alert", pa.bool_()), ("reason", pa.string()),
 ])
 

@@ -133,6 +133,12 @@ def test_tiny_model_overfits_a_tiny_set(tiny_data, tmp_path):
     record = json.loads((tmp_path / "m" / "record.json").read_text())
     assert record["scheme"] == "wuxi" and record["voxel"] == 0.08
     assert len(record["history"]) == 6 and record["trained_on"] == "synthetic data only"
+    import pandas as pd
+
+    log = pd.read_csv(tmp_path / "m" / "metrics.csv")
+    for split in ("train", "val"):  # per-class IoU of both splits, their mean is the mIoU
+        iou = log[[f"{split}_iou_lining", f"{split}_iou_other"]].mean(axis=1)
+        assert np.allclose(iou, log[f"{split}_miou"])
 
 
 def test_training_record_names_its_data(tiny_data, tmp_path):

@@ -3,6 +3,7 @@ scans (skipped where ../shared is absent)."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -132,3 +133,14 @@ def test_moshnet_reference_rings_near_design(real_dir, tmp_path):
     assert np.abs(ref.r - 2.75).max() < 0.006
     t3 = pq.read_table(res["table3"]).to_pandas()
     assert np.median(np.abs(t3.dr)) > 0.05      # clutter drags the raw fit by centimetres
+
+
+def test_ovalisation_uncertainty_matches_monte_carlo(rng):
+    from tunnelclean.sectioning import _se_ovalisation
+
+    a, b, se_a, se_b = 2.78, 2.73, 0.0008, 0.0012
+    m = pd.DataFrame({"a_x": [a], "b_x": [b], "se_a_x": [se_a], "se_b_x": [se_b]})
+    draws_a = rng.normal(a, se_a, 200_000)
+    draws_b = rng.normal(b, se_b, 200_000)
+    mc = np.std(2 * (draws_a - draws_b) / (draws_a + draws_b))
+    assert _se_ovalisation(m, "_x").iloc[0] == pytest.approx(mc, rel=0.02)

@@ -178,6 +178,12 @@ def markdown_table(t: pd.DataFrame, a: str = "raw", b: str = "clean", max_rows: 
     return head + "\n".join(lines) + "\n" + med
 
 
+def _se_ovalisation(m: pd.DataFrame, sfx: str):
+    """Standard error of ovalisation 2 (a - b) / (a + b) from those of a and b (first order)."""
+    a, b = m[f"a{sfx}"], m[f"b{sfx}"]
+    return 4.0 / (a + b) ** 2 * np.hypot(b * m[f"se_a{sfx}"], a * m[f"se_b{sfx}"])
+
+
 def compare_epochs(p: CompareParams) -> dict:
     """Per-station change between two inspection runs, combined uncertainty, alerts."""
     import pyarrow.parquet as pq
@@ -208,6 +214,7 @@ def compare_epochs(p: CompareParams) -> dict:
     shift = np.hypot(dx, dy)
     se_shift = np.sqrt((np.hypot(m.se_x_c_new, m.se_x_c_old) * dx) ** 2 +
                        (np.hypot(m.se_y_c_new, m.se_y_c_old) * dy) ** 2) / np.maximum(shift, 1e-12)
+    se_dov = np.hypot(_se_ovalisation(m, "_new"), _se_ovalisation(m, "_old"))
     alert_r = (dr.abs() > p.threshold) & (dr.abs() > p.sigma_factor * se_dr)
     alert_c = (shift > p.threshold) & (shift > p.sigma_factor * se_shift)
     bad = (m.status_new != "ok") | (m.status_old != "ok")
@@ -218,6 +225,7 @@ def compare_epochs(p: CompareParams) -> dict:
         "dr": dr, "se_dr": se_dr, "dx_c": dx, "dy_c": dy, "centre_shift": shift,
         "se_centre_shift": se_shift, "ovalisation_old": m.ovalisation_old,
         "ovalisation_new": m.ovalisation_new, "dovalisation": m.ovalisation_new - m.ovalisation_old,
+        "se_dovalisation": se_dov,
         "alert": (alert_r | alert_c) & ~bad, "reason": reason,
     })
     path = write_table(res, EPOCH_CHANGE, out / "epoch_change.parquet")

@@ -1,7 +1,7 @@
 # Road tunnel (the method's "DPT" case, Table 1): elliptical profile cut by the pavement and at
 # the crown, Poisson cavities and rectangular noise clusters; 3 classes pavement / lining / noise.
-# Semi-axes are drawn per sample as the method's generator does: a ~ U(5.18, 7.42), b ~ U(5.18, a),
-# then the whole profile is scaled by U(0.9, 1.1).
+# Semi-axes are drawn per sample: a ~ U(5.18, 7.42), b = min(a, U(5.18, 7.42)); then the whole
+# profile, its pavement and crown cuts included, is scaled by U(0.9, 1.1).
 name: dpt
 scheme: dpt
 length: 40.0

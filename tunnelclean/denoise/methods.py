@@ -11,6 +11,7 @@ import functools
 import hashlib
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -41,12 +42,16 @@ class NetworkMethod:
     def __init__(self, spec: MethodSpec):
         import torch
 
-        from tunnelclean.model.store import load_model, resolve_model_dir
+        from tunnelclean.model.store import MODELS_DIR, load_model, resolve_model_dir
         from tunnelclean.model.train import resolve_device
 
         self.device = resolve_device(spec.device)
         _match_dask_threads()
-        self.model_dir = resolve_model_dir(spec.model)
+        name = str(spec.model)
+        if spec.method == "point-transformer" and not Path(name).exists() \
+                and (MODELS_DIR / f"{name}-pt").is_dir():  # --model wuxi: the shipped wuxi-pt
+            name = f"{name}-pt"
+        self.model_dir = resolve_model_dir(name)
         self.model, self.record = load_model(self.model_dir, device=self.device)
         self.model.fuse_for_inference()
         self.cfg = ModelConfig.model_validate(self.record["model"])

@@ -214,6 +214,7 @@ def train(params: TrainParams, progress=None) -> dict:
                "train_loss": loss_sum / max(1, params.steps_per_epoch), "train_oa": tr["oa"],
                "train_miou": tr["miou"], "val_loss": vloss, "val_oa": va["oa"],
                "val_miou": va["miou"], "epoch_s": time.perf_counter() - te}
+        row.update({f"train_iou_{k}": v for k, v in tr["iou"].items()})
         row.update({f"val_iou_{k}": v for k, v in va["iou"].items()})
         history.append(row)
         improved = va["miou"] > best
