@@ -92,7 +92,7 @@ deployments:
 
   # one scheduled inspection per tunnel, monthly; parameters per tunnel
   - name: inspect-metro-line-2
-    entrypoint: flows/inspect.py:inspect_flow
+    entrypoint: flows/inspection.py:inspect_flow
     description: Monthly inspection of metro line 2 (the scan dropped in its inbox folder).
     parameters:
       params: {input: inbox/metro-line-2, tunnel: metro-line-2, runs: runs, model: wuxi,
@@ -103,7 +103,7 @@ deployments:
     work_pool: *pool
 
   - name: inspect-road-tunnel-a
-    entrypoint: flows/inspect.py:inspect_flow
+    entrypoint: flows/inspection.py:inspect_flow
     description: Monthly inspection of road tunnel A (3-class road model).
     parameters:
       params: {input: inbox/road-tunnel-a, tunnel: road-tunnel-a, runs: runs, model: dpt,
@@ -115,7 +115,7 @@ deployments:
 
   # a new scan arriving in the inbox (announced by watch-inbox) runs an inspection for it
   - name: inspect-on-arrival
-    entrypoint: flows/inspect.py:inspect_flow
+    entrypoint: flows/inspection.py:inspect_flow
     description: Inspect each scan the inbox watcher announces.
     parameters:
       params: {input: inbox/scan.laz, tunnel: tunnel, runs: runs, model: wuxi}

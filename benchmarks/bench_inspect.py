@@ -63,7 +63,7 @@ def main():
 
             m = synthesize_local(SynthesizeParams(preset="demo", n=1, out=work / "scan", workers=1))
             cloud = work / "scan" / m["samples"][0]["laz"]
-    from flows.inspect import run_inspect
+    from flows.inspection import run_inspect
     from schemas.inspect import InspectParams
 
     rows = []

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.server
 
 
 def _inspect(small_tunnel, tiny_model, runs, **kw):
-    from flows.inspect import run_inspect
+    from flows.inspection import run_inspect
     from schemas.inspect import InspectParams
 
     base = dict(input=small_tunnel, tunnel="t1", epoch="2026-01", runs=runs, model=str(tiny_model),
@@ -135,6 +135,7 @@ def test_prefect_yaml_deploys_and_a_worker_runs_it(small_tunnel, tiny_model, tmp
     assert r.returncode == 0, r.stderr
     r = _prefect("worker", "start", "--pool", "tunnelclean", "--run-once", env=env, timeout=400)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert (out / "summary.json").exists(), r.stdout[-4000:] + r.stderr[-4000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["points"] == laspy.read(small_tunnel).header.point_count
 

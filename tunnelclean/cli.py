@@ -377,7 +377,7 @@ def inspect(
 ):
     """One inspection campaign end to end (the inspect flow): denoise, sections, comparison
     with the previous epoch, report. Cached stages are reused on re-runs."""
-    from flows.inspect import run_inspect
+    from flows.inspection import run_inspect
     from schemas.inspect import InspectParams
 
     res = run_inspect(InspectParams(
@@ -400,7 +400,7 @@ def run_stage(
 ):
     """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
-    from flows.inspect import run_inspect
+    from flows.inspection import run_inspect
     from schemas.inspect import STAGES, InspectParams
     from tunnelclean.errors import InputFileError
 
