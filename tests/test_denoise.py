@@ -166,3 +166,14 @@ def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, pref
     b = laspy.read(tmp_path / "flow" / flow["outputs"]["labelled"])
     assert a.points.array.tobytes() == b.points.array.tobytes()
     assert flow["counts_by_class"] == local["counts_by_class"]
+
+
+def test_shipped_models_load_for_their_methods():
+    from tunnelclean.denoise.methods import MethodSpec, NetworkMethod
+
+    pt = NetworkMethod(MethodSpec(method="point-transformer", model="wuxi", device="cpu"))
+    assert pt.model_dir.name == "wuxi-pt" and pt.cfg.aggregator == "point_transformer"
+    net = NetworkMethod(MethodSpec(method="randla", model="dpt", device="cpu"))
+    assert net.model_dir.name == "dpt" and net.scheme.name == "dpt" and net.voxel == 0.05
+    with pytest.raises(ModelFileError, match="not what --method randla needs"):
+        NetworkMethod(MethodSpec(method="randla", model="wuxi-pt", device="cpu"))
