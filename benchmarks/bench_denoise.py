@@ -24,7 +24,7 @@ def make_cloud(path: Path, points: float) -> int:
     from tunnelclean.io import PointCloud, write
     from tunnelclean.synth import generate
 
-    per_m = 155_000                                   # dpt preset at 1 cm: about 155 k points/m
+    per_m = 139_000                                   # dpt preset at 1 cm: about 139 k points/m
     p = apply_overrides(load_preset("dpt"), {"length": points / per_m, "resolution": 0.01,
                                              "pose.offset": [512000.0, 5402000.0, 120.0]})
     t = generate(p, 3)

@@ -41,12 +41,13 @@ def main():
     ap.add_argument("--km", type=float, default=1.0)
     ap.add_argument("--model", default="wuxi")
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "tunnelclean-bench")
+    ap.add_argument("--only", choices=["big", "curved"], help="run only that cloud")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     big = args.work / f"big_{int(args.points / 1e6)}M.laz"
     if not big.exists():
-        # wuxi preset at 1 cm, uniform density: about 0.4 M points per metre
-        make(big, "wuxi", {"length": args.points / 400_000, "resolution": 0.01,
+        # wuxi preset at 1 cm, uniform density: about 0.22 M points per metre
+        make(big, "wuxi", {"length": args.points / 221_000, "resolution": 0.01,
                            "density.mode": "uniform", "pose.offset": [512000.0, 5402000.0, 80.0]})
     curved = args.work / f"curved_{args.km:g}km.laz"
     if not curved.exists():
@@ -54,7 +55,8 @@ def main():
                               "alignment.horizontal_radius": 600.0, "alignment.grade": 0.015,
                               "pose.offset": [512000.0, 5402000.0, 80.0]})
     rows = []
-    for path, mode in ((big, "yes"), (big, "no"), (curved, "yes")):
+    runs = [(big, "yes"), (big, "no"), (curved, "yes")]
+    for path, mode in [r for r in runs if args.only in (None, r[0].stem.split("_")[0])]:
         r = subprocess.run([sys.executable, "-c", RUN, str(path), str(args.work / "out"), args.model,
                             mode], capture_output=True, text=True, check=True)
         res = json.loads(r.stdout.strip().splitlines()[-1])
