@@ -40,9 +40,7 @@ def method_params(method: str, scheme: str, models: dict) -> dict:
                   radius_r=float(parts[2]) if len(parts) > 2 else 0.1)
     elif name == "geometric":
         kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1 else 0.05, model=scheme)
-    default_model = {"randla": scheme, "point-transformer": f"{scheme}-pt",
-                     "ensemble": scheme}.get(name, scheme)
-    kw["model"] = models.get(name, default_model)
+    kw["model"] = models.get(name, scheme)   # point-transformer: the shipped <scheme>-pt
     if name == "ensemble":
         kw["ensemble_model"] = models.get("ensemble", f"ensemble-{scheme}")
     return kw

@@ -36,10 +36,8 @@ def method_spec(p: DenoiseParams) -> MethodSpec:
     opts = {"sor_k": p.sor_k, "sor_sigma": p.sor_sigma, "radius_nb": p.radius_nb,
             "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
             "ensemble_model": p.ensemble_model}
-    model = p.model
-    if p.method == "point-transformer" and model in ("wuxi", "dpt"):
-        model = f"{model}-pt"          # the shipped Point Transformer variants
-    return MethodSpec(method=p.method, model=model, device=p.device, stride=p.stride,
+    # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
+    return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
                       options=json.dumps(opts, sort_keys=True))
 
 
