@@ -69,6 +69,45 @@ def test_las_classification_above_31_upgrades_legacy_format(tmp_path, rng):
         assert np.asarray(back[dim]).tobytes() == np.asarray(las[dim]).tobytes(), dim
 
 
+@pytest.mark.parametrize("fmt", range(6))
+@pytest.mark.parametrize("route", ["write", "streamed"])
+def test_legacy_formats_keep_every_dimension_on_upgrade(tmp_path, rng, fmt, route):
+    """Class codes above 31 need formats 6..10: every field of formats 0..5 carries over, the
+    scan angle converted from whole degrees to 0.006-degree steps."""
+    from tunnelclean.denoise.outputs import OutputSet
+    from tunnelclean.io.las import LEGACY_TO_MODERN_FORMAT, SCAN_ANGLE_UNIT
+
+    src = tmp_path / "legacy.las"
+    las = random_las(fmt, 300, rng)
+    las.write(src)
+    las = laspy.read(src)
+    assert np.count_nonzero(las.scan_angle_rank) > 250
+    codes = np.where(np.arange(300) % 3 == 0, 64, 7).astype(np.uint8)
+    if route == "write":
+        out = tio.write(tmp_path / "out.laz", tio.read(src), classification=codes)
+    else:
+        outs = OutputSet(tmp_path, src, tio.read_las(src).las.header)
+        start = 0
+        for ch in tio.iter_chunks(src, chunk_size=128):
+            sl = slice(start, start + len(ch))
+            outs.write_chunk(ch, codes[sl], codes[sl] == 64, np.zeros(len(ch), np.float32))
+            start += len(ch)
+        outs.close()
+        out = tmp_path / outs.names["labelled"]
+    back = laspy.read(out)
+    assert back.header.point_format.id == LEGACY_TO_MODERN_FORMAT[fmt]
+    assert np.array_equal(np.asarray(back.classification), codes)
+    for dim in las.point_format.dimension_names:
+        if dim == "classification":
+            continue
+        if dim == "scan_angle_rank":
+            deg = np.asarray(back.scan_angle, dtype=np.float64) * SCAN_ANGLE_UNIT
+            assert np.array_equal(np.round(deg), np.asarray(las.scan_angle_rank)), dim
+            assert np.abs(deg - np.asarray(las.scan_angle_rank)).max() <= SCAN_ANGLE_UNIT / 2
+        else:
+            assert np.asarray(back[dim]).tobytes() == np.asarray(las[dim]).tobytes(), dim
+
+
 def test_float32_local_origin_keeps_submillimetre_on_utm(tmp_path, rng):
     las = random_las(6, 2000, rng)
     las.header.scales = np.array([0.0001] * 3)
@@ -76,7 +115,10 @@ def test_float32_local_origin_keeps_submillimetre_on_utm(tmp_path, rng):
     las.write(src)
     c64 = tio.read(src)
     c32 = tio.read(src, dtype=np.float32)
-    assert c32.xyz.dtype == np.float32 and np.all(c32.origin > 1e5) or np.any(c32.origin != 0)
+    assert c32.xyz.dtype == np.float32 and c64.xyz.dtype == np.float64
+    # the local origin is the header's bounding-box minimum in whole metres, near the cloud
+    assert np.array_equal(c32.origin, np.floor(laspy.read(src).header.mins))
+    assert np.all(c32.origin[:2] > 1e5) and np.array_equal(c64.origin, np.zeros(3))
     assert np.abs(c32.world - c64.xyz).max() < 1e-4
     # the naive alternative loses centimetres: that is why the origin exists
     assert np.abs(c64.xyz.astype(np.float32).astype(np.float64) - c64.xyz).max() > 0.05

@@ -12,7 +12,7 @@ import numpy as np
 
 from tunnelclean.errors import OutputExistsError
 from tunnelclean.io import PointCloud, format_of, write
-from tunnelclean.io.las import LEGACY_TO_MODERN_FORMAT, _laz_backend
+from tunnelclean.io.las import _laz_backend, to_modern_format
 
 __all__ = ["OutputSet", "output_names", "prepare_out_dir"]
 
@@ -60,15 +60,11 @@ class _LasStreams:
         self.laspy = laspy
         self.paths = {k: stage / v for k, v in names.items()}
         self.in_header = in_header
-        self.fmt = in_header.point_format.id
         self.writers = None
 
     def _convert(self, rec, codes, prob):
         laspy = self.laspy
-        las = laspy.LasData(header=copy.deepcopy(self.in_header), points=rec)
-        if self.fmt in LEGACY_TO_MODERN_FORMAT:
-            las = laspy.convert(las, point_format_id=LEGACY_TO_MODERN_FORMAT[self.fmt],
-                                file_version="1.4")
+        las = to_modern_format(laspy.LasData(header=copy.deepcopy(self.in_header), points=rec))
         if NOISE_DIM not in las.point_format.dimension_names:
             las.add_extra_dim(laspy.ExtraBytesParams(
                 name=NOISE_DIM, type=np.float32,

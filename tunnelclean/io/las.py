@@ -13,7 +13,7 @@ from tunnelclean.io.cloud import PointCloud
 from tunnelclean.io.common import atomic_path, check_coordinates
 
 __all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header",
-           "LEGACY_TO_MODERN_FORMAT"]
+           "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format"]
 
 log = logging.getLogger(__name__)
 
@@ -132,16 +132,27 @@ def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 
     return header
 
 
-def _modernised(las):
-    """A LasData whose point format can hold classification codes above 31."""
+#: formats 6..10 store the scan angle in units of 0.006 degree (int16); 0..5 in whole degrees
+SCAN_ANGLE_UNIT = 0.006
+
+
+def to_modern_format(las):
+    """A LasData whose point format can hold classification codes above 31 (6..10, LAS 1.4).
+
+    Every legacy field carries over; the scan angle is the one laspy drops, since it changes name
+    and unit (``scan_angle_rank`` in degrees becomes ``scan_angle`` in 0.006 degree steps).
+    """
     import laspy
 
     fmt = las.header.point_format.id
-    if fmt in LEGACY_TO_MODERN_FORMAT:
-        log.info("converting LAS point format %d to %d to store class codes > 31",
-                 fmt, LEGACY_TO_MODERN_FORMAT[fmt])
-        return laspy.convert(las, point_format_id=LEGACY_TO_MODERN_FORMAT[fmt], file_version="1.4")
-    return las
+    if fmt not in LEGACY_TO_MODERN_FORMAT:
+        return las
+    log.info("converting LAS point format %d to %d to store class codes > 31",
+             fmt, LEGACY_TO_MODERN_FORMAT[fmt])
+    out = laspy.convert(las, point_format_id=LEGACY_TO_MODERN_FORMAT[fmt], file_version="1.4")
+    rank = np.asarray(las.points["scan_angle_rank"], dtype=np.float64)
+    out.points["scan_angle"] = np.round(rank / SCAN_ANGLE_UNIT).astype(np.int16)
+    return out
 
 
 def write_las(path: Path, cloud: PointCloud, classification: np.ndarray | None = None,
@@ -160,7 +171,7 @@ def write_las(path: Path, cloud: PointCloud, classification: np.ndarray | None =
     if cloud.las is not None:
         las = laspy.LasData(header=copy.deepcopy(cloud.las.header), points=cloud.las.points.copy())
         if classification is not None and int(np.max(classification, initial=0)) > 31:
-            las = _modernised(las)
+            las = to_modern_format(las)
     else:
         las = _las_from_arrays(cloud, scale=scale,
                                need_modern=classification is not None)
