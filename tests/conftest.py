@@ -175,3 +175,22 @@ def small_tunnel(session_tmp):
     m = synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=out, seed=5, workers=1,
                                           overrides=ov))
     return out / m["samples"][0]["laz"]
+
+
+@pytest.fixture(scope="session")
+def tube_cloud():
+    """A straight 8 m tube (r 2.75 m, 24,000 points, 3 % stray points inside), georeferenced,
+    with intensity and colour: a tunnel the filters clean in well under a second."""
+    from tunnelclean.io import PointCloud
+
+    rng = np.random.default_rng(3)
+    n = 24_000
+    s = rng.uniform(0, 8, n)
+    th = rng.uniform(-0.9 * np.pi, 0.9 * np.pi, n)
+    r = 2.75 + rng.normal(0, 0.003, n)
+    stray = rng.random(n) < 0.03
+    r[stray] = rng.uniform(0.5, 2.4, stray.sum())
+    xyz = np.c_[s, r * np.cos(th), r * np.sin(th)] + [512000.0, 5402000.0, 200.0]
+    attrs = {"intensity": rng.integers(0, 4000, n).astype(np.uint16),
+             **{c: rng.integers(0, 256, n).astype(np.uint16) for c in ("red", "green", "blue")}}
+    return PointCloud(xyz=xyz, attributes=attrs)

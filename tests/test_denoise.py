@@ -98,6 +98,52 @@ def test_other_formats_round_trip(small_tunnel, tiny_model, tmp_path):
     assert np.array_equal(lab.attributes["intensity"], np.arange(len(cloud))[::4])
 
 
+def _same_cloud(a, b, where):
+    assert len(a) == len(b), where
+    assert np.array_equal(a.world, b.world), where
+    assert sorted(a.attributes) == sorted(b.attributes), where
+    for k in a.attributes:
+        assert np.array_equal(np.asarray(a.attributes[k]), np.asarray(b.attributes[k])), (where, k)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".npz",
+                                    ".parquet", ".laz"])
+def test_streamed_outputs_hold_every_chunk_in_every_format(tube_cloud, tmp_path, suffix):
+    """Chunks of 10,000 of a 24,000-point cloud: each output holds all of them, point for point
+    as the in-memory run writes it."""
+    inp = write(tmp_path / f"t{suffix}", tube_cloud)
+    mem = denoise(DenoiseParams(input=inp, out=tmp_path / "mem", method="sor", stream="no"))
+    st = denoise(DenoiseParams(input=inp, out=tmp_path / "str", method="sor", stream="yes",
+                               chunk_size=10_000))
+    n = len(tube_cloud)
+    assert mem["points"] == st["points"] == n
+    assert mem["counts_by_class"] == st["counts_by_class"]
+    assert 0 < st["counts_by_class"]["noise"] < n // 10
+    kept = {}
+    for kind in ("labelled", "clean", "noise"):
+        a = read(tmp_path / "mem" / mem["outputs"][kind])
+        b = read(tmp_path / "str" / st["outputs"][kind])
+        _same_cloud(a, b, kind)
+        kept[kind] = len(b)
+    assert kept["labelled"] == n == kept["clean"] + kept["noise"]
+    assert kept["noise"] == st["counts_by_class"]["noise"]
+    lab = read(tmp_path / "str" / st["outputs"]["labelled"])
+    assert np.allclose(lab.world, tube_cloud.world, atol=1e-3 if suffix == ".laz" else 1e-6)
+    assert np.array_equal(np.asarray(lab.attributes["intensity"]), tube_cloud.attributes["intensity"])
+    assert sorted(p.name for p in (tmp_path / "str").iterdir()) == sorted(
+        [*st["outputs"].values(), "summary.json"])
+
+
+def test_streamed_run_in_a_folder_named_like_a_tile(tube_cloud, tmp_path):
+    """Stage files are named from their own names, not by editing the whole path."""
+    inp = write(tmp_path / "t.laz", tube_cloud)
+    out = tmp_path / "tile_runs" / "tile_out"
+    s = denoise(DenoiseParams(input=inp, out=out, method="sor", stream="yes", chunk_size=10_000,
+                              tile_length=3.0, margin=0.5))
+    assert len(s["tiles"]) >= 3 and s["points"] == len(tube_cloud)
+    assert len(read(out / s["outputs"]["labelled"])) == len(tube_cloud)
+
+
 @pytest.mark.parametrize("shape", ["plane", "ball", "few"])
 def test_not_a_tunnel_fails_cleanly(tmp_path, tiny_model, rng, shape):
     n = 20_000 if shape != "few" else 50

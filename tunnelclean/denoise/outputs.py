@@ -6,6 +6,7 @@ import copy
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -94,13 +95,83 @@ class _LasStreams:
             w.close()
 
 
+class _StagedChunks:
+    """Non-LAS outputs. The PLY, PCD, text, NPZ and Parquet writers take a whole cloud and cannot
+    append, so every chunk is staged and each output is written once, at close. A run's only
+    chunk (the in-memory run) is written straight from memory; with more, each goes to a hidden
+    file in the staging folder first, so the outputs never hold the input twice in memory."""
+
+    def __init__(self, stage: Path, names: dict):
+        self.stage = stage
+        self.names = names
+        self.pending: tuple | None = None      # the latest chunk, not yet on disk
+        self.parts: list[tuple[Path, list[str]]] = []
+        self.dir: Path | None = None
+
+    def add(self, cloud: PointCloud, codes, keep, prob) -> None:
+        if self.pending is not None:
+            self._spill(*self.pending)
+        self.pending = (cloud, np.asarray(codes), keep, np.asarray(prob))
+
+    def _spill(self, cloud, codes, keep, prob) -> None:
+        if self.dir is None:
+            self.dir = Path(tempfile.mkdtemp(prefix=".chunks-", dir=self.stage))
+        names = list(cloud.attributes)
+        arrays = {"xyz": cloud.xyz, "origin": cloud.origin, "codes": codes, "keep": keep,
+                  "prob": prob}
+        arrays.update({f"a{i}": np.asarray(cloud.attributes[k]) for i, k in enumerate(names)})
+        path = self.dir / f"chunk_{len(self.parts):06d}.npz"
+        np.savez(path, **arrays)
+        self.parts.append((path, names))
+        self.pending = None
+
+    def _assemble(self) -> tuple:
+        """The staged chunks as one cloud (in chunk order) with its labels."""
+        loaded = []
+        for path, names in self.parts:
+            # allow_pickle: our own staging file (written above); text columns are object arrays
+            with np.load(path, allow_pickle=True) as z:
+                loaded.append(({k: z[k] for k in z.files}, names))
+        origin = loaded[0][0]["origin"]
+        xyz = np.concatenate([d["xyz"] if np.array_equal(d["origin"], origin)
+                              else (d["xyz"].astype(np.float64) + d["origin"] - origin)
+                              for d, _ in loaded])
+        names = loaded[0][1]
+        attrs = {k: np.concatenate([d[f"a{i}"] for d, _ in loaded]) for i, k in enumerate(names)}
+        cloud = PointCloud(xyz=xyz, origin=origin, attributes=attrs)
+        return (cloud, *(np.concatenate([d[k] for d, _ in loaded]) for k in ("codes", "keep", "prob")))
+
+    def close(self) -> None:
+        try:
+            if self.parts:
+                if self.pending is not None:
+                    self._spill(*self.pending)
+                cloud, codes, keep, prob = self._assemble()
+            elif self.pending is not None:
+                cloud, codes, keep, prob = self.pending
+            else:
+                return
+            self.pending = None
+            write(self.stage / self.names["labelled"], cloud, classification=codes,
+                  extra={NOISE_DIM: prob})
+            write(self.stage / self.names["clean"], cloud.subset(keep), classification=codes[keep],
+                  extra={NOISE_DIM: prob[keep]})
+            write(self.stage / self.names["noise"], cloud.subset(~keep),
+                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]})
+        finally:
+            if self.dir is not None:
+                shutil.rmtree(self.dir, ignore_errors=True)
+
+
 class OutputSet:
-    """Collects outputs chunk by chunk (streamed LAS) or at once (any format)."""
+    """Collects outputs chunk by chunk (the streamed run and the flow write one chunk at a time)
+    or at once (the in-memory run); every format holds all chunks once :meth:`close` returns."""
 
     def __init__(self, stage: Path, input_path: Path, las_header=None):
         self.stage = Path(stage)
         self.names = output_names(input_path)
         self.las = _LasStreams(self.stage, self.names, las_header) if las_header is not None else None
+        self.staged = _StagedChunks(self.stage, self.names)
         self.counts = {"labelled": 0, "clean": 0, "noise": 0}
 
     def write_chunk(self, cloud: PointCloud, codes, keep, prob) -> None:
@@ -108,19 +179,16 @@ class OutputSet:
         if self.las is not None and cloud.las is not None:
             self.las.write(cloud.las.points, codes, keep, prob)
         else:
-            extra = {NOISE_DIM: prob}
-            write(self.stage / self.names["labelled"], cloud, classification=codes, extra=extra)
-            write(self.stage / self.names["clean"], cloud.subset(keep), classification=codes[keep],
-                  extra={NOISE_DIM: prob[keep]})
-            write(self.stage / self.names["noise"], cloud.subset(~keep),
-                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]})
+            self.staged.add(cloud, codes, keep, prob)
         self.counts["labelled"] += len(codes)
         self.counts["clean"] += int(keep.sum())
         self.counts["noise"] += int((~keep).sum())
 
     def close(self) -> None:
+        """Finish every output file (nothing is complete before this)."""
         if self.las is not None:
             self.las.close()
+        self.staged.close()
 
     def write_summary(self, summary: dict) -> None:
         (self.stage / "summary.json").write_text(json.dumps(summary, indent=1, default=str))

@@ -84,11 +84,19 @@ def bin_tiles(input_path: Path, centreline: Path, tile_length: float, margin: fl
     return {"tiles": out, "n": start, "plan": [t.to_dict() for t in tiles]}
 
 
+def _renamed(path, old: str, new: str, suffix: str) -> Path:
+    """A stage's output beside its input, ``tile_00003.npz`` -> ``voxels_00003.npz``: only the
+    file name changes, never the folders above it (which may hold ``tile_`` too)."""
+    path = Path(path)
+    stem = path.stem[len(old):] if path.stem.startswith(old) else path.stem
+    return path.with_name(f"{new}{stem}{suffix}")
+
+
 def voxel_file(tile_path: Path, voxel: float | None, grid_origin, out: Path | None = None) -> dict:
     """Voxelise one tile: representatives' coordinates and features plus the inverse index."""
     d = dict(np.load(tile_path))
     g = voxelize_tile(d["xyz"], voxel, np.asarray(grid_origin))
-    path = Path(out) if out else Path(str(tile_path).replace("tile_", "voxels_"))
+    path = Path(out) if out else _renamed(tile_path, "tile_", "voxels_", ".npz")
     np.savez(path, inverse=g.inverse, loc=d["loc"][g.index], xyz=d["xyz"][g.index],
              **{k: v[g.index] for k, v in d.items() if k.startswith("x_")})
     return {"path": str(path), "voxels": int(len(g))}
@@ -102,7 +110,7 @@ def infer_file(voxel_path, method, seed: int, out: Path | None = None) -> dict:
     d = dict(np.load(voxel_path))
     ex = {k[2:]: v for k, v in d.items() if k.startswith("x_")}
     p = predict_voxels(method, d["loc"], d["xyz"], ex, seed)
-    path = Path(out) if out else Path(str(voxel_path).replace("voxels_", "probs_")).with_suffix(".npy")
+    path = Path(out) if out else _renamed(voxel_path, "voxels_", "probs_", ".npy")
     np.save(path, p.astype(np.float32))
     return {"path": str(path)}
 
