@@ -2,6 +2,7 @@
 model that learns, resume equals an uninterrupted run, safe model files."""
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -14,7 +15,7 @@ from schemas.train import TrainParams
 from tunnelclean.errors import ConfigError, ModelFileError
 from tunnelclean.model.data import build_layers, collate, make_patch, make_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
-from tunnelclean.model.store import load_model, save_model
+from tunnelclean.model.store import load_model, save_model, write_record
 from tunnelclean.model.train import train
 from tunnelclean.synth.batch import synthesize_local
 
@@ -133,6 +134,7 @@ def test_tiny_model_overfits_a_tiny_set(tiny_data, tmp_path):
     record = json.loads((tmp_path / "m" / "record.json").read_text())
     assert record["scheme"] == "wuxi" and record["voxel"] == 0.08
     assert len(record["history"]) == 6 and record["trained_on"] == "synthetic data only"
+    assert record["weights_sha256"] == _sha(tmp_path / "m" / "model.pt")   # the final record too
     import pandas as pd
 
     log = pd.read_csv(tmp_path / "m" / "metrics.csv")
@@ -179,10 +181,74 @@ def test_model_files_are_checked(tiny_data, tmp_path):
             return (print, ("pwned",))
 
     (out / "model.pt").write_bytes(pickle.dumps(Evil()))
-    with pytest.raises(ModelFileError):
+    with pytest.raises(ModelFileError, match="SHA-256"):
+        load_model(out)
+    rec = json.loads((out / "record.json").read_text())     # even with a matching hash
+    rec["weights_sha256"] = hashlib.sha256((out / "model.pt").read_bytes()).hexdigest()
+    (out / "record.json").write_text(json.dumps(rec))
+    with pytest.raises(ModelFileError, match="cannot load weights"):
         load_model(out)
     with pytest.raises(ModelFileError, match="no such model"):
         load_model(tmp_path / "nothing")
+
+
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_damaged_weights_are_refused_before_loading(tmp_path, caplog):
+    cfg = ModelConfig(**TINY, num_classes=2)
+    out = tmp_path / "m"
+    save_model(out, RandLANet(cfg), {"model": cfg.model_dump(), "scheme": "wuxi", "voxel": 0.05})
+    rec = json.loads((out / "record.json").read_text())
+    assert rec["weights_sha256"] == _sha(out / "model.pt")
+    # a later record without the hash (training's final record) keeps it
+    write_record(out, {k: v for k, v in rec.items() if k != "weights_sha256"})
+    assert json.loads((out / "record.json").read_text())["weights_sha256"] == rec["weights_sha256"]
+    good = (out / "model.pt").read_bytes()
+    mid = len(good) // 2
+    (out / "model.pt").write_bytes(good[:mid] + b"\xff" * 2000 + good[mid + 2000:])
+    with pytest.raises(ModelFileError, match="weights do not match the SHA-256 in record.json") as e:
+        load_model(out)
+    assert str(out / "model.pt") in str(e.value)
+    # a record from before hashes were recorded loads, with a warning
+    (out / "model.pt").write_bytes(good)
+    (out / "record.json").write_text(json.dumps({k: v for k, v in rec.items()
+                                                 if k != "weights_sha256"}))
+    with caplog.at_level("WARNING", logger="tunnelclean.model.store"):
+        model, _ = load_model(out)
+    assert "weights_sha256" in caplog.text and "model.pt" in caplog.text
+    assert not model.training
+
+
+@pytest.mark.parametrize("name", ["wuxi", "dpt", "wuxi-pt", "dpt-pt"])
+def test_shipped_models_record_their_weights_hash(name):
+    from tunnelclean.model.store import MODELS_DIR
+
+    rec = json.loads((MODELS_DIR / name / "record.json").read_text())
+    assert rec["weights_sha256"] == _sha(MODELS_DIR / name / "model.pt")
+
+
+def test_non_finite_network_outputs_are_refused(tmp_path, rng):
+    from tunnelclean.denoise.methods import MethodSpec, NetworkMethod
+    from tunnelclean.errors import ModelOutputError
+    from tunnelclean.model.predict import predict_tile
+
+    cfg = ModelConfig(**TINY, num_classes=2)
+    model = RandLANet(cfg)
+    with torch.no_grad():
+        for prm in model.parameters():
+            prm.fill_(float("nan"))
+    tile = _tile(rng, n=1500)
+    with pytest.raises(ModelOutputError, match="NaN or infinite"):
+        predict_tile(model.eval(), tile, cfg)
+    # through the denoise method: the error names the weights file
+    out = tmp_path / "nan-model"
+    save_model(out, model, {"model": cfg.model_dump(), "scheme": "wuxi", "voxel": 0.05})
+    method = NetworkMethod(MethodSpec(model=str(out), device="cpu"))
+    with pytest.raises(ModelFileError, match="NaN or infinite") as e:
+        method.predict(tile.local, tile.local.astype(np.float64), {})
+    assert str(out / "model.pt") in str(e.value)
 
 
 def test_train_refuses_validation_that_is_training_data(tiny_data, tmp_path):

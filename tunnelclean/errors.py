@@ -18,6 +18,7 @@ __all__ = [
     "ColumnCountError",
     "ConfigError",
     "ModelFileError",
+    "ModelOutputError",
     "NotATunnelError",
     "OutputExistsError",
 ]
@@ -70,6 +71,10 @@ class ConfigError(TunnelcleanError):
 
 class ModelFileError(InputFileError):
     """A model file is missing, corrupt or does not fit the requested use."""
+
+
+class ModelOutputError(TunnelcleanError):
+    """A network produced class scores that are not finite (damaged weights, diverged training)."""
 
 
 class NotATunnelError(TunnelcleanError):

@@ -8,7 +8,6 @@ model once, not once per tile.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +41,8 @@ class NetworkMethod:
     def __init__(self, spec: MethodSpec):
         import torch
 
-        from tunnelclean.model.store import MODELS_DIR, load_model, resolve_model_dir
+        from tunnelclean.model.store import (MODELS_DIR, WEIGHTS, load_model, resolve_model_dir,
+                                             weights_sha256)
         from tunnelclean.model.train import resolve_device
 
         self.device = resolve_device(spec.device)
@@ -65,7 +65,8 @@ class NetworkMethod:
         self.voxel = float(self.record["voxel"])
         self.stride = spec.stride
         self.name = spec.method
-        h = hashlib.sha256((self.model_dir / "model.pt").read_bytes()).hexdigest()
+        self.weights = self.model_dir / WEIGHTS
+        h = self.record.get("weights_sha256") or weights_sha256(self.weights)  # checked on load
         self.describe = {"method": spec.method, "model": self.record.get("name", str(spec.model)),
                          "model_dir": str(self.model_dir), "weights_sha256": h,
                          "scheme": self.scheme.name, "voxel": self.voxel,
@@ -73,12 +74,17 @@ class NetworkMethod:
         self._torch = torch
 
     def predict(self, local: np.ndarray, world: np.ndarray, extra: dict, seed: int = 0) -> np.ndarray:
+        from tunnelclean.errors import ModelFileError, ModelOutputError
         from tunnelclean.model.data import make_tile
         from tunnelclean.model.predict import predict_tile
 
         tile = make_tile(local, extra=extra)
-        p = predict_tile(self.model, tile, self.cfg, device=self.device, stride=self.stride,
-                         seed=seed)
+        try:
+            p = predict_tile(self.model, tile, self.cfg, device=self.device, stride=self.stride,
+                             seed=seed)
+        except ModelOutputError as exc:
+            raise ModelFileError(self.weights, str(exc), "re-install the shipped model or train "
+                                 "it again") from None
         out = np.empty_like(p)
         out[tile.order] = p
         return out

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from schemas.model import ModelConfig
+from tunnelclean.errors import ModelOutputError
 from tunnelclean.model.data import Tile, collate, make_patch, slab_starts, to_device
 
 __all__ = ["predict_tile"]
@@ -39,8 +40,18 @@ def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="c
             nxt = pool.submit(build, g + 1) if g + 1 < len(groups) else None
             batch = to_device(collate(patches), device)
             p = torch.softmax(model(batch).float(), dim=-1).cpu().numpy()
+            _check_finite(p)
             for b, patch in enumerate(patches):
                 idx = patch["index"]
                 np.add.at(probs, idx, p[b])
                 np.add.at(votes, idx, 1.0)
     return probs / np.maximum(votes, 1)[:, None]
+
+
+def _check_finite(p: np.ndarray) -> None:
+    """NaN or infinite scores would label every point by argmax's tie-break: refuse them."""
+    finite = np.isfinite(p).all(axis=-1)
+    if not finite.all():
+        raise ModelOutputError(
+            f"the network's class scores are NaN or infinite for {int((~finite).sum()):,} of "
+            f"{finite.size:,} points of a batch: its weights are damaged or its training diverged")

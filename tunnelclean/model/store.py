@@ -1,8 +1,11 @@
 """Saving and loading models: weights as a plain state_dict (``torch.load(weights_only=True)``,
-never an arbitrary pickle) next to a JSON record of how they were made."""
+never an arbitrary pickle) next to a JSON record of how they were made, which holds the weights'
+SHA-256: a damaged or replaced weights file is refused before it is loaded."""
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 from pathlib import Path
 
 import torch
@@ -12,23 +15,49 @@ from schemas.model import ModelConfig
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path
 
-__all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record"]
+__all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record",
+           "write_record", "weights_sha256", "WEIGHTS_SHA256"]
+
+log = logging.getLogger(__name__)
 
 MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models"
 WEIGHTS = "model.pt"
 RECORD = "record.json"
+#: record.json key of the weights file's SHA-256 (hex)
+WEIGHTS_SHA256 = "weights_sha256"
+
+
+def weights_sha256(path: Path) -> str:
+    """SHA-256 (hex) of a weights file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 22):
+            h.update(block)
+    return h.hexdigest()
 
 
 def save_model(out: Path, model: torch.nn.Module, record: dict) -> None:
+    """Write ``model.pt`` and ``record.json`` (with the weights' SHA-256) into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / WEIGHTS) as tmp:
         torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, tmp)
-    write_record(out, record)
+        digest = weights_sha256(tmp)
+    write_record(out, {**record, WEIGHTS_SHA256: digest})
 
 
 def write_record(out: Path, record: dict) -> None:
-    with atomic_path(Path(out) / RECORD) as tmp:
+    """Write ``record.json``; a record without the weights' hash keeps the one already recorded
+    for the weights in ``out`` (training's final record is built from its starting record)."""
+    out = Path(out)
+    if WEIGHTS_SHA256 not in record:
+        try:
+            prev = json.loads((out / RECORD).read_text()).get(WEIGHTS_SHA256)
+        except (FileNotFoundError, ValueError, AttributeError):
+            prev = None
+        if prev:
+            record = {**record, WEIGHTS_SHA256: prev}
+    with atomic_path(out / RECORD) as tmp:
         tmp.write_text(json.dumps(record, indent=1, default=str))
 
 
@@ -78,9 +107,12 @@ def load_model(name_or_path, device: str | torch.device = "cpu", scheme: str | N
         raise ModelFileError(d / RECORD, "class count does not match the class scheme")
     path = d / WEIGHTS
     try:
+        _check_weights(path, rec)
         state = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ModelFileError(path, "the weights file is missing") from None
+    except ModelFileError:
+        raise
     except Exception as exc:
         raise ModelFileError(path, f"cannot load weights ({type(exc).__name__}: {exc})",
                              "the file is corrupt or not a tunnelclean state_dict") from exc
@@ -91,3 +123,18 @@ def load_model(name_or_path, device: str | torch.device = "cpu", scheme: str | N
         raise ModelFileError(path, f"weights do not fit the recorded network ({exc})") from exc
     model.eval().to(device)
     return model, rec
+
+
+def _check_weights(path: Path, rec: dict) -> None:
+    """Refuse weights whose SHA-256 is not the recorded one; a record from before hashes were
+    recorded loads with a warning."""
+    want = rec.get(WEIGHTS_SHA256)
+    if not want:
+        log.warning("%s: record.json has no %s (a model saved by an older tunnelclean): the weights "
+                    "cannot be checked for damage; save the model again to record it",
+                    path, WEIGHTS_SHA256)
+        return
+    if weights_sha256(path) != want:
+        raise ModelFileError(path, "weights do not match the SHA-256 in record.json",
+                             "the file is damaged or was replaced; re-install the shipped model "
+                             "or train it again")
