@@ -1,12 +1,11 @@
 """Parameters of the denoise flow and the ``tunnelclean denoise`` command."""
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from schemas.common import Strict
+from schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
 
 __all__ = ["DenoiseParams", "METHODS", "SENSOR_VOXEL"]
 
@@ -17,11 +16,11 @@ SENSOR_VOXEL = {"photogrammetry": 0.01, "tls": 0.04}
 
 
 class DenoiseParams(Strict):
-    input: Path
-    out: Path
+    input: InputFile
+    out: OutputDir
     method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
     model: str = "wuxi"                 # shipped model name (wuxi, dpt) or a model folder
-    voxel: float | None = Field(None, gt=0)   # default: the model's record, else by sensor
+    voxel: VoxelSize | None = None   # default: the model's record, else by sensor
     sensor: Literal["tls", "photogrammetry"] = "tls"
     tile_length: float = Field(40.0, gt=0)
     margin: float = Field(2.0, ge=0)
@@ -32,7 +31,7 @@ class DenoiseParams(Strict):
     workers: int | None = Field(None, ge=1)
     dask_address: str | None = None
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    stride: float = Field(0.5, gt=0, le=1)            # slab stride (fraction of a patch)
+    stride: SlabStride = 0.5                          # slab stride (fraction of a patch)
     overwrite: bool = False
     seed: int = Field(0, ge=0)
     # baseline parameters (issue: baselines)
@@ -42,3 +41,8 @@ class DenoiseParams(Strict):
     radius_r: float = Field(0.1, gt=0)
     geometric_threshold: float = Field(0.05, gt=0)
     ensemble_model: str | None = None
+
+    @model_validator(mode="after")
+    def _tiles(self):
+        check_tiling(self.tile_length, self.margin)
+        return self

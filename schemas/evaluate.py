@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.common import Strict
+from schemas.common import OutputDir, Strict
 
 __all__ = ["EvaluateParams", "DEFAULT_METHODS", "parse_labels"]
 
@@ -16,7 +16,7 @@ DEFAULT_METHODS = ["randla", "point-transformer", "ensemble", "geometric", "sor:
 
 class EvaluateParams(Strict):
     clouds: list[Path]                        # labelled clouds, or folders of them
-    out: Path
+    out: OutputDir
     scheme: Literal["dpt", "wuxi", "full"] = "wuxi"
     labels: str = "codes"                     # "codes" (LAS class codes) or e.g. "0:other,1-6:lining"
     methods: list[str] = Field(default_factory=lambda: list(DEFAULT_METHODS))

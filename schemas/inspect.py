@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
-from schemas.common import Strict
+from schemas.common import OutputDir, Strict, VoxelSize, check_tiling
 
 __all__ = ["InspectParams", "WatchParams", "STAGES"]
 
@@ -18,10 +18,10 @@ class InspectParams(Strict):
     input: Path                               # a scan, or a folder holding one scan
     tunnel: str = Field("tunnel", pattern=r"^[A-Za-z0-9_.-]+$")
     epoch: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$")   # default: scan date (UTC)
-    runs: Path = Path("runs")                 # run folders: runs/<tunnel>/<epoch>/<run id>/
+    runs: OutputDir = Path("runs")            # run folders: runs/<tunnel>/<epoch>/<run id>/
     model: str = "wuxi"
     method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
-    voxel: float | None = Field(None, gt=0)
+    voxel: VoxelSize | None = None
     tile_length: float = Field(40.0, gt=0)
     margin: float = Field(2.0, ge=0)
     curved: Literal["auto", "yes", "no"] = "auto"
@@ -45,6 +45,11 @@ class InspectParams(Strict):
         if bad:
             raise ValueError(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
         return v
+
+    @model_validator(mode="after")
+    def _tiles(self):
+        check_tiling(self.tile_length, self.margin)
+        return self
 
 
 class WatchParams(Strict):

@@ -6,16 +6,16 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import Strict
+from schemas.common import InputFile, OutputDir, Strict
 
 __all__ = ["SectionsParams", "CompareParams"]
 
 
 class SectionsParams(Strict):
-    input: Path
-    out: Path
+    input: InputFile
+    out: OutputDir
     source: str | None = None                 # raw / clean / reference...; default from the name
-    compare_with: Path | None = None          # a second cloud fitted on the same stations
+    compare_with: InputFile | None = None     # a second cloud fitted on the same stations
     compare_source: str | None = None
     spacing: float | None = Field(1.0, gt=0)
     chainages: list[float] | None = None
@@ -50,9 +50,9 @@ class SectionsParams(Strict):
 
 
 class CompareParams(Strict):
-    old: Path
-    new: Path
-    out: Path
+    old: InputFile
+    new: InputFile
+    out: OutputDir
     threshold: float = Field(0.005, gt=0)     # |dr| or centre shift above this (m) raises an alert
     sigma_factor: float = Field(3.0, gt=0)    # ... and only when it exceeds this many sigma
     fit: Literal["circle", "ellipse"] = "circle"

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.common import Strict
+from schemas.common import OutputDir, Strict, VoxelSize
 
 __all__ = ["TrainParams", "DEFAULT_VOXEL"]
 
@@ -18,11 +18,11 @@ DEFAULT_VOXEL = {"dpt": 0.05, "wuxi": 0.04, "full": 0.04}
 class TrainParams(Strict):
     data: list[Path]                       # folders of synthetic samples (LAZ + manifest)
     val: list[Path]                        # separate synthetic validation folders
-    out: Path
+    out: OutputDir
     preset: Literal["cpu", "paper"] = "cpu"
     model: dict = Field(default_factory=dict)   # ModelConfig overrides (aggregator, features, ...)
     scheme: Literal["dpt", "wuxi", "full"] | None = None   # default: the data's scheme
-    voxel: float | None = Field(None, gt=0)
+    voxel: VoxelSize | None = None
     epochs: int = Field(40, ge=1)
     steps_per_epoch: int = Field(100, ge=1)
     batch_size: int = Field(4, ge=1)

@@ -35,14 +35,35 @@ def friendly(fn):
         try:
             return fn(*args, **kwargs)
         except TunnelcleanError as exc:
-            typer.secho(f"error: {exc}", err=True, fg="red")
+            typer.secho(f"error: {_one_line(exc)}", err=True, fg="red")
             raise typer.Exit(2) from None
         except ValidationError as exc:
-            lines = [f"  {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
-            typer.secho("error: invalid parameters\n" + "\n".join(lines), err=True, fg="red")
+            typer.secho(f"error: invalid parameters: {_validation_text(exc)}", err=True, fg="red")
             raise typer.Exit(2) from None
 
     return wrapper
+
+
+def _validation_text(exc) -> str:
+    """A pydantic error as ``field: reason; field: reason`` on one line."""
+    parts = []
+    for e in exc.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)
+
+
+def _one_line(exc: TunnelcleanError) -> str:
+    """A package error on one line; an invalid parameter set it wraps is summarised, not dumped."""
+    from pydantic import ValidationError
+
+    text = str(exc)
+    cause = exc.__cause__
+    if isinstance(cause, ValidationError):
+        head = text.split(str(cause).splitlines()[0])[0].rstrip(": ")
+        text = f"{head}: {_validation_text(cause)}" if head else _validation_text(cause)
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 def _parse_sets(sets: list[str] | None) -> dict | None:
@@ -79,7 +100,10 @@ def synthesize(
     from flows.runners import local_workers
     from schemas.synth import SynthesizeParams
 
+    from tunnelclean.io import check_output_dir
+
     _setup_logging(verbose)
+    check_output_dir(out)
     params = SynthesizeParams(preset=preset, n=n, out=out, seed=seed,
                               workers=local_workers(workers) if engine == "local" else workers,
                               start_index=start_index, overrides=_parse_sets(set_),
@@ -218,18 +242,33 @@ def _print_denoise(summary: dict, out: Path) -> None:
         typer.echo(f"  note:    {w}")
 
 
-def _floats(text: str | None) -> list[float] | None:
-    return None if not text else [float(v) for v in text.split(",") if v.strip()]
+def _numbers(text: str | None, option: str, kind=float, example: str = "10,12.5,20") -> list | None:
+    """A comma list of numbers given to ``option``, or a one-line error saying what is wrong."""
+    if not text:
+        return None
+    try:
+        return [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise TunnelcleanError(f"{option} {text!r}: expected a comma list of "
+                               f"{'whole ' if kind is int else ''}numbers, e.g. {example}") from None
 
 
-def _windows(text: str | None) -> list[tuple[float, float]] | None:
+def _floats(text: str | None, option: str = "--chainages") -> list[float] | None:
+    return _numbers(text, option)
+
+
+def _windows(text: str | None, option: str = "--exclude-angles") -> list[tuple[float, float]] | None:
     """``"-135:-45,80:100"`` -> [(-135, -45), (80, 100)]"""
     if not text:
         return None
     out = []
     for part in text.split(","):
-        lo, hi = part.split(":")
-        out.append((float(lo), float(hi)))
+        try:
+            lo, hi = part.split(":")
+            out.append((float(lo), float(hi)))
+        except ValueError:
+            raise TunnelcleanError(f"{option} {text!r}: expected comma-separated angle windows "
+                                   "lo:hi in degrees, e.g. -135:-45,80:100") from None
     return out
 
 
@@ -269,7 +308,7 @@ def sections(
         input=input, out=out, spacing=spacing, chainages=_floats(chainages), by_ring=by_ring,
         ring_field=ring_field, thickness=thickness, lining_only=lining_only,
         compare_lining_only=compare_lining_only,
-        lining_codes=[int(v) for v in lining_codes.split(",")], fit=fit, robust=robust,
+        lining_codes=_numbers(lining_codes, "--lining-codes", int, "64,65"), fit=fit, robust=robust,
         design_radius=design_radius, exclude_angles=_windows(exclude_angles),
         compare_with=compare_with, source=source, compare_source=compare_source,
         centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)

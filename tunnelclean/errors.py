@@ -21,6 +21,7 @@ __all__ = [
     "ModelOutputError",
     "NotATunnelError",
     "OutputExistsError",
+    "OutputLocationError",
 ]
 
 
@@ -83,3 +84,7 @@ class NotATunnelError(TunnelcleanError):
 
 class OutputExistsError(TunnelcleanError):
     """An output path exists and overwriting was not asked for."""
+
+
+class OutputLocationError(TunnelcleanError):
+    """An output folder cannot be created where it was asked for (a file is in the way)."""

@@ -66,7 +66,7 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
             raise InputFileError(path, f"has no {p.ring_field!r} attribute for --by-ring")
         rings = np.asarray(cloud.attributes[p.ring_field])[keep]
     sections = slice_sections(xyz[keep], cl, spacing=p.station_spacing, chainages=p.chainages,
-                              rings=rings, thickness=p.thickness)
+                              rings=rings, thickness=p.thickness, min_points=p.min_points)
     mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
     fits = ["circle", "ellipse"] if p.fit == "both" else [p.fit]
     robust = None if p.robust == "none" else p.robust
@@ -86,15 +86,15 @@ def run_sections(p: SectionsParams) -> dict:
     out = Path(p.out)
     if (out / "sections.parquet").exists() and not p.overwrite:
         raise OutputExistsError(f"{out}/sections.parquet exists; pass --overwrite")
-    out.mkdir(parents=True, exist_ok=True)
     run_id = p.run_id or uuid.uuid4().hex[:12]
     first = read(p.input)
     cl = _centreline(p, first.world)
-    with atomic_path(out / "centreline.json") as tmp:
-        tmp.write_text(json.dumps(cl.to_dict()))
     del first
     src = p.source or source_of(p.input)
     df, secs = _fits_for(p, p.input, src, cl, run_id, p.lining_only)
+    out.mkdir(parents=True, exist_ok=True)      # only once the stations are known to be sane
+    with atomic_path(out / "centreline.json") as tmp:
+        tmp.write_text(json.dumps(cl.to_dict()))
     frames = [df]
     result = {"out": str(out), "run_id": run_id, "sections": str(out / "sections.parquet")}
     other_secs = None

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tunnelclean.errors import ConfigError
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 
@@ -31,8 +32,18 @@ class Section:
     thickness: float
 
 
-def stations_regular(cl: Centreline, spacing: float, s_min: float, s_max: float) -> np.ndarray:
+def stations_regular(cl: Centreline, spacing: float, s_min: float, s_max: float,
+                     max_count: int | None = None) -> np.ndarray:
+    """Chainages every ``spacing`` m over [s_min, s_max]; more than ``max_count`` is refused
+    before any is made (a spacing of 1e-7 m would plan hundreds of millions)."""
     first = np.ceil(s_min / spacing) * spacing
+    count = int(np.floor((s_max + 1e-9 - first) / spacing)) + 1
+    if max_count is not None and count > max_count:
+        span = s_max - s_min
+        raise ConfigError(
+            f"station spacing {spacing:g} m plans {count:,} sections on {span:.1f} m of tunnel, "
+            f"more than its points can fill (at most {max_count:,}); use a spacing of at least "
+            f"{span / max_count:.3g} m (default 1)")
     return np.arange(first, s_max + 1e-9, spacing)
 
 
@@ -50,8 +61,9 @@ def angle_mask(xy: np.ndarray, exclude: list[tuple[float, float]] | None) -> np.
 
 def slice_sections(xyz: np.ndarray, cl: Centreline, local: np.ndarray | None = None,
                    spacing: float | None = 1.0, chainages=None, rings: np.ndarray | None = None,
-                   thickness: float = 0.1) -> list[Section]:
-    """Sections of world points ``xyz``. Exactly one of ``spacing``, ``chainages``, ``rings``."""
+                   thickness: float = 0.1, min_points: int = 20) -> list[Section]:
+    """Sections of world points ``xyz``. Exactly one of ``spacing``, ``chainages``, ``rings``;
+    regular stations are at most one per ``min_points`` points (a fit needs that many)."""
     if local is None:
         local = cl.to_local(xyz)
     s = local[:, 0]
@@ -73,7 +85,8 @@ def slice_sections(xyz: np.ndarray, cl: Centreline, local: np.ndarray | None = N
             out[-1].thickness = float(np.ptp(s[idx]))
         return out
     st = np.asarray(chainages, float) if chainages is not None else \
-        stations_regular(cl, spacing, s.min(), s.max())
+        stations_regular(cl, spacing, s.min(), s.max(),
+                         max_count=max(1, len(xyz) // max(1, min_points)))
     for v in st:
         a = np.searchsorted(s_sorted, v - thickness / 2)
         b = np.searchsorted(s_sorted, v + thickness / 2)

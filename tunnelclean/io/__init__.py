@@ -10,13 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.errors import MissingFileError, UnsupportedFormatError
+from tunnelclean.errors import UnsupportedFormatError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates, file_hash
+from tunnelclean.io.common import (atomic_path, check_coordinates, check_input_file,
+                                   check_not_a_directory, check_output_dir, file_hash)
 from tunnelclean.io.las import iter_las_chunks, read_las, write_las
 
 __all__ = [
     "PointCloud", "read", "write", "iter_chunks", "file_hash", "atomic_path", "check_coordinates",
+    "check_input_file", "check_output_dir",
     "READ_FORMATS", "format_of", "read_las", "write_las", "iter_las_chunks",
 ]
 
@@ -45,10 +47,9 @@ def read(path: str | Path, dtype=np.float64, origin=None) -> PointCloud:
     ``dtype=np.float32`` returns coordinates relative to a local origin (``cloud.origin``), which
     keeps millimetres on georeferenced clouds; float64 returns world coordinates.
     """
-    path = Path(path)
+    path = check_not_a_directory(path)
     fmt = format_of(path)
-    if not path.is_file():
-        raise MissingFileError(path, "no such file", "check the path")
+    check_input_file(path)
     if fmt == "las":
         return read_las(path, dtype=dtype, origin=origin)
     if fmt == "o3d":
@@ -86,10 +87,9 @@ def write(path: str | Path, cloud: PointCloud, classification=None, extra=None, 
 def iter_chunks(path: str | Path, chunk_size: int = 2_000_000, dtype=np.float64,
                 origin=None) -> Iterator[PointCloud]:
     """Stream LAS/LAZ in chunks; other formats are read whole and yielded in slices."""
-    path = Path(path)
+    path = check_not_a_directory(path)
     fmt = format_of(path)
-    if not path.is_file():
-        raise MissingFileError(path, "no such file", "check the path")
+    check_input_file(path)
     if fmt == "las":
         yield from iter_las_chunks(path, chunk_size=chunk_size, dtype=dtype, origin=origin)
         return

@@ -10,9 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.errors import InvalidCoordinatesError
+from tunnelclean.errors import (InputFileError, InvalidCoordinatesError, MissingFileError,
+                                OutputLocationError)
 
-__all__ = ["atomic_path", "check_coordinates", "file_hash"]
+__all__ = ["atomic_path", "check_coordinates", "file_hash", "check_input_file", "check_not_a_directory",
+           "check_output_dir"]
 
 
 @contextlib.contextmanager
@@ -60,3 +62,34 @@ def file_hash(path: Path, algorithm: str = "sha256", chunk: int = 1 << 22) -> st
         while block := f.read(chunk):
             h.update(block)
     return f"{algorithm}:{h.hexdigest()}"
+
+
+def check_not_a_directory(path: str | Path) -> Path:
+    """Refuse a folder where a point-cloud file is expected (a missing path is left to the reader)."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputFileError(path, "is a directory, not a point-cloud file",
+                             "give the cloud file itself")
+    return path
+
+
+def check_input_file(path: str | Path) -> Path:
+    """``path`` as a Path if it is an existing file; else a clear error naming it."""
+    path = check_not_a_directory(path)
+    if not path.is_file():
+        raise MissingFileError(path, "no such file", "check the path")
+    return path
+
+
+def check_output_dir(out: str | Path) -> Path:
+    """Refuse an output folder that cannot be created because it, or a folder above it, is a file:
+    found before any work, not at the first write."""
+    out = Path(out)
+    for p in (out, *out.parents):
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                where = "it is a file" if p == out else f"{p} is a file"
+                raise OutputLocationError(f"{out}: cannot create the output folder, {where}; "
+                                          "choose another output folder")
+            break
+    return out

@@ -1,0 +1,113 @@
+"""Bad option values and paths: one line naming the problem, exit code 2, no traceback, and
+nothing computed; values that would make the work explode are refused before it starts."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from typer.testing import CliRunner
+
+from schemas.denoise import DenoiseParams
+from schemas.inspect import InspectParams
+from schemas.train import TrainParams
+from tunnelclean.cli import app
+from tunnelclean.errors import ConfigError
+from tunnelclean.io import write
+
+
+@pytest.fixture
+def scene(tube_cloud, tmp_path):
+    inp = write(tmp_path / "t.laz", tube_cloud)
+    (tmp_path / "afile").write_text("not a folder")
+    (tmp_path / "scan.laz").mkdir()
+    return tmp_path, inp
+
+
+def _fails_in_one_line(args: list[str], *expected: str):
+    r = CliRunner().invoke(app, [str(a) for a in args])
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output and not (
+        r.exception and not isinstance(r.exception, SystemExit)), r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    for text in expected:
+        assert text in lines[0], (text, lines[0])
+    return lines[0]
+
+
+CASES = {
+    "denoise --out under a file": (
+        lambda d, i: ["denoise", i, "--out", d / "afile" / "o", "--method", "sor"],
+        ["afile is a file", "choose another output folder"]),
+    "sections --out under a file": (
+        lambda d, i: ["sections", i, "--out", d / "afile" / "s"], ["afile is a file"]),
+    "synthesize --out under a file": (
+        lambda d, i: ["synthesize", "--preset", "wuxi", "--n", "1", "--out", d / "afile" / "x"],
+        ["afile is a file"]),
+    "--voxel 1e-9": (
+        lambda d, i: ["denoise", i, "--out", d / "o", "--voxel", "1e-9"],
+        ["voxel", "outside 0.001 to 0.5 m"]),
+    "--voxel inf": (
+        lambda d, i: ["denoise", i, "--out", d / "o", "--voxel", "inf"],
+        ["voxel size inf m", "outside 0.001 to 0.5 m"]),
+    "malformed --chainages": (
+        lambda d, i: ["sections", i, "--out", d / "s", "--chainages", "10,twelve"],
+        ["--chainages '10,twelve'", "comma list of numbers"]),
+    "malformed --exclude-angles": (
+        lambda d, i: ["sections", i, "--out", d / "s", "--exclude-angles", "-135"],
+        ["--exclude-angles '-135'", "lo:hi"]),
+    "malformed --lining-codes": (
+        lambda d, i: ["sections", i, "--out", d / "s", "--lining-codes", "64,lining"],
+        ["--lining-codes '64,lining'", "whole numbers"]),
+    "synthesize --set length=0": (
+        lambda d, i: ["synthesize", "--preset", "wuxi", "--n", "1", "--out", d / "syn",
+                      "--set", "length=0"], ["length"]),
+    "denoise a directory": (
+        lambda d, i: ["denoise", d / "scan.laz", "--out", d / "o", "--method", "sor"],
+        ["scan.laz: is a directory"]),
+    "sections a directory": (
+        lambda d, i: ["sections", d / "scan.laz", "--out", d / "s"], ["scan.laz: is a directory"]),
+    "--stride 1e-6": (
+        lambda d, i: ["denoise", i, "--out", d / "o", "--stride", "1e-6"],
+        ["stride", "every voxel about 1/stride times"]),
+    "--tile-length 0.001": (
+        lambda d, i: ["denoise", i, "--out", d / "o", "--tile-length", "0.001", "--method", "sor"],
+        ["tile length 0.001 m", "network pass"]),
+    "--tile-length 2 with 5 m margins": (
+        lambda d, i: ["denoise", i, "--out", d / "o", "--tile-length", "2", "--margin", "5",
+                      "--method", "sor"], ["segments every point in 6 tiles"]),
+    "sections --spacing 1e-7": (
+        lambda d, i: ["sections", i, "--out", d / "s", "--spacing", "1e-7"],
+        ["spacing 1e-07 m plans 80,0", "more than its points can fill"]),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_option_values_fail_in_one_line_with_exit_2(scene, case):
+    d, inp = scene
+    args, expected = CASES[case]
+    line = _fails_in_one_line(args(d, inp), *expected)
+    assert "no such file" not in line
+    for name in ("o", "s", "syn"):
+        assert not (d / name).exists() or not any((d / name).iterdir()), name
+
+
+@pytest.mark.parametrize("voxel", [float("inf"), float("nan"), 1e-9, 0.0009, 0.51, -0.01])
+def test_voxel_sizes_outside_1mm_to_half_a_metre_are_refused(tmp_path, voxel):
+    for make in (lambda: DenoiseParams(input=tmp_path / "a.laz", out=tmp_path / "o", voxel=voxel),
+                 lambda: InspectParams(input=tmp_path / "a.laz", voxel=voxel),
+                 lambda: TrainParams(data=[tmp_path], val=[tmp_path], out=tmp_path / "m",
+                                     voxel=voxel)):
+        with pytest.raises(ValidationError, match="0.001 to 0.5 m"):
+            make()
+    for ok in (0.001, 0.04, 0.5):
+        assert DenoiseParams(input=tmp_path / "a.laz", out=tmp_path / "o", voxel=ok).voxel == ok
+
+
+def test_station_count_is_bounded_by_the_cloud():
+    from tunnelclean.geometry.sections import stations_regular
+
+    assert len(stations_regular(None, 1.0, 0.0, 30.0, max_count=100)) == 31
+    with pytest.raises(ConfigError, match="at least 0.3 m"):
+        stations_regular(None, 1e-7, 0.0, 30.0, max_count=100)
+    assert np.allclose(stations_regular(None, 0.3, 0.0, 30.0, max_count=101), np.arange(101) * 0.3)
