@@ -28,17 +28,28 @@ def test_label_mapping_spec():
 
 @pytest.mark.parametrize("method", ["sor", "radius", "geometric"])
 def test_baselines_run_through_the_pipeline(small_tunnel, tmp_path, method):
+    from tunnelclean.baselines.filters import RadiusFilter, SORFilter
+
     s = denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "o", method=method,
                               radius_r=0.15, radius_nb=4))
-    lab = read(tmp_path / "o" / s["outputs"]["labelled"])
-    codes = set(np.unique(lab.attributes["classification"]).tolist())
-    assert codes <= {64, 7} and 64 in codes
-    truth = lab.attributes["classification"]
-    src = read(small_tunnel).attributes["classification"]
-    if method == "geometric":      # the hand-coded baseline finds most of the lining
-        lin = src == 64
-        assert np.mean(truth[lin] == 64) > 0.9
-    assert s["voxel"] is None      # filters work on the raw points
+    pred = np.asarray(read(tmp_path / "o" / s["outputs"]["labelled"]).attributes["classification"])
+    src = read(small_tunnel)
+    truth = np.asarray(src.attributes["classification"])
+    assert s["voxel"] is None and len(s["tiles"]) == 1     # raw points, one 40 m tile
+    assert set(np.unique(pred).tolist()) == {64, 7}
+    if method != "geometric":
+        # the pipeline adds nothing to a filter: its labels are the filter's own on the cloud
+        f = SORFilter(10, 1.0) if method == "sor" else RadiusFilter(4, 0.15)
+        kept = f.predict(None, src.world, {})[:, 0] == 1
+        assert np.array_equal(pred, np.where(kept, 64, 7))
+    lining = truth == 64
+    removed = pred == 7
+    assert lining.any() and (~lining).any()
+    # each baseline removes the tunnel's other points far more often than its lining
+    assert removed[lining].mean() < 0.01
+    assert removed[~lining].mean() > 3 * removed[lining].mean() and removed[~lining].any()
+    if method == "geometric":      # the hand-coded baseline finds the lining and most of the rest
+        assert np.mean(pred[lining] == 64) > 0.9 and removed[~lining].mean() > 0.5
 
 
 def test_evaluate_writes_table4_and_figures(small_tunnel, tiny_model, tmp_path):
