@@ -40,7 +40,7 @@ def denoise_flow(params: DenoiseParams) -> dict:
             {"curved": cl["curved"], "length": float(cl["s"][-1])}, res["tile"]["plan"],
             outs["counts"], res["tile"]["n"], {"flow": time.perf_counter() - t0},
             sum(v["voxels"] for v in res["voxels"]), True, [], res["ingest"]["sha256"])
-        summary.update(outputs=outs["names"], engine="prefect")
+        summary.update(outputs=outs["names"], engine="prefect", qa=res["qa"])
         shutil.rmtree(stage / ".cache", ignore_errors=True)
         (stage / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
         publish(stage, params.out)

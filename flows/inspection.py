@@ -26,6 +26,8 @@ from flows.runners import dask_runner, deployment_runner
 from schemas.denoise import SENSOR_VOXEL
 from schemas.inspect import InspectParams
 from tasks.stages import key_of
+from tunnelclean.io.common import check_room
+from tunnelclean.io.staging import space_needed
 
 __all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan"]
 
@@ -60,7 +62,13 @@ def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
 
 
 def _link(src: Path, dst: Path) -> None:
+    """Hard-link a cached file into a run folder (a copy across file systems). The cached file
+    is made read-only first: every run that links it shares it, so an edit in place fails
+    instead of changing them all (the cache's file record catches what still gets through)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
+    mode = src.stat().st_mode
+    if mode & 0o222:
+        os.chmod(src, mode & ~0o222)
     try:
         os.link(src, dst)
     except OSError:
@@ -74,6 +82,16 @@ def compare_stage(old_sections: str, new_sections: str, out: str, threshold: flo
 
     return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,
                                         threshold=threshold, fit=fit if fit != "both" else "circle"))
+
+
+def _qa_line(qa: dict | None) -> str:
+    if not qa:
+        return "- guard: not run"
+    line = (f"- guard: **{qa['status']}** (surface removed {100 * qa['surface_removed']:.1f} %, "
+            f"{qa['stations_flagged']} of {qa['stations_judged']} stations flagged)")
+    if qa["status"] == "suspect":
+        line += ": " + "; ".join(qa["reasons"])
+    return line
 
 
 @task(name="report")
@@ -90,6 +108,7 @@ def report_stage(run_dir: str, record: dict) -> dict:
              f"`{record['input_sha256'][7:19]}`)",
              f"- method: {record['method']['method']} / model `{record['method'].get('model', '')}`",
              "- points per class: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()),
+             _qa_line(record.get("qa")),
              f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
              f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
              "- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
@@ -130,6 +149,7 @@ def inspect_flow(params: InspectParams) -> dict:
                                                       ).strftime("%Y-%m-%d")
     run_id = f"{dt.datetime.now(dt.timezone.utc).strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
     runs = Path(params.runs)
+    check_room(runs, space_needed(scan, work_files=True), "the stage cache and outputs")
     run = runs / params.tunnel / epoch / run_id
     run.mkdir(parents=True)
     cache = runs / ".cache"
@@ -185,7 +205,10 @@ def inspect_flow(params: InspectParams) -> dict:
     record.update(
         points=res["tile"]["n"], input_sha256=res["ingest"]["sha256"], method=res["method"]["describe"],
         **class_counts(get_scheme(res["method"]["scheme"]), outs["counts"]),
-        outputs=outs["names"], sections="sections.parquet", stage_keys={**res["keys"], "sections": k_sec})
+        outputs=outs["names"], sections="sections.parquet", qa=res["qa"],
+        stage_keys={**res["keys"], "sections": k_sec})
+    if res["qa"]["status"] == "suspect":
+        log.warning("the result is suspect: %s", "; ".join(res["qa"]["reasons"]))
     prev = find_previous(runs, params.tunnel, epoch)
     if prev is not None and (prev / "sections.parquet").exists():
         ts = time.perf_counter()
@@ -204,7 +227,7 @@ def inspect_flow(params: InspectParams) -> dict:
     log.info("inspection %s/%s done in %.1f s: %s", params.tunnel, epoch, record["total_s"], run)
     return {"run_dir": str(run), **{k: record[k] for k in ("tunnel", "epoch", "run_id", "points",
                                                             "counts_by_class", "total_s")},
-            "comparison": record.get("comparison"), "timings_s": timings}
+            "comparison": record.get("comparison"), "timings_s": timings, "qa": record["qa"]}
 
 
 def run_inspect(params: InspectParams) -> dict:

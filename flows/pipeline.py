@@ -5,17 +5,34 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tasks.stages import STAGE_TASKS, ingest_task, is_built, key_of, method_info_task
+from tasks.qa import qa_task
+from tasks.stages import STAGE_TASKS, damage, ingest_task, key_of, method_info_task
 
 __all__ = ["denoise_stages", "stage"]
 
 
 def stage(name: str, refresh: list[str], cache_dir: str | None = None):
-    """The task of a stage, forced to recompute when asked or when its folder is missing."""
+    """The task of a stage, forced to recompute when asked or when its folder is missing,
+    incomplete or damaged (a file changed since it was built)."""
     t = STAGE_TASKS[name]
-    if name in refresh or (cache_dir is not None and not is_built(cache_dir)):
+    why = damage(cache_dir) if cache_dir is not None else None
+    if why is not None and why != "not built":
+        _log().warning("cache entry %s is damaged (%s): recomputing it", cache_dir, why)
+    if name in refresh or why is not None:
         return t.with_options(refresh_cache=True)
     return t
+
+
+def _log():
+    import logging
+
+    from prefect import get_run_logger
+    from prefect.exceptions import MissingContextError
+
+    try:
+        return get_run_logger()
+    except MissingContextError:
+        return logging.getLogger(__name__)
 
 
 def _dir(root: Path, key: str) -> str:
@@ -70,11 +87,12 @@ def denoise_stages(input_path: str, spec, voxel_override, sensor_voxel: float, t
             progress(i + 1, len(inf_f))
     # the inference futures carry the voxel record (a future input); keep the plain paths
     probs = [{"path": p["path"]} for p in probs]
+    check = qa_task(spec, binned["plan"], tiles, vox, probs)
     k_merge = key_of("merge", inf_keys, info["scheme"])
     merged = stage("merge", refresh, _dir(cache_root, k_merge))(k_merge, _dir(cache_root, k_merge), tiles, vox, probs,
                                      binned["n"], info["scheme"])
     k_out = key_of("outputs", k_merge, chunk_size)
     outs = stage("outputs", refresh, _dir(cache_root, k_out))(k_out, _dir(cache_root, k_out), input_path, merged, chunk_size)
     return {"ingest": ing, "method": info, "voxel": voxel, "axis": ax, "tile": binned,
-            "voxels": vox, "merge": merged, "outputs": outs, "keys": {
+            "voxels": vox, "merge": merged, "outputs": outs, "qa": check, "keys": {
                 "axis": k_axis, "tile": k_tile, "merge": k_merge, "outputs": k_out}}

@@ -89,6 +89,10 @@ def check_tiling(tile_length: float, margin: float) -> None:
 
 #: A number fixed for every sample, or ``[lo, hi]``: drawn uniformly per sample.
 Range = Union[float, tuple[float, float]]
+#: The same, non-negative / between 0 and 1.
+NonNegRange = Union[NonNeg, tuple[NonNeg, NonNeg]]
+FractionRange = Union[Fraction, tuple[Fraction, Fraction]]
+PositiveRange = Union[Positive, tuple[Positive, Positive]]
 
 
 class Strict(BaseModel):

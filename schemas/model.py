@@ -10,7 +10,8 @@ from schemas.common import Strict
 __all__ = ["ModelConfig", "MODEL_PRESETS", "FEATURES", "feature_channels", "model_preset"]
 
 #: Input features and their channel counts. ``xyz`` (patch-normalised) is always first.
-FEATURES = {"xyz": 3, "normals": 3, "rgb": 3, "intensity": 1, "height": 1}
+FEATURES = {"xyz": 3, "normals": 3, "rgb": 3, "intensity": 1, "height": 1, "envelope": 1,
+            "scale": 1}
 
 
 def feature_channels(features: list[str]) -> int:
@@ -26,8 +27,11 @@ class ModelConfig(Strict):
     dim_features: int = Field(8, ge=1)
     k: int = Field(16, ge=2, le=64)
     num_points: int = Field(40960, ge=64)
-    features: list[Literal["xyz", "normals", "rgb", "intensity", "height"]] = Field(
-        default_factory=lambda: ["xyz"])
+    features: list[Literal["xyz", "normals", "rgb", "intensity", "height", "envelope", "scale"]] = \
+        Field(default_factory=lambda: ["xyz"])
+    #: "metric": patches in metres; "section": each patch scaled so its cross-section has the
+    #: size of a 2.75 m metro ring (the network then sees every tunnel at one size)
+    frame: Literal["metric", "section"] = "metric"
     num_classes: int = Field(3, ge=2)
     dropout: float = Field(0.5, ge=0, lt=1)
     bn_momentum: float = Field(0.1, gt=0, le=1)   # torch convention; Open3D-ML uses 0.01

@@ -10,12 +10,14 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import Fraction, NonNeg, Positive, Range, Strict
+from schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
+                            PositiveRange, Range, Strict)
 
 __all__ = [
     "Arc", "ProfileParams", "AlignmentParams", "PoseParams", "DensityParams", "CavityParams",
     "NoiseParams", "JointParams", "TrackParams", "WalkwayParams", "CableParams", "PipeParams",
-    "FixtureParams", "AncillaryParams", "DeformationParams", "SynthParams", "SynthesizeParams",
+    "FixtureParams", "AncillaryParams", "DeformationParams", "RockParams", "CatenaryParams",
+    "HangingParams", "Variant", "SynthParams", "SynthesizeParams",
     "load_preset", "apply_overrides", "PRESET_DIR",
 ]
 
@@ -35,13 +37,24 @@ class Arc(Strict):
 class ProfileParams(Strict):
     """Cross-section shape, cut by the pavement / track-bed plane and optionally at the crown."""
 
-    kind: Literal["circle", "ellipse", "horseshoe", "arcs"] = "circle"
+    kind: Literal["circle", "ellipse", "horseshoe", "arcs", "multicentre", "box"] = "circle"
     radius: Range = 2.75            # circle
     a: Range = 7.42                 # ellipse: horizontal semi-axis
     b: Range = 5.18                 # ellipse: vertical semi-axis (b <= a enforced per sample)
     width: Range = 8.5              # horseshoe: full width
     height: Range = 6.4             # horseshoe: crown above pavement
     arcs: list[Arc] | None = None   # arcs: explicit multi-centre profile, counter-clockwise
+    half_width: PositiveRange = 5.0        # multicentre, box: half the greatest width (m)
+    n_arcs: Literal[3, 5] = 3       # multicentre: crown + side arcs (3) or + shoulder arcs (5)
+    invert: bool = False            # multicentre: a tight foot arc turning in below the walls
+    side_ratio: Range = (0.55, 0.85)  # multicentre: wall radius / crown radius
+    crown_sweep_deg: Range = (35.0, 60.0)   # multicentre: crown arc, each side of the top
+    shoulder_sweep_deg: Range = (15.0, 25.0)  # multicentre 5-arc: shoulder arc turn
+    below_springline_deg: Range = (5.0, 30.0)  # multicentre: wall turn past vertical
+    box_height: PositiveRange = 5.0        # box: pavement to roof (m)
+    corner_ratio: Range = (0.05, 0.3)  # box: corner radius / min(half width, height)
+    pavement_frac: FractionRange = (0.05, 0.3)  # multicentre, box: pavement above the profile's foot,
+                                        # as a fraction of the foot's depth below the springline
     pavement_z: Range = -2.8        # pavement plane, relative to the profile centre
     crown_z: float | None = None    # no lining above this height (open crown), None: closed
     scale: Range = 1.0              # whole-profile scale factor
@@ -72,33 +85,37 @@ class PoseParams(Strict):
 class DensityParams(Strict):
     """How sampling density varies: uniform grid, a TLS scanner fall-off, or patchy (photogrammetry)."""
 
-    mode: Literal["uniform", "scanner", "patchy"] = "uniform"
-    scanner_spacing: Positive = 20.0   # m between virtual scanner stations along the axis
-    reference_range: Positive = 3.0    # m: at this range the scanner keeps every grid point
+    mode: Literal["uniform", "scanner", "patchy", "profile", "mls"] = "uniform"
+    scanner_spacing: PositiveRange = 20.0   # m between virtual scanner stations along the axis
+    reference_range: PositiveRange = 3.0    # m: at this range the scanner keeps every grid point
     min_keep: Fraction = 0.05          # lowest keep probability anywhere
-    patch_scale: Positive = 2.0        # m: size of density patches (patchy mode)
+    incidence_power: NonNeg = 0.0      # scanner: keep *= cos(incidence)^power (0: off)
+    station_offset: NonNegRange = 0.0       # scanner: stations this far (m) off the centre, across/up
+    patch_scale: PositiveRange = 2.0       # m: size of density patches (patchy mode)
+    profile_spacing: PositiveRange = (0.1, 1.0)   # profile scanner: m between measured cross-sections
+    mls_pitch: PositiveRange = (0.02, 0.12)   # mobile mapping: m advance per helical scan line
 
 
 class CavityParams(Strict):
     """Circular holes by a spatial Poisson process (occlusions, missing data)."""
 
-    ratio_lining: Fraction = 0.5
-    ratio_pavement: Fraction = 0.1
+    ratio_lining: FractionRange = 0.5   # share of the surface removed
+    ratio_pavement: FractionRange = 0.1
     max_radius: NonNeg = 1.0          # radius ~ U(0, max_radius)
 
 
 class NoiseParams(Strict):
     """Rectangular noise clusters by a spatial Poisson process, offset and tilted off the surface."""
 
-    ratio_lining: NonNeg = 0.05       # added noise points / lining points
-    ratio_pavement: NonNeg = 0.01
+    ratio_lining: NonNegRange = 0.05    # added noise points / lining points
+    ratio_pavement: NonNegRange = 0.01
     resolution: Positive = 0.05       # sampling of each cluster
     max_side: NonNeg = 0.5            # sides ~ U(0, max_side)
     max_offset: NonNeg = 0.3          # centre displaced along the normal ~ U(-max_offset/4, max_offset)
     max_tilt_deg: float = Field(90.0, ge=0, le=90)
     edge_fraction: Fraction = 0.0     # share of clusters put at edges (pavement junction, cavity rims)
     edge_width: NonNeg = 0.1          # how far from the edge line an edge cluster's centre may be
-    stray_ratio: NonNeg = 0.0         # isolated stray points anywhere in the tunnel volume / surface pts
+    stray_ratio: NonNegRange = 0.0        # isolated stray points anywhere in the tunnel volume / surface pts
 
 
 class JointParams(Strict):
@@ -177,6 +194,42 @@ class FixtureParams(Strict):
     poles_per_100m: NonNeg = 4.0
 
 
+class RockParams(Strict):
+    """Unlined rock or shotcrete: smooth random undulation of the surface along its normal."""
+
+    amplitude: NonNegRange = 0.0      # m, standard deviation of the undulation (0: smooth lining)
+    scale: PositiveRange = (0.3, 2.0)  # m, wavelength of the undulation
+
+
+class CatenaryParams(Strict):
+    """Railway overhead line: contact and messenger wires near the crown, droppers, cantilevers."""
+
+    enabled: bool = False
+    drop: Range = (0.4, 1.2)          # m from the crown down to the contact wire
+    wire_radius: Range = (0.006, 0.012)
+    cantilever_spacing: Range = (8.0, 25.0)   # m between cantilevers / hangers
+    offset: Range = (-0.4, 0.4)       # m across from the tunnel centre (each track has one)
+    tracks: tuple[int, int] = (1, 1)   # overhead lines (double-track: 2)
+
+
+class HangingParams(Strict):
+    """Road-tunnel equipment under the crown: jet fans, lamps, signs."""
+
+    enabled: bool = False
+    per_100m: NonNeg = 6.0
+    size: Range = (0.3, 1.2)          # m, along the tunnel and across
+    drop: Range = (0.2, 0.8)          # m below the lining
+
+
+class Variant(Strict):
+    """One kind of tunnel in a mixed preset: drawn with probability ``weight`` / total and
+    applied to the base recipe as nested overrides (``set``)."""
+
+    name: str
+    weight: Positive = 1.0
+    set: dict = Field(default_factory=dict)
+
+
 class AncillaryParams(Strict):
     """Non-structural things real tunnels have (the method's stated limits)."""
 
@@ -187,6 +240,8 @@ class AncillaryParams(Strict):
     surface_cables: PipeParams = PipeParams(count=(0, 0), radius=(0.005, 0.02),
                                             standoff=(0.0, 0.02), angle_deg=(-45.0, 90.0))
     fixtures: FixtureParams = FixtureParams()
+    catenary: CatenaryParams = CatenaryParams()
+    hanging: HangingParams = HangingParams()
     shadows: bool = True      # lining hidden behind each component (as a scanner sees it)
 
 
@@ -205,9 +260,9 @@ class SynthParams(Strict):
 
     name: str = "custom"
     scheme: Literal["dpt", "wuxi", "full"] = "full"
-    length: Range = 40.0
-    resolution: Positive = 0.01        # surface sampling step (m)
-    roughness: NonNeg = 0.002          # sigma of normal jitter (m)
+    length: PositiveRange = 40.0
+    resolution: PositiveRange = 0.01   # surface sampling step (m)
+    roughness: NonNegRange = 0.002     # sigma of normal jitter (m)
     tangential_jitter: Fraction = 1.0  # fraction of a grid step of uniform in-surface jitter
     profile: ProfileParams = ProfileParams()
     alignment: AlignmentParams = AlignmentParams()
@@ -218,6 +273,40 @@ class SynthParams(Strict):
     joints: JointParams = JointParams()
     ancillary: AncillaryParams = AncillaryParams()
     deformation: DeformationParams = DeformationParams()
+    rock: RockParams = RockParams()
+    variants: list[Variant] | None = None   # mixed preset: each sample draws one tunnel kind
+    sensors: list[Variant] | None = None    # ... and, independently, one sensor model
+
+    @model_validator(mode="after")
+    def _variants_valid(self):
+        for v in self.variants or []:   # each combination must make a valid recipe
+            for sensor in self.sensors or [None]:
+                self.with_variant(v, sensor)
+        return self
+
+    def with_variant(self, *variants: "Variant | None") -> "SynthParams":
+        """One concrete recipe: the base (without its variant lists) plus each ``variant.set``."""
+        data = self.model_dump()
+        data["variants"] = data["sensors"] = None
+        for v in variants:
+            if v is None:
+                continue
+            try:
+                data = _merge(data, v.set)
+                SynthParams.model_validate(data)
+            except Exception as exc:
+                raise ValueError(f"variant {v.name!r}: {exc}") from None
+        return SynthParams.model_validate(data)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 class SynthesizeParams(Strict):

@@ -59,6 +59,7 @@ def test_streamed_equals_in_memory(small_tunnel, tiny_model, tmp_path):
     lb = laspy.read(tmp_path / "str" / b["outputs"]["labelled"])
     assert len(a["tiles"]) >= 3
     assert la.points.array.tobytes() == lb.points.array.tobytes()
+    assert a["qa"] == b["qa"] and a["qa"]["stations_judged"] >= 5
 
 
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
@@ -212,6 +213,8 @@ def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, pref
     b = laspy.read(tmp_path / "flow" / flow["outputs"]["labelled"])
     assert a.points.array.tobytes() == b.points.array.tobytes()
     assert flow["counts_by_class"] == local["counts_by_class"]
+    # the guard sees the same voxels and predictions on both routes
+    assert flow["qa"] == local["qa"]
 
 
 def test_shipped_models_load_for_their_methods():

@@ -109,9 +109,11 @@ def synthesize(
                               start_index=start_index, overrides=_parse_sets(set_),
                               dask_address=dask_address, overwrite=overwrite)
     if engine == "prefect":
+        from flows.server import api_server
         from flows.synthesize import run_synthesize
 
-        summary = run_synthesize(params)
+        with api_server():
+            summary = run_synthesize(params)
     else:
         from tunnelclean.synth.batch import synthesize_local
 
@@ -131,7 +133,10 @@ def train(
     out: Path = typer.Option(..., help="model folder, e.g. data/models/NAME"),
     preset: str = typer.Option("cpu", help="cpu (fast, shipped default) or paper (the method's)"),
     aggregator: str = typer.Option("lfa", help="lfa (RandLA-Net) or point_transformer"),
-    features: str = typer.Option("xyz", help="comma list: xyz[,normals,rgb,intensity,height]"),
+    features: str = typer.Option("xyz", help="comma list: xyz[,normals,rgb,intensity,height,"
+                                 "envelope,scale]"),
+    frame: str = typer.Option("metric", help="metric (patches in metres) or section (each patch "
+                              "scaled to one cross-section size)"),
     epochs: int = typer.Option(40),
     steps: int = typer.Option(100, help="training steps per epoch"),
     batch_size: int = typer.Option(4),
@@ -157,7 +162,8 @@ def train(
     from schemas.train import TrainParams
 
     _setup_logging(verbose)
-    model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")]}
+    model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
+             "frame": frame}
     if num_points:
         model["num_points"] = num_points
     params = TrainParams(data=data, val=val, out=out, preset=preset, model=model, epochs=epochs,
@@ -166,9 +172,11 @@ def train(
                          max_minutes=max_minutes, seed=seed, device=device, threads=threads,
                          resume=not no_resume, init_from=init_from, labels=labels, scheme=scheme)
     if engine == "prefect":
+        from flows.server import api_server
         from flows.train import train_flow
 
-        summary = train_flow(params)
+        with api_server():
+            summary = train_flow(params)
     else:
         from tunnelclean.model.train import train as run
 
@@ -206,6 +214,8 @@ def denoise(
     radius_r: float = typer.Option(0.1, help="radius filter: radius (m)"),
     geometric_threshold: float = typer.Option(0.05, help="geometric: residual threshold (m)"),
     ensemble_model: Optional[str] = typer.Option(None, help="ensemble: model file"),
+    strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
+                                "suspect (outputs are still written)"),
     verbose: bool = typer.Option(False, "-v", "--verbose"),
 ):
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
@@ -220,8 +230,10 @@ def denoise(
                            geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
     if engine == "prefect":
         from flows.denoise import run_denoise
+        from flows.server import api_server
 
-        summary = run_denoise(params)
+        with api_server():
+            summary = run_denoise(params)
     else:
         from tunnelclean.denoise import denoise as run
 
@@ -229,6 +241,25 @@ def denoise(
             f"  tile {getattr(t, 'index', t.get('index') if isinstance(t, dict) else t) + 1}/{n}",
             err=True))
     _print_denoise(summary, out)
+    _qa_exit(summary, strict)
+
+
+#: Exit status of a run whose guard says "suspect" under --strict (2 is a bad input).
+SUSPECT_EXIT = 3
+
+
+def _qa_exit(summary: dict, strict: bool) -> None:
+    """Warn when the guard finds the run suspect; with --strict, exit non-zero."""
+    qa = summary.get("qa") or {}
+    if qa.get("status") != "suspect":
+        return
+    where = qa.get("suspect_stations") or []
+    at = (f" at chainage {', '.join(f'{c:g}' for c in where[:12])}{' ...' if len(where) > 12 else ''} m"
+          if where else "")
+    typer.echo(f"warning: the result is suspect{at}: " + "; ".join(qa.get("reasons", [])) +
+               ". The method may not suit this tunnel: check the noise output.", err=True)
+    if strict:
+        raise typer.Exit(SUSPECT_EXIT)
 
 
 def _print_denoise(summary: dict, out: Path) -> None:
@@ -240,6 +271,10 @@ def _print_denoise(summary: dict, out: Path) -> None:
         typer.echo(f"  time:    {summary['total_s']:.1f} s, peak memory {summary['peak_rss_mb']:.0f} MB")
     for w in summary.get("warnings", []):
         typer.echo(f"  note:    {w}")
+    qa = summary.get("qa")
+    if qa:
+        typer.echo(f"  guard:   {qa['status']} (surface removed {100 * qa['surface_removed']:.1f} %, "
+                   f"{qa['stations_flagged']} of {qa['stations_judged']} stations flagged)")
 
 
 def _numbers(text: str | None, option: str, kind=float, example: str = "10,12.5,20") -> list | None:
@@ -314,8 +349,10 @@ def sections(
         centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)
     if engine == "prefect":
         from flows.sections import sections_flow
+        from flows.server import api_server
 
-        res = sections_flow(params)
+        with api_server():
+            res = sections_flow(params)
     else:
         from tunnelclean.sectioning import run_sections
 
@@ -365,8 +402,10 @@ def evaluate(
                             max_files=max_files, figures=not no_figures)
     if engine == "prefect":
         from flows.evaluate import evaluate_flow
+        from flows.server import api_server
 
-        evaluate_flow(params)
+        with api_server():
+            evaluate_flow(params)
     else:
         from tunnelclean.evaluation import evaluate as run
 
@@ -413,18 +452,26 @@ def inspect(
     refresh: Optional[list[str]] = typer.Option(None, help="stage(s) to recompute, e.g. inference"),
     workers: Optional[int] = typer.Option(None),
     dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler"),
+    strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
+                                "suspect (the run folder is still complete)"),
 ):
     """One inspection campaign end to end (the inspect flow): denoise, sections, comparison
     with the previous epoch, report. Cached stages are reused on re-runs."""
     from flows.inspection import run_inspect
+    from flows.server import api_server
     from schemas.inspect import InspectParams
 
-    res = run_inspect(InspectParams(
+    params = InspectParams(
         input=input, tunnel=tunnel, epoch=epoch, runs=runs, model=model, method=method,
         voxel=voxel, tile_length=tile_length, section_spacing=section_spacing, by_ring=by_ring,
         fit=fit, design_radius=design_radius, alert_threshold=alert_threshold,
-        refresh=refresh or [], workers=workers, dask_address=dask_address))
-    typer.echo(json.dumps(res, indent=1, default=str))
+        refresh=refresh or [], workers=workers, dask_address=dask_address)
+    with api_server():
+        res = run_inspect(params)
+    typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
+                          {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
+                          indent=1, default=str))
+    _qa_exit(res, strict)
 
 
 @app.command("run")
@@ -440,6 +487,7 @@ def run_stage(
     """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
     from flows.inspection import run_inspect
+    from flows.server import api_server
     from schemas.inspect import STAGES, InspectParams
     from tunnelclean.errors import InputFileError
 
@@ -456,7 +504,9 @@ def run_stage(
         params["epoch"] = epoch
     else:
         params["epoch"] = rec["epoch"]
-    res = run_inspect(InspectParams.model_validate(params))
+    params = InspectParams.model_validate(params)
+    with api_server():
+        res = run_inspect(params)
     typer.echo(json.dumps(res, indent=1, default=str))
 
 

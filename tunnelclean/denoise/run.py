@@ -18,6 +18,7 @@ from schemas.denoise import SENSOR_VOXEL, DenoiseParams
 from tunnelclean._version import code_version
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish
+from tunnelclean.denoise.qa import check_file, surface_check
 from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_centreline,
                                         grid_origin_of, peak_rss_mb, plan, sample_range,
                                         segment_points, tiles_for)
@@ -127,11 +128,12 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
     grid_origin = grid_origin_of(p.input, xyz.min(axis=0))
     probs = None
     n_vox = 0
+    check = surface_check(method, tiles)
     with timer.stage("segment"):
         for t, mem, owned in tiles_for(local[:, 0], tiles):
             pr, nv = segment_points(method, xyz[mem], local[mem],
                                     {k: v[mem] for k, v in extra.items()}, voxel, grid_origin,
-                                    seed=p.seed + t.index)
+                                    seed=p.seed + t.index, check=check, tile_index=t.index)
             if probs is None:
                 probs = np.zeros((n, pr.shape[1]), dtype=np.float32)
             probs[mem[owned]] = pr[owned]
@@ -146,6 +148,7 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
     counts = dict(zip(*np.unique(codes, return_counts=True)))
     summary = _summary(p, method, voxel, cl, tiles, counts, n, timer, n_vox, False,
                        _tile_warning(cl, p))
+    summary["qa"] = check.result()
     summary["outputs"] = outs.names
     outs.write_summary(summary)
     return summary
@@ -169,11 +172,13 @@ def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
             binned = tf.bin_tiles(p.input, cl_path, p.tile_length, p.margin, p.chunk_size, work, feats)
         origin = grid_origin_of(p.input)
         vox, probs = [], []
+        check = surface_check(method, tf.tile_specs(binned["plan"]))
         for t in binned["tiles"]:
             with timer.stage("voxel"):
                 vox.append(tf.voxel_file(Path(t["path"]), voxel, origin))
             with timer.stage("segment"):
                 probs.append(tf.infer_file(Path(vox[-1]["path"]), method, p.seed + t["index"]))
+                check_file(check, t["index"], vox[-1], probs[-1])
             if progress:
                 progress(t, len(binned["tiles"]))
         with timer.stage("merge"):
@@ -186,6 +191,7 @@ def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
     n_vox = sum(v["voxels"] for v in vox)
     summary = _summary(p, method, voxel, cl, tf.tile_specs(binned["plan"]), counts, binned["n"],
                        timer, n_vox, True, _tile_warning(cl, p))
+    summary["qa"] = check.result()
     summary["outputs"] = outs.names
     outs.write_summary(summary)
     return summary

@@ -58,12 +58,16 @@ def predict_voxels(method, local: np.ndarray, world: np.ndarray, extra: dict, se
 
 
 def segment_points(method, world: np.ndarray, local: np.ndarray, extra: dict, voxel: float,
-                   grid_origin: np.ndarray, seed: int) -> tuple[np.ndarray, int]:
+                   grid_origin: np.ndarray, seed: int, check=None,
+                   tile_index: int = 0) -> tuple[np.ndarray, int]:
     """Per-point class probabilities of one tile's points: voxelise on the global grid, predict
-    the voxels, map back through the inverse index."""
+    the voxels, map back through the inverse index. ``check`` (a
+    :class:`tunnelclean.denoise.qa.SurfaceCheck`) sees the tile's voxels and their predictions."""
     g = voxelize_tile(world, voxel, grid_origin)
     ex = {k: v[g.index] for k, v in extra.items()}
     p = predict_voxels(method, local[g.index], world[g.index], ex, seed)
+    if check is not None:
+        check.add(tile_index, local[g.index], p)
     return p[g.inverse], len(g)
 
 

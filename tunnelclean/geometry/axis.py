@@ -200,8 +200,7 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
     mean = sub.mean(axis=0)
     sub_c = sub - mean
     normals = across_axis_vectors(sub_c)
-    evals, evecs = np.linalg.eigh(normals.T @ normals / len(normals))
-    axis = evecs[:, 0]
+    evals, axis = _axis_of(normals, sub_c)
     # a tunnel's normals span a plane: one eigenvalue near 0, two large
     if evals[0] > 0.15 or evals[1] < 0.1:
         raise NotATunnelError(
@@ -249,6 +248,44 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
         lo, hi = np.percentile(local2[:, 0], [0.05, 99.95])
         cl = Centreline.from_points(_extend(centre, lo - rows2[0, 0], hi - rows2[-1, 0]), curved=True)
     return cl
+
+
+def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: int = 5):
+    """Eigenvalues of the across-axis vectors' scatter and the axis (its smallest eigenvector).
+
+    Robust to vectors that run along the tunnel (pipes, rails and wires, or the flat in-slice
+    neighbourhoods of a profile scan, whose PCA normal is the axis itself): a cloud clearly
+    longer than wide starts from its longest extent, any other from whichever eigenvector of the
+    scatter within 30 degrees of horizontal has most vectors perpendicular to it; then vectors
+    within 60 degrees of the estimate are dropped and the scatter recomputed. The eigenvalues
+    returned are of the kept vectors; if fewer than half are kept the unweighted result stands
+    (and fails the tunnel check).
+    """
+    evals, evecs = np.linalg.eigh(across.T @ across / len(across))
+    axis = evecs[:, 0]
+    start = None
+    if points is not None and len(points) > 3:
+        pc = points - points.mean(axis=0)
+        pv, pvec = np.linalg.eigh(pc.T @ pc)
+        if pv[2] > 4.0 * pv[1] and abs(pvec[2, 2]) < 0.5:   # length > twice the width
+            start = pvec[:, 2]
+    if start is None:
+        # tunnels run within 30 degrees of horizontal (fit_axis refuses steeper axes)
+        score = [np.mean(np.abs(across @ evecs[:, k]) < 0.25) if abs(evecs[2, k]) < 0.5
+                 else -1.0 for k in range(3)]
+        start = evecs[:, int(np.argmax(score))]
+    axis = start
+    for _ in range(iterations):
+        keep = np.abs(across @ axis) < 0.5
+        if keep.mean() < 0.3:
+            break
+        kept = across[keep]
+        ev, vec = np.linalg.eigh(kept.T @ kept / len(kept))
+        moved = abs(abs(float(vec[:, 0] @ axis)) - 1.0)
+        evals, axis = ev, vec[:, 0]
+        if moved < 1e-8:
+            break
+    return evals, axis
 
 
 def _looks_curved(rows: np.ndarray, sagitta: float = 0.1) -> bool:

@@ -20,7 +20,10 @@ import torch
 from schemas.model import ModelConfig
 
 __all__ = ["Tile", "make_tile", "slab_starts", "patch_features", "build_layers", "collate",
-           "augment", "PatchDataset"]
+           "augment", "PatchDataset", "section_envelope", "SECTION_REF"]
+
+#: Section scale (m) every patch is brought to in the ``section`` frame: a metro ring's radius.
+SECTION_REF = 2.75
 
 
 @dataclass
@@ -81,11 +84,47 @@ def _normals(xyz: np.ndarray, neigh: np.ndarray) -> np.ndarray:
     return n.astype(np.float32)
 
 
+def section_envelope(xz: np.ndarray, bins: int = 180, q: float = 85.0):
+    """The outer surface of a cross-section slab, seen from its axis: per point, how far (m)
+    inside the envelope it lies, and the section's scale (median envelope radius, m).
+
+    The envelope is the ``q``-th percentile of the radius in each of ``bins`` angle sectors about
+    the axis (the surface the scanner saw, robust to clutter inside and noise outside), median
+    filtered over five sectors, empty sectors filled from their neighbours. It depends on neither
+    the tunnel's size nor its profile family, so it tells lining from what hangs inside it.
+    """
+    xz = np.asarray(xz, dtype=np.float64)
+    r = np.hypot(xz[:, 0], xz[:, 1])
+    th = np.arctan2(xz[:, 1], xz[:, 0])
+    b = np.minimum(((th + np.pi) / (2 * np.pi) * bins).astype(np.int64), bins - 1)
+    order = np.argsort(b * 1e4 + np.minimum(r, 9e3), kind="stable")   # by bin, then radius
+    counts = np.bincount(b, minlength=bins)
+    env = np.full(bins, np.nan)
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    ok = counts >= 3
+    pos = start[ok] + np.floor((counts[ok] - 1) * q / 100.0).astype(np.int64)
+    env[ok] = r[order[pos]]
+    if not ok.any():
+        return np.zeros(len(r), np.float32), float(np.median(r)) if len(r) else 1.0
+    idx = np.arange(bins)
+    env = np.interp(idx, idx[ok], env[ok], period=bins)
+    pad = np.r_[env[-2:], env, env[:2]]
+    env = np.median(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)
+    # linear interpolation between sector centres
+    f = (th + np.pi) / (2 * np.pi) * bins - 0.5
+    i0 = np.floor(f).astype(np.int64)
+    w = f - i0
+    e = env[i0 % bins] * (1 - w) + env[(i0 + 1) % bins] * w
+    return (e - r).astype(np.float32), float(max(np.median(env), 1e-3))
+
+
 def patch_features(cfg: ModelConfig, xyz: np.ndarray, extra: dict, neigh0: np.ndarray,
-                   stats: dict | None = None) -> np.ndarray:
-    """Input features of a patch in ``cfg.features`` order (xyz always first)."""
+                   stats: dict | None = None, geometry: dict | None = None) -> np.ndarray:
+    """Input features of a patch in ``cfg.features`` order (xyz always first). ``geometry``
+    carries the patch's ``envelope`` depths (m) and section ``scale`` (m) where features use them."""
     cols = [xyz]
     stats = stats or {}
+    geometry = geometry or {}
     for f in cfg.features[1:]:
         if f == "normals":
             cols.append(_normals(xyz, neigh0))
@@ -97,6 +136,11 @@ def patch_features(cfg: ModelConfig, xyz: np.ndarray, extra: dict, neigh0: np.nd
         elif f == "intensity":
             lo, hi = stats.get("intensity", (0.0, 1.0))
             cols.append(((extra["intensity"] - lo) / max(hi - lo, 1e-6)).astype(np.float32))
+        elif f == "envelope":
+            cols.append(np.clip(geometry["envelope"], -0.5, 2.0).reshape(-1, 1).astype(np.float32))
+        elif f == "scale":
+            val = np.log(geometry["scale"] / SECTION_REF)
+            cols.append(np.full((len(xyz), 1), val, dtype=np.float32))
     return np.concatenate(cols, axis=1).astype(np.float32)
 
 
@@ -150,11 +194,16 @@ def make_patch(tile: Tile, start: int, cfg: ModelConfig, rng: np.random.Generato
     idx = slab_indices(len(tile), start, cfg.num_points, rng)
     xyz = tile.local[idx].astype(np.float32).copy()
     xyz[:, 0] -= 0.5 * (xyz[:, 0].min() + xyz[:, 0].max())
+    geometry = {}
+    if cfg.frame == "section" or "envelope" in cfg.features or "scale" in cfg.features:
+        geometry["envelope"], geometry["scale"] = section_envelope(xyz[:, 1:])
+    if cfg.frame == "section":
+        xyz *= np.float32(SECTION_REF / geometry["scale"])
     if train:
         xyz = augment(xyz, rng)
     layers = build_layers(xyz, cfg, workers)
     extra = {k: v[idx] for k, v in tile.extra.items()}
-    feats = patch_features(cfg, layers["xyz"][0], extra, layers["neigh"][0], stats)
+    feats = patch_features(cfg, layers["xyz"][0], extra, layers["neigh"][0], stats, geometry)
     patch = {"features": feats, "index": idx, **layers}
     if tile.labels is not None:
         patch["labels"] = tile.labels[idx]

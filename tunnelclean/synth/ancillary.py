@@ -266,6 +266,82 @@ def _fixtures(sc: Scene, p) -> list[Part]:
     return parts
 
 
+def _crown_z(sc: Scene, x: float) -> float | None:
+    """Height of the lining's roof above ``x`` (the highest profile point near that x)."""
+    best = None
+    for p in sc.profile.pieces:
+        near = np.abs(p.xz[:, 0] - x) < 0.02
+        if near.any():
+            z = float(p.xz[near, 1].max())
+            best = z if best is None else max(best, z)
+    return best
+
+
+def _catenary(sc: Scene, p) -> list[Part]:
+    """Overhead line of a railway: contact and messenger wires, droppers, hangers from the roof."""
+    rng, L = sc.rng, sc.length
+    n_tracks = int(rng.integers(p.tracks[0], p.tracks[1] + 1))
+    half = 0.5 * sc.profile.pavement_width
+    centres = [0.0] if n_tracks == 1 else list(np.linspace(-0.5, 0.5, n_tracks) * min(4.5, half))
+    wires, hangers = [], []
+    down = np.array([0.0, 0.0, -1.0])
+    for xc in centres:
+        x = xc + sample(p.offset, rng)
+        top = _crown_z(sc, x)
+        if top is None:
+            continue
+        zc = top - sample(p.drop, rng)
+        if zc < sc.profile.pavement_z + 3.0:
+            zc = top - 0.25
+        rw = sample(p.wire_radius, rng)
+        zm = min(top - 0.1, zc + rng.uniform(0.2, 0.6))
+        # wires zig-zag a little across the track (stagger), sampled as short straight pieces
+        for z, r in ((zc, rw), (zm, 0.7 * rw)):
+            st = np.arange(0.0, L, 1.0)
+            xs = x + 0.2 * np.sin(2 * np.pi * st / 60.0 + rng.uniform(0, 6.3))
+            k = len(st)
+            wires.append(sc.cylinders(np.stack([st, xs, np.full(k, z)], 1), _rep(_S, k), 1.0, r,
+                                      _rep(down, k)))
+        sp = sample(p.cantilever_spacing, rng)
+        for s0 in np.arange(rng.random() * sp, L, sp):
+            hangers.append(sc.rects([[s0, x - 0.03, zc]], [_Z], [_X], top - zc, 0.06))
+            hangers.append(sc.rects([[s0, x - 0.6, zm]], [_X], [_S], 1.2, 0.05))
+            sc.shade(x, top, 0.1, s0 - 0.05, s0 + 0.1)
+        for s0 in np.arange(rng.random() * 5.0, L, 5.0):   # droppers
+            hangers.append(sc.cylinders([[s0, x, zc]], [_Z], max(zm - zc, 0.05), 0.004,
+                                        [np.array([0.0, 1.0, 0.0])]))
+    parts = []
+    if wires:
+        parts.append(Part(np.concatenate(wires), COMPONENTS["cable"]))
+    if hangers:
+        parts.append(Part(np.concatenate(hangers), COMPONENTS["bracket"]))
+    return parts
+
+
+def _hanging(sc: Scene, p) -> list[Part]:
+    """Jet fans, lamps and signs under the roof: boxes on hangers, with the roof they hide."""
+    rng, L = sc.rng, sc.length
+    half = 0.5 * sc.profile.pavement_width
+    boxes = []
+    for _ in range(rng.poisson(p.per_100m * L / 100.0)):
+        x = rng.uniform(-0.6, 0.6) * half
+        top = _crown_z(sc, x)
+        if top is None:
+            continue
+        a, b = sample(p.size, rng), sample(p.size, rng)
+        c = rng.uniform(0.3, 1.0) * min(a, b)
+        zt = top - sample(p.drop, rng)
+        zb = zt - c
+        s0 = rng.uniform(0, max(L - a, 0.0))
+        x0 = x - b / 2
+        boxes.append(sc.rects([[s0, x0, zb]], [_S], [_X], a, b))                 # underside
+        boxes.append(sc.rects([[s0, x0, zb], [s0, x0 + b, zb]], _rep(_S, 2), _rep(_Z, 2), a, c))
+        boxes.append(sc.rects([[s0, x0, zb], [s0 + a, x0, zb]], _rep(_X, 2), _rep(_Z, 2), b, c))
+        boxes.append(sc.rects([[s0 + a / 2, x - 0.03, zt]], [_Z], [_X], top - zt, 0.06))
+        sc.shade(x, top, b / 2, s0, s0 + a)
+    return [Part(np.concatenate(boxes), COMPONENTS["box"])] if boxes else []
+
+
 def build_ancillary(sc: Scene, params) -> list[Part]:
     """All enabled components (``params``: :class:`schemas.synth.AncillaryParams`)."""
     parts: list[Part] = []
@@ -281,4 +357,8 @@ def build_ancillary(sc: Scene, params) -> list[Part]:
         parts += _pipes(sc, params.surface_cables, component="cable")
     if params.fixtures.enabled:
         parts += _fixtures(sc, params.fixtures)
+    if params.catenary.enabled:
+        parts += _catenary(sc, params.catenary)
+    if params.hanging.enabled:
+        parts += _hanging(sc, params.hanging)
     return [p for p in parts if len(p.pts)]

@@ -39,10 +39,20 @@ class SyntheticTunnel:
         return len(self.xyz)
 
 
-def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
-    """Draw every ranged parameter once: the concrete recipe of one sample (goes to the sidecar)."""
-    pr = params.profile
-    scale = sample(pr.scale, rng)
+def pick_variant(params: SynthParams, rng: np.random.Generator) -> tuple[SynthParams, str | None]:
+    """A mixed preset's recipe for one sample: a tunnel kind and a sensor, each drawn by weight
+    (a preset without variant lists is its own recipe)."""
+    if not params.variants and not params.sensors:
+        return params, None
+    chosen = []
+    for group in (params.variants, params.sensors):
+        if group:
+            w = np.array([v.weight for v in group], float)
+            chosen.append(group[int(rng.choice(len(w), p=w / w.sum()))])
+    return params.with_variant(*chosen), "/".join(v.name for v in chosen)
+
+
+def _profile_dims(pr, scale: float, rng: np.random.Generator) -> dict:
     dims: dict = {}
     if pr.kind == "circle":
         dims["radius"] = sample(pr.radius, rng) * scale
@@ -52,9 +62,32 @@ def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
         dims["a"], dims["b"] = a * scale, min(a, b) * scale
     elif pr.kind == "horseshoe":
         dims["width"], dims["height"] = sample(pr.width, rng) * scale, sample(pr.height, rng) * scale
+    elif pr.kind == "multicentre":
+        crown = sample(pr.crown_sweep_deg, rng)
+        side = sample(pr.side_ratio, rng)
+        upper = [(1.0, crown)]
+        if pr.n_arcs == 5:
+            shoulder = min(sample(pr.shoulder_sweep_deg, rng), 85.0 - crown)
+            upper.append((float(rng.uniform(side, 1.0)), shoulder))
+        dims.update(half_width=sample(pr.half_width, rng) * scale, upper=upper, wall_ratio=side,
+                    below_springline_deg=sample(pr.below_springline_deg, rng),
+                    foot=[float(rng.uniform(0.15, 0.35)), float(rng.uniform(25, 45))]
+                    if pr.invert else None,
+                    pavement_frac=sample(pr.pavement_frac, rng))
+    elif pr.kind == "box":
+        w, h = sample(pr.half_width, rng) * scale, sample(pr.box_height, rng) * scale
+        dims.update(half_width=w, box_height=h, corner=sample(pr.corner_ratio, rng) * min(w, h))
     else:
         dims["arcs"] = [(a.cx * scale, a.cz * scale, a.radius * scale, a.start_deg, a.end_deg)
                         for a in pr.arcs]
+    return dims
+
+
+def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
+    """Draw every ranged parameter once: the concrete recipe of one sample (goes to the sidecar)."""
+    pr = params.profile
+    scale = sample(pr.scale, rng)
+    dims = _profile_dims(pr, scale, rng)
     al = params.alignment
     radius = sample(al.horizontal_radius, rng) if al.horizontal_radius else None
     if radius:
@@ -62,8 +95,22 @@ def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
         radius *= sign
     offset = np.asarray(params.pose.offset, float) + rng.uniform(-1, 1, 3) * params.pose.jitter_offset
     de = params.deformation
+    # draws only for the features a recipe uses, so older presets keep their random streams
+    rock = {"amplitude": sample(params.rock.amplitude, rng), "scale": None}
+    if rock["amplitude"] > 0:
+        rock["scale"] = sample(params.rock.scale, rng)
+    d = params.density
+    dens = {"scanner_spacing": sample(d.scanner_spacing, rng),
+            "reference_range": sample(d.reference_range, rng),
+            "station_offset": sample(d.station_offset, rng),
+            "profile_spacing": sample(d.profile_spacing, rng) if d.mode == "profile" else None,
+            "mls_pitch": sample(d.mls_pitch, rng) if d.mode == "mls" else None}
     return {
         "length": sample(params.length, rng),
+        "resolution": sample(params.resolution, rng),
+        "roughness": sample(params.roughness, rng),
+        "rock": rock,
+        "density": dens,
         "profile": {"kind": pr.kind, **dims,
                     "pavement_z": sample(pr.pavement_z, rng) * scale, "crown_z":
                     None if pr.crown_z is None else pr.crown_z * scale},
@@ -181,32 +228,67 @@ class _Lining:
 
 
 class _Density:
-    """Keep probability of surface points: uniform, TLS scanner fall-off, or patchy.
+    """Keep probability of surface points: uniform, TLS scanner fall-off with range and incidence,
+    patchy (photogrammetry), profile scanner (cross-section lines every ``profile_spacing``) or
+    mobile mapping (helical scan lines ``mls_pitch`` apart).
 
     ``prob(s, x, z)`` broadcasts, so a grid is thinned from row and column coordinates before any
     point position is computed.
     """
 
-    def __init__(self, d, length: float, rng: np.random.Generator):
-        self.d = d
-        self.stations = np.arange(rng.random() * d.scanner_spacing, length + d.scanner_spacing,
-                                  d.scanner_spacing)
+    def __init__(self, d, rec: dict, length: float, res: float, rng: np.random.Generator):
+        self.d, self.res = d, res
+        spacing = rec["scanner_spacing"]
+        self.stations = np.arange(rng.random() * spacing, length + spacing, spacing)
+        self.station_xz = np.zeros((len(self.stations), 2))
+        if rec["station_offset"] > 0:
+            self.station_xz = rng.uniform(-1, 1, self.station_xz.shape) * rec["station_offset"]
+        self.reference_range = rec["reference_range"]
+        self.profile_spacing = rec["profile_spacing"]
+        self.mls_pitch = rec["mls_pitch"]
+        self.phase = rng.random() if self.lines else 0.0
         self.waves = []
+        patch_scale = sample(d.patch_scale, rng)
         for _ in range(6):
             k = rng.normal(size=3)
-            k *= 2 * np.pi / (d.patch_scale * np.linalg.norm(k))
+            k *= 2 * np.pi / (patch_scale * np.linalg.norm(k))
             self.waves.append((k, rng.uniform(0, 2 * np.pi)))
+
+    @property
+    def lines(self) -> bool:
+        """Whether the sensor records lines (profile / mobile scanners): noise is thinned too."""
+        return self.d.mode in ("profile", "mls")
 
     def prob(self, s, x, z) -> np.ndarray | None:
         d = self.d
         if d.mode == "uniform":
             return None
         if d.mode == "scanner":
-            i = np.clip(np.searchsorted(self.stations, s), 1, len(self.stations) - 1)
-            ds = np.minimum(np.abs(s - self.stations[i]), np.abs(s - self.stations[i - 1])) \
-                if len(self.stations) > 1 else np.abs(s - self.stations[0])
-            r2 = ds * ds + x * x + z * z
-            return np.clip(d.reference_range ** 2 / np.maximum(r2, 1e-9), d.min_keep, 1.0)
+            s, x, z = np.broadcast_arrays(s, x, z)
+            i = np.clip(np.searchsorted(self.stations, s), 1, max(1, len(self.stations) - 1))
+            if len(self.stations) > 1:
+                nearer = np.abs(s - self.stations[i - 1]) < np.abs(s - self.stations[i])
+                k = np.where(nearer, i - 1, i)
+            else:
+                k = np.zeros(s.shape, np.int64)
+            ds = s - self.stations[k]
+            dx, dz = x - self.station_xz[k, 0], z - self.station_xz[k, 1]
+            r2 = np.maximum(ds * ds + dx * dx + dz * dz, 1e-9)
+            p = self.reference_range ** 2 / r2
+            if d.incidence_power:
+                rad = np.maximum(np.hypot(x, z), 1e-9)
+                cos_inc = np.abs(dx * x + dz * z) / rad / np.sqrt(r2)
+                p = p * cos_inc ** d.incidence_power
+            return np.clip(p, d.min_keep, 1.0)
+        if d.mode in ("profile", "mls"):
+            if d.mode == "profile":
+                pitch = self.profile_spacing
+                u = s / pitch
+            else:
+                pitch = self.mls_pitch
+                u = s / pitch - np.arctan2(z, x) / (2 * np.pi)
+            frac = np.mod(u + self.phase, 1.0) * pitch
+            return (frac < self.res).astype(np.float64)
         f = 0.0
         for k, ph in self.waves:
             f = f + np.cos(k[0] * s + k[1] * x + k[2] * z + ph)
@@ -222,11 +304,33 @@ class _Density:
         return pts if p is None else pts[rng.random(len(pts)) < p]
 
 
+class _Rock:
+    """Unlined rock / shotcrete undulation along the surface normal: a sum of random plane waves
+    in (chainage, profile arc length) with the given standard deviation and wavelength."""
+
+    def __init__(self, amplitude: float, scale: float, rng: np.random.Generator, n: int = 12):
+        self.amplitude = amplitude
+        ang = rng.uniform(0, np.pi, n)
+        wl = scale * rng.uniform(0.5, 2.0, n)
+        self.k = np.stack([np.cos(ang), np.sin(ang)], 1) * (2 * np.pi / wl)[:, None]
+        self.phase = rng.uniform(0, 2 * np.pi, n)
+
+    def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(s))
+        for (ks, ku), ph in zip(self.k, self.phase):
+            out += np.cos(ks * s + ku * u + ph)
+        return out * (self.amplitude * np.sqrt(2.0 / len(self.phase)))
+
+
 def generate(params: SynthParams, seed) -> SyntheticTunnel:
     """One labelled synthetic tunnel. ``seed``: int, SeedSequence or Generator (explicit randomness)."""
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    params, variant = pick_variant(params, rng)
     rec = resolve(params, rng)
-    L, res = rec["length"], params.resolution
+    if variant is not None:
+        rec["variant"] = variant
+    L, res = rec["length"], rec["resolution"]
+    roughness = rec["roughness"]
     pr = rec["profile"]
     profile = Profile.build(pr["kind"], pr, pr["pavement_z"], pr["crown_z"])
     pr["pavement_z"] = profile.pavement_z
@@ -235,8 +339,8 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
 
     # cavities come first: the components below are real objects, holes are missing data
     cav = params.cavities
-    holes_l = poisson_cavities(lining, cav.ratio_lining, cav.max_radius, rng)
-    holes_p = poisson_cavities([pave], cav.ratio_pavement, cav.max_radius, rng)
+    holes_l = poisson_cavities(lining, sample(cav.ratio_lining, rng), cav.max_radius, rng)
+    holes_p = poisson_cavities([pave], sample(cav.ratio_pavement, rng), cav.max_radius, rng)
 
     scene = Scene(profile, L, res, rng, lining, pave, params.tangential_jitter,
                   shadows=params.ancillary.shadows)
@@ -246,7 +350,9 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     tj = params.tangential_jitter * res
     columns = [piece.at(surf.v_grid) for piece, surf in zip(profile.pieces, lining)]
     # density variation thins every real surface the same way, on the grids before positions
-    density = _Density(params.density, L, rng)
+    density = _Density(params.density, rec["density"], L, res, rng)
+    rock = _Rock(rec["rock"]["amplitude"], rec["rock"]["scale"], rng) \
+        if rec["rock"]["amplitude"] > 0 else None
     x_min = min(profile.pavement_x)
     for surf, (xz, _, _) in zip(lining, columns):
         density.thin_grid(surf, xz[:, 0], xz[:, 1], rng)
@@ -265,7 +371,9 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
         du = (rng.random(n) - 0.5) * tj
         pts[:, 1] = xz[jj, 0] + tan[jj, 0] * du
         pts[:, 2] = xz[jj, 1] + tan[jj, 1] * du
-        d = rng.normal(0.0, params.roughness, n) if params.roughness else np.zeros(n)
+        d = rng.normal(0.0, roughness, n) if roughness else np.zeros(n)
+        if rock is not None:
+            d += rock(pts[:, 0], surf.v_grid[jj] + 1000.0 * k)
         kind = None
         if deform.active:
             dd, kind = deform.displacement(surf.s_grid, xz, nrm, ii, jj)
@@ -285,7 +393,7 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     pav = np.stack([
         pave.s_grid[ii] + (rng.random(len(ii)) - 0.5) * tj,
         x_min + pave.v_grid[jj] + (rng.random(len(ii)) - 0.5) * tj,
-        profile.pavement_z + (rng.normal(0, params.roughness, len(ii)) if params.roughness
+        profile.pavement_z + (rng.normal(0, roughness, len(ii)) if roughness
                               else np.zeros(len(ii))),
     ], 1)
 
@@ -293,8 +401,8 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     nz_ = params.noise
     noise_parts: list[Part] = []
     for surface_pts, ratio, holes, kind in (
-        (lin, nz_.ratio_lining, holes_l, "lining"),
-        (pav, nz_.ratio_pavement, holes_p, "pavement"),
+        (lin, sample(nz_.ratio_lining, rng), holes_l, "lining"),
+        (pav, sample(nz_.ratio_pavement, rng), holes_p, "pavement"),
     ):
         target = int(round(ratio * len(surface_pts)))
         if target <= 0 or len(surface_pts) == 0:
@@ -325,8 +433,12 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
             noise_parts.append(Part(pts[:n_edge_pts], COMPONENTS["edge_noise"]))
             pts = pts[n_edge_pts:]
         noise_parts.append(Part(pts, COMPONENTS["noise_cluster"]))
+    if density.lines:
+        # line scanners record noise only where they measure, like everything else
+        for part in noise_parts:
+            part.pts = density.thin_points(part.pts, rng)
     n_surface = len(lin) + len(pav) + sum(len(p.pts) for p in parts)
-    n_stray = int(round(nz_.stray_ratio * n_surface))
+    n_stray = int(round(sample(nz_.stray_ratio, rng) * n_surface))
     if n_stray:
         noise_parts.append(Part(_stray(n_stray, profile, L, rng), COMPONENTS["stray"]))
 

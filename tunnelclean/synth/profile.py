@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Profile", "ProfilePiece", "circle_xz", "ellipse_xz", "arcs_xz", "horseshoe_arcs"]
+__all__ = ["Profile", "ProfilePiece", "circle_xz", "ellipse_xz", "arcs_xz", "horseshoe_arcs",
+           "multicentre_arcs", "box_xz"]
 
 _DENSE = 2e-4  # polyline step (m); chord error of a 2.75 m circle: ~2e-9 m
 
@@ -85,6 +86,68 @@ def horseshoe_arcs(width: float, height: float) -> tuple[list[tuple], float]:
     return arcs, -zc
 
 
+def multicentre_arcs(half_width: float, upper: list[tuple[float, float]], wall_ratio: float,
+                     below_deg: float, foot: tuple[float, float] | None,
+                     pavement_frac: float) -> tuple[list[tuple], float]:
+    """A tangent-continuous multi-centre (NATM) profile, symmetric about the vertical.
+
+    Walking from the crown top towards +x... mirrored: ``upper`` lists (radius / R1, turn in
+    degrees) of the arcs above the wall, the crown first (ratio 1); the wall arc (radius
+    ``wall_ratio * R1``) turns to vertical, the springline (z = 0, width ``2 * half_width``), and
+    ``below_deg`` further; an optional ``foot`` arc (ratio, turn) curves in towards the invert.
+    Returns the arcs counter-clockwise from the +x foot and the pavement height,
+    ``pavement_frac`` of the foot's depth below the springline above the lowest point.
+    """
+    ratios = [r for r, _ in upper] + [wall_ratio]
+    turns = [np.radians(t) for _, t in upper]
+    turns.append(np.pi / 2 - sum(turns))
+    if turns[-1] <= 0:
+        raise ValueError("multicentre: the arcs above the wall turn past vertical")
+    ends = np.cumsum(turns)
+    w_unit = float(sum(r * (np.sin(e) - np.sin(e - t)) for r, t, e in zip(ratios, turns, ends)))
+    r1 = half_width / w_unit
+    chain = [(r * r1, t) for r, t in zip(ratios, turns)]
+    chain[-1] = (chain[-1][0], chain[-1][1] + np.radians(below_deg))
+    if foot is not None:
+        chain.append((foot[0] * r1, np.radians(foot[1])))
+    # walk one half from the crown top (0, 0) going to -x: each centre lies on the inner normal
+    half, p, ang = [], np.array([0.0, 0.0]), 90.0
+    for r, phi in chain:
+        c = p - r * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+        a1 = ang + np.degrees(phi)
+        half.append((float(c[0]), float(c[1]), float(r), float(ang), float(a1)))
+        p = c + r * np.array([np.cos(np.radians(a1)), np.sin(np.radians(a1))])
+        ang = a1
+    z_spring = half[len(ratios) - 1][1]     # the wall arc's centre height: vertical tangent
+    half = [(cx, cz - z_spring, r, a0, a1) for cx, cz, r, a0, a1 in half]
+    mirror = [(-cx, cz, r, 180.0 - a1, 180.0 - a0) for cx, cz, r, a0, a1 in half][::-1]
+    crown = (0.0, half[0][1], half[0][2], mirror[-1][3], half[0][4])
+    arcs = mirror[:-1] + [crown] + half[1:]
+    bottom = p[1] - z_spring
+    return arcs, float(bottom * (1.0 - pavement_frac))
+
+
+def box_xz(half_width: float, height: float, corner: float, below: float = 0.3) -> np.ndarray:
+    """A cut-and-cover box with rounded top corners, counter-clockwise from the right wall's foot
+    ``below`` metres under the pavement (z = 0 at the pavement, roof at ``height``)."""
+    w, h, rc = half_width, height, min(corner, 0.95 * min(half_width, height))
+
+    def line(a, b):
+        n = max(2, int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]) / _DENSE)))
+        t = np.linspace(0, 1, n + 1)[:, None]
+        return np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
+
+    def arc(c, a0, a1):
+        n = max(8, int(np.ceil(abs(np.radians(a1 - a0)) * rc / _DENSE)))
+        th = np.radians(np.linspace(a0, a1, n + 1))
+        return np.stack([c[0] + rc * np.cos(th), c[1] + rc * np.sin(th)], 1)
+
+    parts = [line((w, -below), (w, h - rc)), arc((w - rc, h - rc), 0.0, 90.0),
+             line((w - rc, h), (-w + rc, h)), arc((-w + rc, h - rc), 90.0, 180.0),
+             line((-w, h - rc), (-w, -below))]
+    return np.concatenate([parts[0]] + [q[1:] for q in parts[1:]])
+
+
 def _clip(xz: np.ndarray, zmin: float, zmax: float) -> list[np.ndarray]:
     """Pieces of a polyline with zmin <= z <= zmax, ends interpolated exactly onto the planes."""
     z = xz[:, 1]
@@ -147,6 +210,17 @@ class Profile:
             params = {**params, "arcs": arcs}
         elif kind == "arcs":
             xz = arcs_xz(params["arcs"])
+        elif kind == "multicentre":
+            arcs, pavement_z = multicentre_arcs(
+                params["half_width"], params["upper"], params["wall_ratio"],
+                params["below_springline_deg"], params.get("foot"), params["pavement_frac"])
+            xz = arcs_xz(arcs)
+            params = {**params, "arcs": arcs}
+        elif kind == "box":
+            h = params["box_height"]
+            xz = box_xz(params["half_width"], h, params["corner"])
+            xz[:, 1] -= h / 2          # origin at mid-height, inside the section
+            pavement_z = -h / 2
         else:
             raise ValueError(f"unknown profile kind {kind!r}")
         zmax = np.inf if crown_z is None else crown_z

@@ -1,0 +1,184 @@
+"""The label-free guard of a denoise run: did the method remove the tunnel's own surface?
+
+A scanner sees the tunnel's surface as the outer envelope of each cross-section; clutter hangs
+inside it. Per station (a slab of chainage), the check finds the envelope voxels (within
+``depth`` of the envelope, :func:`tunnelclean.model.data.section_envelope`) above the floor band
+(the lowest ``max(floor_band, 10 % of the section scale)``: pavement and track bed, which a
+lining / other scheme removes by design) and measures
+
+- ``removed``: the share of them the method labelled noise or ancillary (the clean output drops
+  them). A model used on a tunnel it cannot handle removes the lining itself: ringo through the
+  metro-only model loses most of its surface.
+- ``coverage``: the share of the angle sectors holding envelope voxels that still hold a kept
+  one (a crown or a wall deleted whole shows here even when the rest is fine).
+
+and over the run, the predicted class shares against those of the model's training data.
+``status`` is ``"suspect"`` when the surface removed, the coverage lost or the class shares
+cross the thresholds of :class:`QAThresholds`, with the stations concerned; else ``"ok"``.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from tunnelclean.geometry.tiling import TileSpec, core_tile
+from tunnelclean.model.data import section_envelope
+
+__all__ = ["QAThresholds", "SurfaceCheck", "training_shares", "surface_check", "check_file",
+           "qa_from_files"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class QAThresholds:
+    """When a run is suspect. Shares are of envelope voxels; lengths in metres."""
+
+    station: float = 5.0            # chainage slab of one station
+    depth: float = 0.05             # envelope band: within this of the outer surface
+    bins: int = 72                  # angle sectors for the coverage (5 degrees)
+    run_removed: float = 0.10       # suspect above this share of the surface removed overall
+    station_removed: float = 0.30   # a station is flagged above this share
+    station_coverage: float = 0.75  # ... or below this coverage of its measured sectors
+    station_share: float = 0.10     # suspect when more than this share of stations is flagged
+    min_envelope: int = 50          # stations with fewer envelope voxels are not judged
+    floor_band: float = 0.3         # envelope this close above the lowest one is the floor
+    lining_share_ratio: float = 0.25  # suspect if the lining share < this x the training share
+
+
+def training_shares(record: dict | None, scheme) -> dict | None:
+    """Class shares of a model's training data: recorded, or from its inverse-square-root
+    class weights (``w ~ 1 / sqrt(freq)``); None for methods without a training record."""
+    if not record:
+        return None
+    if record.get("train_class_shares"):
+        return dict(record["train_class_shares"])
+    w = record.get("class_weights")
+    if not w or len(w) != scheme.num_classes:
+        return None
+    f = 1.0 / np.square(np.asarray(w, dtype=np.float64))
+    f /= f.sum()
+    return {c: float(v) for c, v in zip(scheme.classes, f)}
+
+
+class SurfaceCheck:
+    """Accumulates per-station surface statistics tile by tile; :meth:`result` judges the run."""
+
+    def __init__(self, scheme, tiles: list[TileSpec], train_shares: dict | None = None,
+                 thresholds: QAThresholds | None = None):
+        self.scheme, self.tiles = scheme, list(tiles)
+        self.th = thresholds or QAThresholds()
+        self.train_shares = train_shares
+        self.keep = np.array([c in scheme.keep for c in scheme.classes])
+        self.counts = np.zeros(scheme.num_classes, np.int64)
+        self.stations: dict[int, np.ndarray] = {}   # index -> [env, removed]
+        self.measured: dict[int, np.ndarray] = {}   # index -> sectors with envelope voxels
+        self.kept: dict[int, np.ndarray] = {}       # index -> sectors with kept envelope voxels
+
+    def add(self, tile_index: int, local: np.ndarray, probs: np.ndarray) -> None:
+        """One tile's voxels: tunnel-frame coordinates (s, x, z) and class probabilities. Only
+        voxels in the tile's core count, so overlapping margins are not counted twice."""
+        if len(local) == 0:
+            return
+        own = core_tile(local[:, 0], self.tiles) == tile_index
+        local, cls = np.asarray(local[own], np.float64), np.asarray(probs[own]).argmax(axis=1)
+        self.counts += np.bincount(cls, minlength=self.scheme.num_classes)
+        st = np.floor(local[:, 0] / self.th.station).astype(np.int64)
+        order = np.argsort(st, kind="stable")
+        bounds = np.flatnonzero(np.diff(st[order])) + 1
+        for grp in np.split(order, bounds):
+            if len(grp) < 10:
+                continue
+            k = int(st[grp[0]])
+            depth, scale = section_envelope(local[grp, 1:])
+            env = np.abs(depth) <= self.th.depth
+            if env.any():
+                # the floor (pavement, track bed, invert fill) is not the lining: a scheme
+                # without a pavement class removes it by design
+                z = local[grp, 2]
+                floor = np.percentile(z[env], 2) + max(self.th.floor_band, 0.1 * scale)
+                env &= z > floor
+            kept = self.keep[cls[grp]]
+            th = np.arctan2(local[grp, 2], local[grp, 1])
+            sector = np.minimum(((th + np.pi) / (2 * np.pi) * self.th.bins).astype(np.int64),
+                                self.th.bins - 1)
+            acc = self.stations.setdefault(k, np.zeros(2, np.int64))
+            acc += [int(env.sum()), int((env & ~kept).sum())]
+            m = self.measured.setdefault(k, np.zeros(self.th.bins, bool))
+            m[sector[env]] = True
+            kk = self.kept.setdefault(k, np.zeros(self.th.bins, bool))
+            kk[sector[env & kept]] = True
+
+    def result(self) -> dict:
+        th = self.th
+        rows = []
+        for k in sorted(self.stations):
+            env, rem = (int(v) for v in self.stations[k])
+            meas = int(self.measured[k].sum())
+            cov = float((self.kept[k] & self.measured[k]).sum() / meas) if meas else 1.0
+            judged = env >= th.min_envelope
+            share = rem / env if env else 0.0
+            flagged = judged and (share > th.station_removed or cov < th.station_coverage)
+            rows.append({"station": k, "chainage": k * th.station, "envelope": env,
+                         "removed": round(share, 4), "coverage": round(cov, 4),
+                         "flagged": bool(flagged)})
+        env_total = sum(r["envelope"] for r in rows)
+        removed_total = sum(int(self.stations[r["station"]][1]) for r in rows)
+        judged = [r for r in rows if r["envelope"] >= th.min_envelope]
+        flagged = [r for r in judged if r["flagged"]]
+        run_removed = removed_total / env_total if env_total else 0.0
+        total = max(int(self.counts.sum()), 1)
+        shares = {c: float(n / total) for c, n in zip(self.scheme.classes, self.counts)}
+        reasons = []
+        if run_removed > th.run_removed:
+            reasons.append(f"{100 * run_removed:.1f} % of the tunnel's surface was removed "
+                           f"(limit {100 * th.run_removed:.0f} %)")
+        if judged and len(flagged) > th.station_share * len(judged):
+            reasons.append(f"{len(flagged)} of {len(judged)} stations lost more than "
+                           f"{100 * th.station_removed:.0f} % of their surface or "
+                           f"{100 * (1 - th.station_coverage):.0f} % of its extent")
+        if self.train_shares and "lining" in shares and self.train_shares.get("lining"):
+            if shares["lining"] < th.lining_share_ratio * self.train_shares["lining"]:
+                reasons.append(f"lining is {100 * shares['lining']:.1f} % of the voxels, against "
+                               f"{100 * self.train_shares['lining']:.1f} % in the model's "
+                               "training data")
+        if not judged:
+            reasons.append("no station had enough surface to judge")
+        cov = [r["coverage"] for r in judged]
+        return {
+            "status": "suspect" if reasons else "ok",
+            "reasons": reasons,
+            "surface_removed": round(run_removed, 4),
+            "median_coverage": round(float(np.median(cov)), 4) if cov else None,
+            "stations_judged": len(judged),
+            "stations_flagged": len(flagged),
+            "suspect_stations": [r["chainage"] for r in flagged],
+            "class_shares": {c: round(v, 4) for c, v in shares.items()},
+            "training_class_shares": ({c: round(v, 4) for c, v in self.train_shares.items()}
+                                      if self.train_shares else None),
+            "thresholds": asdict(th),
+            "stations": rows,
+        }
+
+
+def surface_check(method, tiles: list[TileSpec]) -> SurfaceCheck:
+    """The check for a run of ``method`` (its scheme, and its training data's class shares)."""
+    return SurfaceCheck(method.scheme, tiles, training_shares(getattr(method, "record", None),
+                                                              method.scheme))
+
+
+def check_file(check: SurfaceCheck, tile_index: int, voxel_record: dict, prob_record: dict) -> None:
+    """Feed one tile's voxel file and probability file (the streamed and flow routes)."""
+    loc = np.load(voxel_record["path"])["loc"]
+    check.add(tile_index, loc, np.load(prob_record["path"]))
+
+
+def qa_from_files(method, plan: list[dict], tiles: list[dict], voxels: list[dict],
+                  probs: list[dict]) -> dict:
+    """The guard's result from a run's tile, voxel and probability records."""
+    check = surface_check(method, [TileSpec(**d) for d in plan])
+    for t, v, p in zip(tiles, voxels, probs):
+        check_file(check, t["index"], v, p)
+    return check.result()
