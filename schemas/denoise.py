@@ -46,3 +46,12 @@ class DenoiseParams(Strict):
     def _tiles(self):
         check_tiling(self.tile_length, self.margin)
         return self
+
+    @model_validator(mode="after")
+    def _room(self):
+        """Refuse an output disk that cannot hold the outputs, before any work."""
+        from tunnelclean.io.common import check_room
+        from tunnelclean.io.staging import space_needed
+
+        check_room(self.out, space_needed(self.input, work_files=self.stream == "yes"))
+        return self

@@ -22,6 +22,7 @@ __all__ = [
     "NotATunnelError",
     "OutputExistsError",
     "OutputLocationError",
+    "OutputBusyError",
 ]
 
 
@@ -87,4 +88,9 @@ class OutputExistsError(TunnelcleanError):
 
 
 class OutputLocationError(TunnelcleanError):
-    """An output folder cannot be created where it was asked for (a file is in the way)."""
+    """An output folder cannot be used where it was asked for: a file is in the way, it is not
+    writable, or its disk has too little room for the outputs."""
+
+
+class OutputBusyError(TunnelcleanError):
+    """Another run is writing into the same output folder (it holds the folder's lock)."""

@@ -16,9 +16,14 @@ from tunnelclean.errors import InputFileError, OutputExistsError
 from tunnelclean.geometry.axis import Centreline, fit_axis
 from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
+from tunnelclean.io.staging import abandon_stage, open_stage, publish_stage
 
 __all__ = ["run_sections", "compare_sources", "compare_epochs", "source_of", "write_table",
-           "markdown_table"]
+           "markdown_table", "SECTIONS_FILES"]
+
+#: Every file a sections run may write; ``sections.parquet`` last, the mark of a complete set.
+SECTIONS_FILES = ("centreline.json", "table3.parquet", "table3.md", "along_chainage.png",
+                  "section_fit.png", "sections.parquet")
 
 log = logging.getLogger(__name__)
 
@@ -82,21 +87,42 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
 
 
 def run_sections(p: SectionsParams) -> dict:
-    """Fit every station; writes sections.parquet (+ table3 when comparing, + plots)."""
+    """Fit every station; writes sections.parquet (+ table3 when comparing, + plots).
+
+    The whole set is staged beside ``out`` under its lock and published at once, replacing every
+    output of the folder's previous sections run: a folder never pairs one run's centreline with
+    another's sections, and a failed run leaves no folder behind."""
     out = Path(p.out)
-    if (out / "sections.parquet").exists() and not p.overwrite:
-        raise OutputExistsError(f"{out}/sections.parquet exists; pass --overwrite")
+
+    def refuse_existing(o: Path) -> None:
+        if (o / "sections.parquet").exists() and not p.overwrite:
+            raise OutputExistsError(f"{o}/sections.parquet exists; pass --overwrite or choose "
+                                    "another --out")
+
+    stage = open_stage(out, refuse_existing)
+    try:
+        result = _sections_into(p, stage)
+        publish_stage(stage, out, previous=SECTIONS_FILES, marker="sections.parquet")
+    except BaseException:
+        abandon_stage(stage)
+        raise
+    table3 = {"table3": str(out / "table3.parquet")} if result.pop("table3", False) else {}
+    return {"out": str(out), "run_id": result.pop("run_id"),
+            "sections": str(out / "sections.parquet"), **table3, **result}
+
+
+def _sections_into(p: SectionsParams, out: Path) -> dict:
+    """The sections run itself, writing into the (staging) folder ``out``."""
     run_id = p.run_id or uuid.uuid4().hex[:12]
     first = read(p.input)
     cl = _centreline(p, first.world)
     del first
     src = p.source or source_of(p.input)
     df, secs = _fits_for(p, p.input, src, cl, run_id, p.lining_only)
-    out.mkdir(parents=True, exist_ok=True)      # only once the stations are known to be sane
     with atomic_path(out / "centreline.json") as tmp:
         tmp.write_text(json.dumps(cl.to_dict()))
     frames = [df]
-    result = {"out": str(out), "run_id": run_id, "sections": str(out / "sections.parquet")}
+    result = {"run_id": run_id}
     other_secs = None
     src2 = None
     if p.compare_with:
@@ -109,7 +135,7 @@ def run_sections(p: SectionsParams) -> dict:
         write_table(table3, COMPARISON, out / "table3.parquet")
         with atomic_path(out / "table3.md") as tmp:
             tmp.write_text(markdown_table(table3, src, src2))
-        result["table3"] = str(out / "table3.parquet")
+        result["table3"] = True
     allrows = pd.concat(frames, ignore_index=True)
     write_table(allrows, SECTIONS, out / "sections.parquet")
     if p.plots:

@@ -1,5 +1,6 @@
 """Writing the denoise outputs: labelled (every point, input order), clean (kept) and noise
-(removed), in the input's format, to temporary names renamed only when the whole run succeeds."""
+(removed), in the input's format, into a locked staging folder published only when the whole run
+succeeds (tunnelclean.io.staging). A file bears an output's name only once it is complete."""
 from __future__ import annotations
 
 import copy
@@ -12,12 +13,16 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean.errors import OutputExistsError
-from tunnelclean.io import PointCloud, format_of, write
+from tunnelclean.io import PointCloud, atomic_path, format_of, write
 from tunnelclean.io.las import _laz_backend, to_modern_format
+from tunnelclean.io.staging import open_stage, publish_stage
 
-__all__ = ["OutputSet", "output_names", "prepare_out_dir"]
+__all__ = ["OutputSet", "output_names", "prepare_out_dir", "publish", "previous_outputs",
+           "PARTIAL"]
 
 NOISE_DIM = "noise_prob"
+#: Suffix of an output file still being written: no reader takes it for a point cloud.
+PARTIAL = ".partial"
 
 
 def output_names(input_path: Path) -> dict[str, str]:
@@ -29,27 +34,31 @@ def output_names(input_path: Path) -> dict[str, str]:
 
 
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
-    """Check the output folder; returns the staging folder outputs are written into first."""
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise OutputExistsError(f"{out}: output folder exists and is not empty; pass --overwrite "
-                                "or choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
-    if stage.exists():
-        shutil.rmtree(stage)
-    stage.mkdir()
-    return stage
+    """Check and lock the output folder; returns the staging folder outputs are written into
+    first (:func:`publish` moves them in, :func:`tunnelclean.io.staging.abandon_stage` or the
+    removal of the staging folder gives the folder up)."""
+
+    def refuse_existing(o: Path) -> None:
+        if o.exists() and any(o.iterdir()) and not overwrite:
+            raise OutputExistsError(f"{o}: output folder exists and is not empty; pass "
+                                    "--overwrite or choose another --out")
+
+    return open_stage(out, refuse_existing)
+
+
+def previous_outputs(out: Path) -> list[str]:
+    """The files an earlier denoise run published into ``out`` (its summary.json lists them)."""
+    try:
+        summary = json.loads((Path(out) / "summary.json").read_text())
+        return [*summary.get("outputs", {}).values(), "summary.json"]
+    except (OSError, ValueError, AttributeError):
+        return []
 
 
 def publish(stage: Path, out: Path) -> None:
-    """Move the finished outputs from the staging folder into ``out`` (summary.json last)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    files = sorted(stage.iterdir(), key=lambda p: p.name == "summary.json")
-    for f in files:
-        os.replace(f, out / f.name)
-    shutil.rmtree(stage, ignore_errors=True)
+    """Move the finished outputs from the staging folder into ``out`` (summary.json last),
+    replacing the outputs of the folder's previous run (of this or another input)."""
+    publish_stage(stage, out, previous=previous_outputs(out), marker="summary.json")
 
 
 class _LasStreams:
@@ -59,7 +68,8 @@ class _LasStreams:
         import laspy
 
         self.laspy = laspy
-        self.paths = {k: stage / v for k, v in names.items()}
+        self.final = {k: stage / v for k, v in names.items()}
+        self.paths = {k: stage / (v + PARTIAL) for k, v in names.items()}
         self.in_header = in_header
         self.writers = None
 
@@ -81,7 +91,8 @@ class _LasStreams:
             header.point_count = 0
             self.writers = {
                 k: self.laspy.open(p, mode="w", header=copy.deepcopy(header),
-                                   do_compress=p.suffix.lower() == ".laz", laz_backend=_laz_backend())
+                                   do_compress=self.final[k].suffix.lower() == ".laz",
+                                   laz_backend=_laz_backend())
                 for k, p in self.paths.items()}
         pts = las.points
         self.writers["labelled"].write_points(pts)
@@ -93,6 +104,9 @@ class _LasStreams:
     def close(self) -> None:
         for w in (self.writers or {}).values():
             w.close()
+        if self.writers is not None:
+            for k, p in self.paths.items():
+                os.replace(p, self.final[k])
 
 
 class _StagedChunks:
@@ -191,4 +205,5 @@ class OutputSet:
         self.staged.close()
 
     def write_summary(self, summary: dict) -> None:
-        (self.stage / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+        with atomic_path(self.stage / "summary.json") as tmp:
+            tmp.write_text(json.dumps(summary, indent=1, default=str))

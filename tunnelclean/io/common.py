@@ -14,7 +14,7 @@ from tunnelclean.errors import (InputFileError, InvalidCoordinatesError, Missing
                                 OutputLocationError)
 
 __all__ = ["atomic_path", "check_coordinates", "file_hash", "check_input_file", "check_not_a_directory",
-           "check_output_dir"]
+           "check_output_dir", "check_writable", "check_room", "nearest_existing"]
 
 
 @contextlib.contextmanager
@@ -82,8 +82,9 @@ def check_input_file(path: str | Path) -> Path:
 
 
 def check_output_dir(out: str | Path) -> Path:
-    """Refuse an output folder that cannot be created because it, or a folder above it, is a file:
-    found before any work, not at the first write."""
+    """Refuse an output folder that cannot be created or written: it, or a folder above it, is a
+    file, or the folder (where it exists, else the nearest one above it) is not writable. Found
+    before any work, not at the first write or the final rename."""
     out = Path(out)
     for p in (out, *out.parents):
         if p.exists() or p.is_symlink():
@@ -91,5 +92,48 @@ def check_output_dir(out: str | Path) -> Path:
                 where = "it is a file" if p == out else f"{p} is a file"
                 raise OutputLocationError(f"{out}: cannot create the output folder, {where}; "
                                           "choose another output folder")
+            check_writable(p, out)
             break
     return out
+
+
+def nearest_existing(path: str | Path) -> Path:
+    """``path`` if it exists, else the nearest folder above it that does."""
+    path = Path(path).absolute()
+    for p in (path, *path.parents):
+        if p.exists():
+            return p
+    return Path(path.anchor)
+
+
+def check_writable(folder: str | Path, out: str | Path | None = None) -> Path:
+    """Refuse a folder this process cannot create files in (permissions, a read-only or
+    immutable file system), by creating and removing a probe file: ``os.access`` says yes to
+    root on read-only mounts. ``out`` is the output folder the message names (default: folder)."""
+    folder = Path(folder)
+    out = Path(out) if out is not None else folder
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tunnelclean-probe-", dir=folder)
+    except OSError as exc:
+        where = "it is" if folder == out else f"{folder} is"
+        raise OutputLocationError(
+            f"{out}: cannot write the outputs, {where} not writable ({exc.strerror or exc}); "
+            "fix its permissions or choose another output folder") from None
+    os.close(fd)
+    os.unlink(probe)
+    return folder
+
+
+def check_room(out: str | Path, need_bytes: int, what: str = "the outputs") -> None:
+    """Refuse an output folder whose disk has fewer free bytes than ``need_bytes`` (a rough
+    estimate of ``what`` a run will write), before any work rather than at a write half-way."""
+    import shutil
+
+    if need_bytes <= 0:
+        return
+    free = shutil.disk_usage(nearest_existing(out)).free
+    if free < need_bytes:
+        mb = 1 << 20
+        raise OutputLocationError(
+            f"{out}: {free / mb:,.0f} MB free on its disk, {what} need about "
+            f"{need_bytes / mb:,.0f} MB; free some space or choose an output folder on another disk")
