@@ -6,13 +6,21 @@ weights hash and the code version (never Prefect's default hashing of the inputs
 its files into ``<cache root>/<stage>/<key>/`` (built under a temporary name, renamed when
 complete) and returns only paths. A cached record whose folder has gone is treated as a miss, so
 the cache can be deleted at any time (the flows refresh a stage whose folder is missing).
+
+A complete folder holds ``.complete``: the size, modification time and SHA-256 of each of its
+files. An entry is reused only while every file is intact (same size, and the same time or,
+where the time changed, the same content hash); a damaged entry, such as a run's hard-linked
+output edited in place, is recomputed. Building folders of processes that died are removed by
+the next build of the same key.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import re
 import shutil
+import socket
 import uuid
 from pathlib import Path
 
@@ -22,7 +30,7 @@ from tunnelclean._version import code_version
 from tunnelclean.denoise import tilefiles as tf
 from tunnelclean.denoise.methods import MethodSpec, get_method
 
-__all__ = ["stage_key", "is_built", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
+__all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
            "ingest_task", "hash_file_cached"]
 
@@ -40,9 +48,53 @@ def stage_key(context, parameters: dict) -> str:
     return parameters["key"]
 
 
+def _manifest(folder: Path) -> dict:
+    """Size, modification time (ns) and SHA-256 of every file under ``folder``."""
+    from tunnelclean.io import file_hash
+
+    files = {}
+    for f in sorted(folder.rglob("*")):
+        if f.is_file() and f.name != COMPLETE:
+            st = f.stat()
+            files[f.relative_to(folder).as_posix()] = {
+                "size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": file_hash(f)}
+    return {"files": files}
+
+
+def damage(cache_dir: str | Path) -> str | None:
+    """Why a stage's folder cannot be reused (missing, incomplete, a file changed or gone), or
+    None when it is intact."""
+    from tunnelclean.io import file_hash
+
+    folder = Path(cache_dir)
+    try:
+        files = json.loads((folder / COMPLETE).read_text())["files"]
+    except FileNotFoundError:
+        return "not built"
+    except (ValueError, KeyError, TypeError):
+        return f"{COMPLETE} holds no file record (built by an older version)"
+    for rel, rec in files.items():
+        f = folder / rel
+        try:
+            st = f.stat()
+        except FileNotFoundError:
+            return f"{rel} is gone"
+        if st.st_size != rec["size"]:
+            return f"{rel} changed size ({rec['size']} -> {st.st_size} bytes)"
+        if st.st_mtime_ns != rec["mtime_ns"] and file_hash(f) != rec["sha256"]:
+            return f"{rel} was modified"
+    return None
+
+
 def is_built(cache_dir: str | Path) -> bool:
-    """Whether a stage's folder is complete (a cached record whose folder is gone must rerun)."""
-    return (Path(cache_dir) / COMPLETE).exists()
+    """Whether a stage's folder is complete and intact (see :func:`damage`)."""
+    return damage(cache_dir) is None
+
+
+def _pid_alive(pid: int) -> bool:
+    from tunnelclean.io.staging import pid_alive
+
+    return pid_alive(pid)
 
 
 class _Building:
@@ -50,9 +102,22 @@ class _Building:
 
     def __init__(self, cache_dir: str):
         self.final = Path(cache_dir)
-        self.tmp = self.final.parent / f".{self.final.name}.tmp-{uuid.uuid4().hex[:8]}"
+        self.host = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())
+        self.tmp = self.final.parent / (f".{self.final.name}.tmp-{self.host}-{os.getpid()}-"
+                                        f"{uuid.uuid4().hex[:8]}")
+
+    def _remove_stale(self) -> None:
+        """Building folders of this key left by processes on this machine that died."""
+        pat = re.compile(re.escape(f".{self.final.name}.tmp-{self.host}-") + r"(\d+)-[0-9a-f]+$")
+        if not self.final.parent.is_dir():
+            return
+        for p in self.final.parent.iterdir():
+            m = pat.match(p.name)
+            if m and not _pid_alive(int(m.group(1))):
+                shutil.rmtree(p, ignore_errors=True)
 
     def __enter__(self) -> Path:
+        self._remove_stale()
         self.tmp.mkdir(parents=True)
         return self.tmp
 
@@ -60,7 +125,7 @@ class _Building:
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
-        (self.tmp / COMPLETE).write_text("")
+        (self.tmp / COMPLETE).write_text(json.dumps(_manifest(self.tmp)))
         if is_built(self.final) and not _refreshing():
             # a concurrent run built the same key first: its folder is identical, keep it
             shutil.rmtree(self.tmp, ignore_errors=True)

@@ -352,3 +352,97 @@ def test_failed_sections_run_leaves_no_folder(sections_scene, tmp_path):
     with pytest.raises(InputFileError, match="classification"):
         _sections(inp, out, compare_with=inp, compare_lining_only=True)
     assert not (tmp_path / "new").exists()
+
+
+# -- item 4: the inspect cache reuses only intact entries ---------------------------------------
+
+def _built(root: Path, payload: bytes = b"x" * 1000) -> Path:
+    from tasks.stages import _Building
+
+    b = _Building(str(root / "outputs" / "outputs-abc"))
+    with b as d:
+        (d / "t.clean.laz").write_bytes(payload)
+        (d / "sub").mkdir()
+        (d / "sub" / "part.npy").write_bytes(b"y" * 10)
+    return b.final
+
+
+def _force_writable(path: Path) -> None:
+    """A user who insists on editing a run's read-only output in place (root needs not)."""
+    if os.geteuid() != 0:
+        with pytest.raises(PermissionError):
+            open(path, "r+b")
+        os.chmod(path, 0o644)
+
+
+def test_damaged_cache_entry_is_not_reused(tmp_path):
+    from flows.inspection import _link
+    from flows.pipeline import stage
+    from tasks.stages import is_built
+
+    entry = _built(tmp_path)
+    assert is_built(entry) and not stage("outputs", [], str(entry)).refresh_cache
+    run = tmp_path / "run"
+    _link(entry / "t.clean.laz", run / "t.clean.laz")
+    linked = run / "t.clean.laz"
+    assert os.path.samefile(linked, entry / "t.clean.laz")
+    assert not linked.stat().st_mode & 0o222                 # shared by every run: read-only
+    assert is_built(entry)                                   # linking does not damage it
+    os.utime(entry / "t.clean.laz", ns=(0, 12345))           # a new time, the same bytes
+    assert is_built(entry)
+    _force_writable(linked)
+    with open(linked, "r+b") as f:                           # an edit in place
+        f.seek(10)
+        f.write(b"EDITED")
+    assert not is_built(entry)
+    assert stage("outputs", [], str(entry)).refresh_cache    # the flow recomputes it
+    from tasks.stages import damage
+
+    assert damage(entry) == "t.clean.laz was modified"
+    entry = _built(tmp_path / "2")
+    (entry / "sub" / "part.npy").write_bytes(b"y" * 11)
+    assert "changed size" in damage(entry)
+    (entry / "sub" / "part.npy").unlink()
+    assert damage(entry) == "sub/part.npy is gone"
+    (entry / ".complete").write_text("")                     # the old format: no file record
+    assert not is_built(entry)
+
+
+def test_building_folders_of_dead_processes_are_removed(tmp_path):
+    import socket
+
+    from tasks.stages import _Building
+
+    b = _Building(str(tmp_path / "tile" / "tile-abc"))
+    host = "".join(c if c.isalnum() or c in "_-" else "_" for c in socket.gethostname())
+    dead = tmp_path / "tile" / f".tile-abc.tmp-{host}-{_dead_pid()}-0123abcd"
+    alive = tmp_path / "tile" / f".tile-abc.tmp-{host}-{os.getpid()}-0123abcd"
+    foreign = tmp_path / "tile" / f".tile-abc.tmp-otherhost-{_dead_pid()}-0123abcd"
+    for d in (dead, alive, foreign):
+        d.mkdir(parents=True)
+    with b as d:
+        (d / "f").write_text("1")
+    assert not dead.exists() and alive.exists() and foreign.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.server
+def test_edited_run_output_does_not_reach_later_runs(small_tunnel, tiny_model, tmp_path,
+                                                     prefect_server):
+    from flows.inspection import run_inspect
+    from schemas.inspect import InspectParams
+
+    def inspect(**kw):
+        return run_inspect(InspectParams(input=small_tunnel, tunnel="t1", epoch="2026-01",
+                                         runs=tmp_path / "runs", model=str(tiny_model),
+                                         tile_length=8.0, workers=1, **kw))
+
+    a = inspect()
+    clean = next(Path(a["run_dir"]).glob("*.clean.laz"))
+    pristine = clean.read_bytes()
+    _force_writable(clean)
+    with open(clean, "r+b") as f:                            # an edit in place
+        f.seek(len(pristine) // 2)
+        f.write(b"\0" * 64)
+    b = inspect(section_spacing=0.5)
+    assert next(Path(b["run_dir"]).glob("*.clean.laz")).read_bytes() == pristine
