@@ -2,22 +2,40 @@
 inbox watcher that triggers it."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from schemas.common import OutputDir, Strict, VoxelSize, check_tiling
 
-__all__ = ["InspectParams", "WatchParams", "STAGES"]
+__all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
+
+#: A tunnel or epoch name: it becomes one folder under ``runs/`` (and the inbox watcher's events
+#: carry it into a deployment run), so letters, digits, ``_``, ``-`` and ``.`` only, starting with
+#: a letter or digit: never ``..``, a separator, a hidden name (``.cache``) or an option (``-x``).
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+
+
+def _safe_name(v: str) -> str:
+    if not SAFE_NAME.fullmatch(v) or v.endswith("."):
+        raise ValueError(
+            f"{v!r} cannot name a folder under runs/: use up to 100 letters, digits, '_', '-' "
+            "and '.', starting with a letter or digit and not ending in '.', e.g. metro-line-2")
+    return v
+
+
+#: A folder name under ``runs/`` (tunnel, epoch); see :data:`SAFE_NAME`.
+SafeName = Annotated[str, AfterValidator(_safe_name)]
 
 STAGES = ("axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare", "report")
 
 
 class InspectParams(Strict):
     input: Path                               # a scan, or a folder holding one scan
-    tunnel: str = Field("tunnel", pattern=r"^[A-Za-z0-9_.-]+$")
-    epoch: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$")   # default: scan date (UTC)
+    tunnel: SafeName = "tunnel"
+    epoch: SafeName | None = None             # default: the scan's date (UTC)
     runs: OutputDir = Path("runs")            # run folders: runs/<tunnel>/<epoch>/<run id>/
     model: str = "wuxi"
     method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
@@ -54,7 +72,7 @@ class InspectParams(Strict):
 
 class WatchParams(Strict):
     inbox: Path                               # folder that receives new scans
-    tunnel: str = Field("tunnel", pattern=r"^[A-Za-z0-9_.-]+$")
+    tunnel: SafeName = "tunnel"               # carried by each event into an inspection
     patterns: list[str] = Field(default_factory=lambda: ["*.laz", "*.las", "*.ply", "*.xyz"])
     state: Path | None = None                 # where seen files are remembered (default: inbox)
     min_age_s: float = Field(5.0, ge=0)       # a file must be this old (finished copying)

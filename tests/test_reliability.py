@@ -446,3 +446,44 @@ def test_edited_run_output_does_not_reach_later_runs(small_tunnel, tiny_model, t
         f.write(b"\0" * 64)
     b = inspect(section_spacing=0.5)
     assert next(Path(b["run_dir"]).glob("*.clean.laz")).read_bytes() == pristine
+
+
+# -- item 12: names under --runs ---------------------------------------------------------------
+
+BAD_NAMES = ["..", ".", "../../etc", "a/b", "a\\b", ".cache", "-x", "", "a" * 101, "x."]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_tunnel_and_epoch_names_cannot_leave_runs(tmp_path, name):
+    from schemas.inspect import InspectParams, WatchParams
+
+    for kw in ({"tunnel": name}, {"epoch": name}):
+        with pytest.raises(ValidationError, match="cannot name a folder under runs/"):
+            InspectParams(input=tmp_path / "a.laz", runs=tmp_path / "runs", **kw)
+    with pytest.raises(ValidationError, match="cannot name a folder under runs/"):
+        WatchParams(inbox=tmp_path, tunnel=name)
+    assert InspectParams(input=tmp_path / "a.laz", tunnel="metro-line_2.v3", epoch="2026-03")
+
+
+def test_inspect_cli_and_the_event_deployment_refuse_unsafe_names(tube, tmp_path):
+    import yaml
+
+    from schemas.inspect import InspectParams
+
+    runs = tmp_path / "runs"
+    for opt in ("--tunnel", "--epoch"):
+        r = CliRunner().invoke(app, ["inspect", str(tube), opt, "../../escape", "--runs", str(runs)])
+        assert r.exit_code == 2 and "cannot name a folder under runs/" in r.output, r.output
+        assert len(r.output.strip().splitlines()) == 1
+    assert not runs.exists() and not (tmp_path.parent / "escape").exists()
+    # the inspect-on-arrival deployment takes the tunnel from the event: the same model refuses it
+    dep = next(d for d in yaml.safe_load((REPO / "prefect.yaml").read_text())["deployments"]
+               if d["name"] == "inspect-on-arrival")
+    params = dict(dep["triggers"][0]["parameters"]["params"])
+    event = {"tunnelclean.path": str(tube), "tunnelclean.tunnel": "../../etc"}
+    for k, v in params.items():
+        if isinstance(v, str) and v.startswith("{{"):
+            params[k] = event[v.split("'")[1]]
+    assert params["tunnel"] == "../../etc"
+    with pytest.raises(ValidationError, match="tunnel"):
+        InspectParams.model_validate(params)
