@@ -258,8 +258,8 @@ def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: i
     longer than wide starts from its longest extent, any other from whichever eigenvector of the
     scatter within 30 degrees of horizontal has most vectors perpendicular to it; then vectors
     within 60 degrees of the estimate are dropped and the scatter recomputed. The eigenvalues
-    returned are of the kept vectors; if fewer than half are kept the unweighted result stands
-    (and fails the tunnel check).
+    returned are of the kept vectors; if too few are kept, or they are not perpendicular to the
+    axis found (as a ball's are not), the unweighted result stands and fails the tunnel check.
     """
     evals, evecs = np.linalg.eigh(across.T @ across / len(across))
     axis = evecs[:, 0]
@@ -274,7 +274,7 @@ def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: i
         score = [np.mean(np.abs(across @ evecs[:, k]) < 0.25) if abs(evecs[2, k]) < 0.5
                  else -1.0 for k in range(3)]
         start = evecs[:, int(np.argmax(score))]
-    axis = start
+    axis, evals0, axis0 = start, evals, evecs[:, 0]
     for _ in range(iterations):
         keep = np.abs(across @ axis) < 0.5
         if keep.mean() < 0.3:
@@ -285,6 +285,10 @@ def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: i
         evals, axis = ev, vec[:, 0]
         if moved < 1e-8:
             break
+    if evals[0] > 0.04:
+        # the kept vectors of a tunnel are perpendicular to its axis; within the 60 degree band
+        # a ball's average cos^2 is ~0.08: not a tunnel, judged on the unweighted scatter
+        return evals0, axis0
     return evals, axis
 
 
