@@ -215,6 +215,15 @@ def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, pref
     assert flow["counts_by_class"] == local["counts_by_class"]
     # the guard sees the same voxels and predictions on both routes
     assert flow["qa"] == local["qa"]
+    # the flow's summary says what the streamed CLI route says about the same input
+    streamed = _run(small_tunnel, tmp_path / "streamed", tiny_model, tile_length=12.0,
+                    stream="yes")
+    same = ("points", "counts_by_class", "counts_by_code", "scheme", "voxel", "voxels", "axis",
+            "tiles", "streamed", "warnings", "qa", "outputs", "input_sha256", "kept_classes")
+    assert {k: flow[k] for k in same} == {k: streamed[k] for k in same}
+    # its stage cache outlives the run, beside the output folder where a later run finds it
+    cache = tmp_path / ".flow.cache"
+    assert cache.is_dir() and any(cache.iterdir())
 
 
 def test_shipped_models_load_for_their_methods():

@@ -23,10 +23,12 @@ from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_cen
                                         grid_origin_of, peak_rss_mb, plan, sample_range,
                                         segment_points, tiles_for)
 from tunnelclean.errors import MissingFileError
+from tunnelclean.io.staging import abandon_stage
 from tunnelclean.io import file_hash, format_of, read
 from tunnelclean.model.dataset import extra_features
 
-__all__ = ["denoise", "method_spec", "resolve_voxel", "should_stream", "build_summary", "class_counts"]
+__all__ = ["denoise", "method_spec", "resolve_voxel", "should_stream", "build_summary", "class_counts",
+           "flow_cache_dir", "tile_warning"]
 
 log = logging.getLogger(__name__)
 
@@ -100,14 +102,26 @@ def denoise(p: DenoiseParams, progress=None) -> dict:
         publish(stage_dir, p.out)
         return summary
     finally:
-        shutil.rmtree(stage_dir, ignore_errors=True)
+        abandon_stage(stage_dir)      # a no-op after publishing; else removes it, frees the lock
+
+
+def flow_cache_dir(out) -> Path:
+    """Where the denoise flow keeps its stage cache: beside the output folder, so a later run
+    into the same folder (another model, another voxel) reuses every stage that did not change."""
+    out = Path(out)
+    return out.parent / f".{out.name}.cache"
+
+
+def tile_warning(length: float, p) -> list[str]:
+    """The summary's note for a tunnel shorter than one tile (every route)."""
+    if length < p.tile_length:
+        return [f"tunnel is {length:.1f} m long, shorter than one {p.tile_length:g} m tile: "
+                "processed as a single tile"]
+    return []
 
 
 def _tile_warning(cl, p) -> list[str]:
-    if cl.length < p.tile_length:
-        return [f"tunnel is {cl.length:.1f} m long, shorter than one {p.tile_length:g} m tile: "
-                "processed as a single tile"]
-    return []
+    return tile_warning(cl.length, p)
 
 
 def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
