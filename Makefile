@@ -41,6 +41,7 @@ test-all: setup
 	$(BIN)/python -m pytest -q -m "slow or not slow"
 
 bench: setup
+	$(BIN)/python -m pip install -q -e ".[bench]"
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
 
 clean:
