@@ -246,13 +246,18 @@ class AncillaryParams(Strict):
 
 
 class DeformationParams(Strict):
-    """Known lining deformation, recorded as truth: ovalisation and local bulges."""
+    """Known lining deformation, recorded as truth: ovalisation, local bulges, and for any
+    profile a crown settlement with a wall convergence (the profile shrinks about its centre
+    until its span is ``2 * wall_convergence`` narrower and moves until its crown is
+    ``crown_settlement`` lower: the same profile family, so a fit of that family measures it)."""
 
     ovalisation: Range = 0.0          # radial amplitude d of d*cos(2(theta - theta0)), m
     ovalisation_angle_deg: Range = 0.0
     bulges_per_100m: NonNeg = 0.0
     bulge_amplitude: Range = (0.005, 0.03)   # m, positive = inward
     bulge_sigma: Range = (0.2, 0.6)          # m
+    crown_settlement: Range = 0.0     # m the crown moves down (negative: up)
+    wall_convergence: Range = 0.0     # m each wall moves in at the greatest width (negative: out)
 
 
 class SynthParams(Strict):

@@ -123,12 +123,24 @@ def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
 
 
 class _Lining:
-    """Per-point lining displacement along the outward normal: ovalisation, bulges, joints."""
+    """Per-point lining displacement along the outward normal: ovalisation, bulges, joints, and
+    a crown settlement with a wall convergence of any profile (a similarity of the profile)."""
 
     def __init__(self, params: SynthParams, rec: dict, length: float, rng: np.random.Generator):
         self.p, self.rec, self.length = params, rec, length
         self.delta = rec["ovalisation"]
         self.theta0 = np.radians(rec["ovalisation_angle_deg"])
+        de = params.deformation
+        # plain numbers draw nothing, so presets without these keep their random streams
+        self.settlement = sample(de.crown_settlement, rng) if de.crown_settlement else 0.0
+        self.convergence = sample(de.wall_convergence, rng) if de.wall_convergence else 0.0
+        self._shape = None
+        self.scale, self.lift = 1.0, 0.0
+        if self.settlement or self.convergence:
+            span, crown = self.shape()[1:]
+            # x -> f x + (0, t): span f * span = span - 2 c, crown f * crown + t = crown - s
+            self.scale = 1.0 - 2.0 * self.convergence / span
+            self.lift = (1.0 - self.scale) * crown - self.settlement
         j = params.joints
         self.rings = None
         if j.enabled:
@@ -142,7 +154,6 @@ class _Lining:
             self.pocket_offset = sample(j.pocket_offset, rng)
             self.pocket_size = (sample(j.pocket_size, rng), sample(j.pocket_size, rng))
             self.pocket_depth = sample(j.pocket_depth, rng)
-        de = params.deformation
         nb = rng.poisson(de.bulges_per_100m * length / 100.0)
         self.bulges = [{"s": float(rng.uniform(0, length)), "theta_deg": float(rng.uniform(-60, 240)),
                         "amplitude": sample(de.bulge_amplitude, rng),
@@ -150,7 +161,27 @@ class _Lining:
 
     @property
     def active(self) -> bool:
-        return bool(self.delta) or bool(self.bulges) or self.rings is not None
+        return bool(self.delta) or bool(self.bulges) or self.rings is not None or \
+            self.scale != 1.0 or bool(self.lift)
+
+    def shape(self):
+        """The undeformed clipped profile, its span (greatest width, m) and crown (top, m)."""
+        if self._shape is None:
+            pr = self.rec["profile"]
+            prof = Profile.build(pr["kind"], pr, pr["pavement_z"], pr["crown_z"])
+            xz = np.concatenate([q.xz for q in prof.pieces])
+            self._shape = (prof, float(np.ptp(xz[:, 0])), float(xz[:, 1].max()))
+        return self._shape
+
+    def smooth(self, xz: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+        """Outward displacement of profile points (m) by the terms that shape the whole
+        section: ovalisation and the settlement / convergence similarity."""
+        d = np.zeros(len(xz))
+        if self.delta:
+            d += self.delta * np.cos(2 * (np.arctan2(xz[:, 1], xz[:, 0]) - self.theta0))
+        if self.scale != 1.0 or self.lift:
+            d += (self.scale - 1.0) * np.einsum("ij,ij->i", xz, nrm) + self.lift * nrm[:, 1]
+        return d
 
     def displacement(self, s_rows, xz, nrm, ii, jj) -> np.ndarray:
         """Outward displacement of lining cells (rows ``ii`` at chainage ``s_rows``, columns ``jj``
@@ -159,8 +190,8 @@ class _Lining:
         theta = np.arctan2(xz[:, 1], xz[:, 0])
         rad = np.hypot(xz[:, 0], xz[:, 1])
         d = np.zeros(len(ii))
-        if self.delta:
-            d += (self.delta * np.cos(2 * (theta - self.theta0)))[jj]
+        if self.delta or self.scale != 1.0 or self.lift:
+            d += self.smooth(xz, nrm)[jj]
         for b in self.bulges:
             rows = np.abs(s_rows - b["s"]) < 4 * b["sigma"]
             sel = rows[ii]
@@ -216,8 +247,18 @@ class _Lining:
         return pocket
 
     def truth(self) -> dict:
+        """Deformation truth; ``span`` and ``crown`` (m, profile frame: x across, z up about the
+        profile centre) are those of the profile deformed by the smooth terms (not by bulges,
+        joints or ring steps), ``*_undeformed`` without them."""
+        prof, span0, crown0 = self.shape()
+        xz = np.concatenate([q.xz for q in prof.pieces])
+        nrm = np.concatenate([q.normal for q in prof.pieces])
+        moved = xz + nrm * self.smooth(xz, nrm)[:, None]
         t = {"ovalisation": self.delta, "ovalisation_angle_deg": float(np.degrees(self.theta0)),
-             "bulges": self.bulges}
+             "bulges": self.bulges, "crown_settlement": self.settlement,
+             "wall_convergence": self.convergence, "span_undeformed": span0,
+             "crown_undeformed": crown0, "span": float(np.ptp(moved[:, 0])),
+             "crown": float(moved[:, 1].max())}
         if self.rings is not None:
             w = self.rec["ring_width"]
             t["rings"] = [{"ring": i, "s_start": float(self.ring_start + i * w),
