@@ -26,6 +26,7 @@ from flows.runners import dask_runner, deployment_runner
 from schemas.denoise import SENSOR_VOXEL
 from schemas.inspect import InspectParams
 from tasks.stages import key_of
+from tunnelclean.io import file_hash
 from tunnelclean.io.common import check_room
 from tunnelclean.io.staging import space_needed
 
@@ -112,10 +113,16 @@ def report_stage(run_dir: str, record: dict) -> dict:
              f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
              f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
              "- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
+    arcs = ok[ok.fit == "arcs"] if "span" in ok else ok.iloc[:0]
+    if len(arcs):
+        lines.insert(-1, f"- arcs: span median {arcs.span.median():.4f} m, crown median "
+                         f"{arcs.crown.median():.4f} m (deviation.parquet: per degree)")
     cmp = record.get("comparison")
     if cmp:
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
-                     f"{cmp['stations']} stations, max |dr| {cmp['max_abs_dr_mm']:.1f} mm")
+                     f"{cmp['stations']} stations, max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
+                     + (f", max |d_span| {cmp['max_abs_d_span_mm']:.1f} mm, max |d_crown| "
+                        f"{cmp['max_abs_d_crown_mm']:.1f} mm" if "max_abs_d_span_mm" in cmp else ""))
     else:
         lines.append("- no earlier epoch of this tunnel to compare with")
     md = "\n".join(lines) + "\n"
@@ -189,9 +196,13 @@ def inspect_flow(params: InspectParams) -> dict:
                   "by_ring": params.by_ring, "fit": params.fit,
                   "design_radius": params.design_radius,
                   "centreline": res["axis"]["centreline"]}
+    if params.n_arcs is not None:
+        sec_params["n_arcs"] = params.n_arcs
+    if params.design is not None:       # the key holds the design file's content
+        sec_params["design"] = str(params.design)
     k_sec = key_of("sections", res["keys"]["outputs"], res["ingest"]["sha256"],
-                   {k: v for k, v in sec_params.items() if k not in ("input", "compare_with",
-                                                                    "centreline")})
+                   {k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
+                    if k not in ("input", "compare_with", "centreline")})
     secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
         k_sec, str(cache / "sections" / k_sec),
                                              {**sec_params, "run_id": k_sec})

@@ -1,4 +1,5 @@
-"""Flow: cross-sections and circle / ellipse fits of one cloud (raw, labelled or clean)."""
+"""Flow: cross-sections and circle / ellipse / arcs fits of one cloud (raw, labelled or clean),
+with the per-degree deviation from the design or the median section."""
 from __future__ import annotations
 
 from prefect import flow

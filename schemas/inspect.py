@@ -46,8 +46,10 @@ class InspectParams(Strict):
     section_spacing: float = Field(1.0, gt=0)
     section_thickness: float = Field(0.1, gt=0)
     by_ring: bool = False
-    fit: Literal["circle", "ellipse", "both"] = "circle"
+    fit: Literal["circle", "ellipse", "both", "arcs"] = "circle"
+    n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: by BIC)
     design_radius: float | None = Field(None, gt=0)
+    design: Path | None = None                # design profile YAML (schemas.design)
     alert_threshold: float = Field(0.005, gt=0)   # m
     chunk_size: int = Field(2_000_000, ge=10_000)
     workers: int | None = Field(None, ge=1)

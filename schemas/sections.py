@@ -25,9 +25,12 @@ class SectionsParams(Strict):
     lining_only: bool = False                 # fit only lining points of the input ...
     compare_lining_only: bool = False         # ... and of --compare-with
     lining_codes: list[int] = Field(default_factory=lambda: [64])
-    fit: Literal["circle", "ellipse", "both"] = "circle"
+    fit: Literal["circle", "ellipse", "both", "arcs"] = "circle"
+    n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: chosen by BIC)
+    invert: bool = False                      # arcs: an invert arc closes the chain below
     robust: Literal["none", "soft_l1", "huber"] = "none"
     design_radius: float | None = Field(None, gt=0)
+    design: InputFile | None = None           # design profile YAML (schemas.design)
     exclude_angles: list[tuple[float, float]] | None = None
     centreline: Path | None = None            # reuse an axis (centreline.json) from another run
     curved: Literal["auto", "yes", "no"] = "auto"
@@ -53,8 +56,11 @@ class CompareParams(Strict):
     old: InputFile
     new: InputFile
     out: OutputDir
-    threshold: float = Field(0.005, gt=0)     # |dr| or centre shift above this (m) raises an alert
+    threshold: float = Field(0.005, gt=0)     # |dr|, centre shift, |d_span|, |d_crown| or a
+                                              # degree's |change| above this (m) raises an alert
     sigma_factor: float = Field(3.0, gt=0)    # ... and only when it exceeds this many sigma
-    fit: Literal["circle", "ellipse"] = "circle"
+    fit: Literal["circle", "ellipse", "arcs"] = "circle"
+    source: str | None = None                 # rows of this source (default: the first source
+                                              # both tables hold, e.g. clean before raw)
     station_tolerance: float = Field(0.25, gt=0)
     overwrite: bool = True

@@ -3,9 +3,11 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-__all__ = ["SECTIONS", "COMPARISON", "EPOCH_CHANGE", "EVALUATION", "conform"]
+__all__ = ["SECTIONS", "COMPARISON", "EPOCH_CHANGE", "EVALUATION", "DEVIATION", "CLEARANCE",
+           "ANGLE_CHANGE", "conform"]
 
 _f = pa.float64()
+_fl = pa.list_(pa.float64())
 
 #: One row per (station, fit, source): cross-section fit results. Lengths in metres, angles in
 #: degrees; x_c / y_c in the section frame (x across, left positive; y up), cx/cy/cz the centre in
@@ -23,6 +25,37 @@ SECTIONS = pa.schema([
     ("frame_lx", _f), ("frame_ly", _f), ("frame_lz", _f),
     ("frame_ux", _f), ("frame_uy", _f), ("frame_uz", _f),
     ("thickness", _f), ("input_hash", pa.string()), ("run_id", pa.string()),
+    # fit == "arcs": the chain of elements counter-clockwise from the +x wall, one list entry
+    # per element (x_c, y_c, r above are the crown element's): centres of curvature, radii
+    # (inf: a straight line), outward normal angle where each starts (deg), length along the
+    # lining (m), normal angles of the joints (deg), all with SEs; (arc_x0, arc_y0) where the
+    # chain starts; span = greatest width across, crown = up coordinate of the top (m), NaN
+    # where the points do not reach them (never extrapolated).
+    ("n_arcs", pa.int32()), ("invert", pa.bool_()),
+    ("arc_x_c", _fl), ("arc_y_c", _fl), ("arc_r", _fl),
+    ("se_arc_x_c", _fl), ("se_arc_y_c", _fl), ("se_arc_r", _fl),
+    ("arc_start_deg", _fl), ("arc_length", _fl), ("joint_deg", _fl), ("se_joint_deg", _fl),
+    ("arc_x0", _f), ("arc_y0", _f),
+    ("span", _f), ("se_span", _f), ("crown", _f), ("se_crown", _f),
+])
+
+#: Per (section, degree): the measured lining's radial distance from the pole (the design's
+#: centre, else the section origin), the reference's (design, else the run's median section)
+#: and the deviation radius - reference (m, + outward) with the standard error of its median and
+#: the points behind it. Angles in degrees counter-clockwise from the +x (left) axis.
+DEVIATION = pa.schema([
+    ("station", _f), ("ring", pa.int32()), ("source", pa.string()), ("angle_deg", _f),
+    ("radius", _f), ("reference", _f), ("deviation", _f), ("se_deviation", _f),
+    ("n_points", pa.int64()), ("pole_x", _f), ("pole_y", _f), ("reference_name", pa.string()),
+    ("run_id", pa.string()),
+])
+
+#: Per section: lining points inside the design's clearance envelope and the least clearance
+#: (m, negative inside), with the angle of the nearest point about the pole.
+CLEARANCE = pa.schema([
+    ("station", _f), ("ring", pa.int32()), ("source", pa.string()), ("n_points", pa.int64()),
+    ("n_inside", pa.int64()), ("min_clearance", _f), ("angle_min_deg", _f),
+    ("run_id", pa.string()),
 ])
 
 #: The method's Table 3: the same stations fitted on raw and on cleaned points.
@@ -41,7 +74,17 @@ EPOCH_CHANGE = pa.schema([
     ("r_old", _f), ("r_new", _f), ("dr", _f), ("se_dr", _f),
     ("dx_c", _f), ("dy_c", _f), ("centre_shift", _f), ("se_centre_shift", _f),
     ("ovalisation_old", _f), ("ovalisation_new", _f), ("dovalisation", _f), ("se_dovalisation", _f),
+    ("span_old", _f), ("span_new", _f), ("d_span", _f), ("se_d_span", _f),
+    ("crown_old", _f), ("crown_new", _f), ("d_crown", _f), ("se_d_crown", _f),
     ("alert", pa.bool_()), ("reason", pa.string()),
+])
+
+#: Per (station, degree): change of the lining's radial distance from the pole between two
+#: epochs (m, + outward), with its combined standard error and the alert rule of the radius.
+ANGLE_CHANGE = pa.schema([
+    ("station", _f), ("ring", pa.int32()), ("angle_deg", _f), ("radius_old", _f),
+    ("radius_new", _f), ("change", _f), ("se_change", _f), ("n_old", pa.int64()),
+    ("n_new", pa.int64()), ("alert", pa.bool_()),
 ])
 
 #: One row per (cloud, method): segmentation quality against reference labels.
@@ -64,4 +107,8 @@ def conform(df, schema: pa.Schema) -> pa.Table:
     for f in schema:
         if pa.types.is_integer(f.type):
             df[f.name] = pd.array(df[f.name], dtype="Int64" if f.type == pa.int64() else "Int32")
+        elif pa.types.is_list(f.type) or pa.types.is_boolean(f.type):
+            col = df[f.name].astype(object)     # an all-missing column arrives as float NaN
+            df[f.name] = col.where(col.map(lambda v: v is not None and not (
+                isinstance(v, float) and v != v)), None)
     return pa.Table.from_pandas(df, schema=schema, preserve_index=False)

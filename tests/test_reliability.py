@@ -325,8 +325,8 @@ def test_sections_overwrite_replaces_the_previous_set(sections_scene):
     b = _sections(inp, out, overwrite=True, plots=False)
     import pyarrow.parquet as pq
 
-    assert sorted(p.name for p in out.iterdir()) == ["centreline.json", "notes.txt",
-                                                     "sections.parquet"]
+    assert sorted(p.name for p in out.iterdir()) == ["centreline.json", "deviation.parquet",
+                                                     "notes.txt", "sections.parquet"]
     assert set(pq.read_table(out / "sections.parquet").to_pandas().run_id) == {b["run_id"]}
 
 

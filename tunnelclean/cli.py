@@ -321,9 +321,15 @@ def sections(
     compare_lining_only: bool = typer.Option(False, "--compare-lining-only",
                                              help="fit only lining points of --compare-with"),
     lining_codes: str = typer.Option("64", help="classification codes that are lining"),
-    fit: str = typer.Option("circle", help="circle, ellipse or both"),
+    fit: str = typer.Option("circle", help="circle, ellipse, both (circle and ellipse) or arcs "
+                            "(a tangent-continuous chain of arcs: horseshoe, NATM, box...)"),
+    arcs: Optional[int] = typer.Option(None, "--arcs", help="arcs: 3 or 5 elements (default: "
+                                       "chosen per section by BIC)"),
+    invert: bool = typer.Option(False, "--invert", help="arcs: an invert arc closes the chain"),
     robust: str = typer.Option("none", help="none, soft_l1 or huber (for raw clouds)"),
     design_radius: Optional[float] = typer.Option(None, help="design radius (m) to compare with"),
+    design: Optional[Path] = typer.Option(None, help="design profile YAML (arcs and lines, or a "
+                                          "circle): deviation.parquet measures from it"),
     exclude_angles: Optional[str] = typer.Option(None, help="angle windows to drop, e.g. -135:-45"),
     compare_with: Optional[Path] = typer.Option(None, help="second cloud on the same stations "
                                                 "(Table 3: raw vs clean)"),
@@ -334,7 +340,8 @@ def sections(
     overwrite: bool = typer.Option(False),
     engine: str = typer.Option("local", help="local or prefect (the sections flow)"),
 ):
-    """Slice cross-sections along the axis and fit circles / ellipses into a Parquet table."""
+    """Slice cross-sections along the axis and fit circles / ellipses / arcs into a Parquet
+    table, with the per-degree deviation from the design (or the median section)."""
     from schemas.sections import SectionsParams
 
     if by_ring:
@@ -344,6 +351,7 @@ def sections(
         ring_field=ring_field, thickness=thickness, lining_only=lining_only,
         compare_lining_only=compare_lining_only,
         lining_codes=_numbers(lining_codes, "--lining-codes", int, "64,65"), fit=fit, robust=robust,
+        n_arcs=arcs, invert=invert, design=design,
         design_radius=design_radius, exclude_angles=_windows(exclude_angles),
         compare_with=compare_with, source=source, compare_source=compare_source,
         centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)
@@ -368,9 +376,10 @@ def compare(
     out: Path = typer.Option(Path("."), help="output folder"),
     threshold: float = typer.Option(0.005, help="alert when a change exceeds this (m) ..."),
     sigma_factor: float = typer.Option(3.0, help="... and this many combined sigma"),
-    fit: str = typer.Option("circle"),
+    fit: str = typer.Option("circle", help="circle, ellipse or arcs (then span and crown)"),
 ):
-    """Per-station change in radius, centre and ovalisation between two inspection epochs."""
+    """Per-station change in radius, centre and ovalisation (arcs: span and crown) between two
+    inspection epochs, and per degree from each run's deviation.parquet."""
     from schemas.sections import CompareParams
     from tunnelclean.sectioning import compare_epochs
 
@@ -446,8 +455,9 @@ def inspect(
     tile_length: float = typer.Option(40.0),
     section_spacing: float = typer.Option(1.0),
     by_ring: bool = typer.Option(False, "--by-ring"),
-    fit: str = typer.Option("circle"),
+    fit: str = typer.Option("circle", help="circle, ellipse, both or arcs"),
     design_radius: Optional[float] = typer.Option(None),
+    design: Optional[Path] = typer.Option(None, help="design profile YAML"),
     alert_threshold: float = typer.Option(0.005, help="epoch change alert threshold (m)"),
     refresh: Optional[list[str]] = typer.Option(None, help="stage(s) to recompute, e.g. inference"),
     workers: Optional[int] = typer.Option(None),
@@ -464,7 +474,7 @@ def inspect(
     params = InspectParams(
         input=input, tunnel=tunnel, epoch=epoch, runs=runs, model=model, method=method,
         voxel=voxel, tile_length=tile_length, section_spacing=section_spacing, by_ring=by_ring,
-        fit=fit, design_radius=design_radius, alert_threshold=alert_threshold,
+        fit=fit, design_radius=design_radius, design=design, alert_threshold=alert_threshold,
         refresh=refresh or [], workers=workers, dask_address=dask_address)
     with api_server():
         res = run_inspect(params)

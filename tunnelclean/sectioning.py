@@ -11,19 +11,22 @@ import numpy as np
 import pandas as pd
 
 from schemas.sections import CompareParams, SectionsParams
-from schemas.tables import COMPARISON, EPOCH_CHANGE, SECTIONS, conform
+from schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
+                            SECTIONS, conform)
 from tunnelclean.errors import InputFileError, OutputExistsError
 from tunnelclean.geometry.axis import Centreline, fit_axis
+from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
 from tunnelclean.io.staging import abandon_stage, open_stage, publish_stage
 
-__all__ = ["run_sections", "compare_sources", "compare_epochs", "source_of", "write_table",
-           "markdown_table", "SECTIONS_FILES"]
+__all__ = ["run_sections", "compare_sources", "compare_epochs", "compare_angles", "source_of",
+           "write_table", "markdown_table", "load_design_curve", "SECTIONS_FILES"]
 
 #: Every file a sections run may write; ``sections.parquet`` last, the mark of a complete set.
 SECTIONS_FILES = ("centreline.json", "table3.parquet", "table3.md", "along_chainage.png",
-                  "section_fit.png", "sections.parquet")
+                  "section_fit.png", "deviation.parquet", "clearance.parquet",
+                  "deviation_map.png", "span_crown.png", "sections.parquet")
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +56,20 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
     return fit_axis(xyz[:: max(1, len(xyz) // 200_000)], curved=mode)
 
 
+def load_design_curve(path) -> DesignCurve | None:
+    """The design profile of a YAML file as a curve (None without a file)."""
+    if path is None:
+        return None
+    from schemas.design import load_design
+    from tunnelclean.geometry.design import design_curve
+
+    return design_curve(load_design(path))
+
+
 def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id: str,
-              lining_only: bool) -> tuple[pd.DataFrame, list]:
+              lining_only: bool, design: DesignCurve | None = None):
+    """Fits of one cloud's sections (a frame), the sections, and the per-degree deviations
+    (and clearance, when the design has an envelope) of the same points."""
     cloud = read(path)
     xyz = cloud.world
     keep = np.ones(len(xyz), bool)
@@ -73,17 +88,30 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     sections = slice_sections(xyz[keep], cl, spacing=p.station_spacing, chainages=p.chainages,
                               rings=rings, thickness=p.thickness, min_points=p.min_points)
     mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
+    if design is not None and design.align and design.shift == (0.0, 0.0):
+        design = align_design(design, sections, mask)
     fits = ["circle", "ellipse"] if p.fit == "both" else [p.fit]
     robust = None if p.robust == "none" else p.robust
+    design_radius = p.design_radius
+    if design_radius is None and design is not None and design.circle is not None:
+        design_radius = design.circle
     rows = []
     for f in fits:
-        rows += fit_sections(sections, fit=f, robust=robust, design_radius=p.design_radius,
-                             mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse)
+        rows += fit_sections(sections, fit=f, robust=robust, design_radius=design_radius,
+                             mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse,
+                             n_arcs=p.n_arcs, invert=p.invert)
     df = pd.DataFrame(rows)
     df["source"] = source
     df["input_hash"] = file_hash(path)
     df["run_id"] = run_id
-    return df, sections
+    dev, _ = deviations(sections, design, source, mask_fn=mask)
+    dev["run_id"] = run_id
+    extras = {"deviation": dev, "design": design}
+    if design is not None and design.envelope is not None:
+        clr = clearance(sections, design, source, mask_fn=mask)
+        clr["run_id"] = run_id
+        extras["clearance"] = clr
+    return df, sections, extras
 
 
 def run_sections(p: SectionsParams) -> dict:
@@ -106,9 +134,10 @@ def run_sections(p: SectionsParams) -> dict:
     except BaseException:
         abandon_stage(stage)
         raise
-    table3 = {"table3": str(out / "table3.parquet")} if result.pop("table3", False) else {}
+    paths = {k: str(out / f"{k}.parquet") for k in ("table3", "deviation", "clearance")
+             if result.pop(k, False)}
     return {"out": str(out), "run_id": result.pop("run_id"),
-            "sections": str(out / "sections.parquet"), **table3, **result}
+            "sections": str(out / "sections.parquet"), **paths, **result}
 
 
 def _sections_into(p: SectionsParams, out: Path) -> dict:
@@ -118,7 +147,9 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
     cl = _centreline(p, first.world)
     del first
     src = p.source or source_of(p.input)
-    df, secs = _fits_for(p, p.input, src, cl, run_id, p.lining_only)
+    design = load_design_curve(p.design)
+    df, secs, extras = _fits_for(p, p.input, src, cl, run_id, p.lining_only, design)
+    design = extras["design"]     # shifted onto the input's points when the design asks
     with atomic_path(out / "centreline.json") as tmp:
         tmp.write_text(json.dumps(cl.to_dict()))
     frames = [df]
@@ -129,8 +160,11 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         src2 = p.compare_source or source_of(p.compare_with)
         if src2 == src:
             src2 = f"{src2}-2"
-        df2, other_secs = _fits_for(p, p.compare_with, src2, cl, run_id, p.compare_lining_only)
+        df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
+                                             p.compare_lining_only, design)
         frames.append(df2)
+        extras = {k: pd.concat([v, extras2[k]], ignore_index=True) if k != "design" else v
+                  for k, v in extras.items()}
         table3 = compare_sources(df, df2)
         write_table(table3, COMPARISON, out / "table3.parquet")
         with atomic_path(out / "table3.md") as tmp:
@@ -138,11 +172,28 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         result["table3"] = True
     allrows = pd.concat(frames, ignore_index=True)
     write_table(allrows, SECTIONS, out / "sections.parquet")
+    write_table(extras["deviation"], DEVIATION, out / "deviation.parquet")
+    result["deviation"] = True
+    if design is not None:
+        result["design"] = {"name": design.name, "shift_m": list(design.shift)} if design.align \
+            else {"name": design.name}
+    if "clearance" in extras:
+        write_table(extras["clearance"], CLEARANCE, out / "clearance.parquet")
+        result["clearance"] = True
+        mine = extras["clearance"][extras["clearance"].source == src]
+        result["clearance_breaches"] = int((mine.n_inside > 0).sum())
     if p.plots:
-        from tunnelclean.report.plots import plot_profile_along, plot_section_fit
+        from tunnelclean.report.plots import (plot_deviation_map, plot_profile_along,
+                                              plot_section_fit, plot_span_crown)
 
         plot_profile_along(allrows, out / "along_chainage.png")
-        first_fit = "circle" if p.fit in ("circle", "both") else "ellipse"
+        dev = extras["deviation"]
+        if len(dev):
+            plot_deviation_map(dev[dev.source == src], out / "deviation_map.png")
+        if p.fit == "arcs":
+            plot_span_crown({src: allrows[(allrows.source == src) & (allrows.fit == "arcs")]},
+                            out / "span_crown.png")
+        first_fit = "circle" if p.fit == "both" else p.fit
         rows_src = allrows[(allrows.source == src) & (allrows.fit == first_fit)].reset_index(drop=True)
         pick = _representative(rows_src)
         if pick is not None:
@@ -153,9 +204,11 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
             if match:  # the cleaned cloud on top, the raw one grey underneath
                 rows2 = allrows[(allrows.source == src2) & (allrows.fit == first_fit)].reset_index(drop=True)
                 plot_section_fit(other_secs[match[0]], rows2.iloc[match[0]], out / "section_fit.png",
-                                 under=secs[pick], under_row=rows_src.iloc[pick], labels=(src2, src))
+                                 under=secs[pick], under_row=rows_src.iloc[pick], labels=(src2, src),
+                                 design=design)
             else:
-                plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png", labels=(src, None))
+                plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png",
+                                 labels=(src, None), design=design)
     ok = allrows[allrows.status == "ok"]
     result.update(n_sections=int(len(allrows)), n_ok=int(len(ok)),
                   statuses=allrows.status.value_counts().to_dict())
@@ -222,6 +275,14 @@ def compare_epochs(p: CompareParams) -> dict:
         df.drop(df[df.fit != p.fit].index, inplace=True)
         if df.empty:
             raise InputFileError(getattr(p, name), f"has no {p.fit} fits")
+    # one source on both sides: an inspection's table holds the clean cloud's fits and the raw's
+    common = [s for s in dict.fromkeys(new.source) if s in set(old.source)]
+    src = p.source or (common[0] if common else None)
+    for name, df in (("old", old), ("new", new)):
+        if src not in set(df.source):
+            raise InputFileError(getattr(p, name), f"has no {p.fit} fits of source {src!r}",
+                                 "pass the source both tables hold")
+        df.drop(df[df.source != src].index, inplace=True)
     by_ring = old.ring.notna().all() and new.ring.notna().all()
     old = old.groupby("ring" if by_ring else "station", as_index=False).first() if by_ring else old
     new = new.groupby("ring" if by_ring else "station", as_index=False).first() if by_ring else new
@@ -241,22 +302,100 @@ def compare_epochs(p: CompareParams) -> dict:
     se_shift = np.sqrt((np.hypot(m.se_x_c_new, m.se_x_c_old) * dx) ** 2 +
                        (np.hypot(m.se_y_c_new, m.se_y_c_old) * dy) ** 2) / np.maximum(shift, 1e-12)
     se_dov = np.hypot(_se_ovalisation(m, "_new"), _se_ovalisation(m, "_old"))
-    alert_r = (dr.abs() > p.threshold) & (dr.abs() > p.sigma_factor * se_dr)
-    alert_c = (shift > p.threshold) & (shift > p.sigma_factor * se_shift)
     bad = (m.status_new != "ok") | (m.status_old != "ok")
-    reason = np.where(bad, "fit not ok", np.where(alert_r & alert_c, "radius and centre",
-                      np.where(alert_r, "radius", np.where(alert_c, "centre", ""))))
+    col = lambda name: m[name] if name in m else pd.Series(np.nan, index=m.index)  # noqa: E731
+    d_span, d_crown = col("span_new") - col("span_old"), col("crown_new") - col("crown_old")
+    se_span = np.hypot(col("se_span_new"), col("se_span_old"))
+    se_crown = np.hypot(col("se_crown_new"), col("se_crown_old"))
+
+    def alert(change, se):
+        return (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)
+
+    if p.fit == "arcs":
+        # the crown element's radius and centre trade off against the joints: judge the
+        # profile by its span and crown
+        first, second = alert(d_span, se_span), alert(d_crown, se_crown)
+        names = ("span", "crown", "span and crown")
+    else:
+        first, second = alert(dr, se_dr), alert(shift, se_shift)
+        names = ("radius", "centre", "radius and centre")
+    reason = np.where(bad, "fit not ok", np.where(first & second, names[2],
+                      np.where(first, names[0], np.where(second, names[1], ""))))
     res = pd.DataFrame({
         "station": m.station, "ring": m.ring, "fit": p.fit, "r_old": m.r_old, "r_new": m.r_new,
         "dr": dr, "se_dr": se_dr, "dx_c": dx, "dy_c": dy, "centre_shift": shift,
         "se_centre_shift": se_shift, "ovalisation_old": m.ovalisation_old,
         "ovalisation_new": m.ovalisation_new, "dovalisation": m.ovalisation_new - m.ovalisation_old,
         "se_dovalisation": se_dov,
-        "alert": (alert_r | alert_c) & ~bad, "reason": reason,
+        "span_old": col("span_old"), "span_new": col("span_new"), "d_span": d_span,
+        "se_d_span": se_span, "crown_old": col("crown_old"), "crown_new": col("crown_new"),
+        "d_crown": d_crown, "se_d_crown": se_crown,
+        "alert": (first | second) & ~bad, "reason": reason,
     })
     path = write_table(res, EPOCH_CHANGE, out / "epoch_change.parquet")
-    from tunnelclean.report.plots import plot_epoch_change
+    from tunnelclean.report.plots import plot_epoch_change, plot_span_crown
 
     plot_epoch_change(res, out / "epoch_change.png", p.threshold)
-    return {"table": str(path), "stations": int(len(res)), "alerts": int(res.alert.sum()),
-            "max_abs_dr_mm": float(1000 * res.dr.abs().max()) if len(res) else float("nan")}
+    summary = {"table": str(path), "stations": int(len(res)), "alerts": int(res.alert.sum()),
+               "max_abs_dr_mm": float(1000 * res.dr.abs().max()) if len(res) else float("nan")}
+    if p.fit == "arcs":
+        plot_span_crown({"old": old, "new": new}, out / "span_crown.png", change=res)
+        summary.update(
+            max_abs_d_span_mm=float(1000 * res.d_span.abs().max()) if len(res) else float("nan"),
+            max_abs_d_crown_mm=float(1000 * res.d_crown.abs().max()) if len(res) else float("nan"))
+    summary["source"] = src
+    summary.update(compare_angles(p, old, new, out))
+    return summary
+
+
+def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: Path) -> dict:
+    """The per-degree change between two epochs, from the ``deviation.parquet`` beside each
+    sections table: radius about the pole new - old (m, + outward), its combined standard
+    error, and the alert rule of the radius. Both runs must share the pole (and so the
+    centreline and design centre); otherwise no table, and the reason is returned."""
+    import pyarrow.parquet as pq
+
+    paths = [Path(p.old).parent / "deviation.parquet", Path(p.new).parent / "deviation.parquet"]
+    if not all(q.is_file() for q in paths):
+        return {"angle_change": None,
+                "angle_change_note": "no deviation.parquet beside both tables"}
+    tabs = []
+    for q, secs in zip(paths, (old, new)):
+        d = pq.read_table(q).to_pandas()
+        srcs = list(secs.source.dropna().unique()) if "source" in secs else []
+        pick = srcs[0] if srcs and srcs[0] in set(d.source) else \
+            (d.source.iloc[0] if len(d) else None)
+        tabs.append(d[d.source == pick])
+    o, n = tabs
+    if not len(o) or not len(n):
+        return {"angle_change": None, "angle_change_note": "an empty deviation table"}
+    poles = [(t.pole_x.iloc[0], t.pole_y.iloc[0]) for t in tabs]
+    if np.hypot(poles[0][0] - poles[1][0], poles[0][1] - poles[1][1]) > 1e-3:
+        note = f"the runs measure angles about different poles {poles[0]} and {poles[1]}"
+        log.warning("no per-degree change: %s", note)
+        return {"angle_change": None, "angle_change_note": note}
+    by_ring = o.ring.notna().all() and n.ring.notna().all()
+    if by_ring:
+        m = n.merge(o, on=["ring", "angle_deg"], suffixes=("_new", "_old"))
+        m["station"] = m.station_new
+    else:
+        so, un = np.unique(o.station.to_numpy()), np.unique(n.station.to_numpy())
+        near = so[np.abs(so[None, :] - un[:, None]).argmin(axis=1)]
+        near = np.where(np.abs(near - un) <= p.station_tolerance, near, np.nan)
+        n = n.assign(station_old=n.station.map(dict(zip(un, near))))
+        m = n.merge(o.rename(columns={"station": "station_old"}), on=["station_old", "angle_deg"],
+                    suffixes=("_new", "_old"))
+    change = m.radius_new - m.radius_old
+    se = np.hypot(m.se_deviation_new, m.se_deviation_old)
+    res = pd.DataFrame({
+        "station": m.station, "ring": m.ring if by_ring else pd.NA, "angle_deg": m.angle_deg,
+        "radius_old": m.radius_old, "radius_new": m.radius_new, "change": change,
+        "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new,
+        "alert": (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
+    path = write_table(res, ANGLE_CHANGE, out / "angle_change.parquet")
+    from tunnelclean.report.plots import plot_deviation_map
+
+    if len(res):
+        plot_deviation_map(res.rename(columns={"change": "deviation"}), out / "angle_change.png",
+                           title="radial change between epochs (+ outward)")
+    return {"angle_change": str(path), "angle_alerts": int(res.alert.sum())}

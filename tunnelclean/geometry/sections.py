@@ -14,6 +14,7 @@ import numpy as np
 
 from tunnelclean.errors import ConfigError
 from tunnelclean.geometry.axis import Centreline
+from tunnelclean.geometry.arcs import fit_arcs, one_blas_thread
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 
 __all__ = ["Section", "stations_regular", "slice_sections", "fit_sections", "angle_mask"]
@@ -96,31 +97,40 @@ def slice_sections(xyz: np.ndarray, cl: Centreline, local: np.ndarray | None = N
 
 def fit_sections(sections: list[Section], fit: str = "circle", robust: str | None = None,
                  design_radius: float | None = None, mask_fn=None, min_points: int = 20,
-                 poor_rmse: float = 0.02) -> list[dict]:
+                 poor_rmse: float = 0.02, n_arcs: int | None = None,
+                 invert: bool = False) -> list[dict]:
     """One row per section (see :data:`schemas.tables.SECTIONS`). A fit whose RMSE exceeds
     ``poor_rmse`` (m) keeps its numbers but is flagged ``poor_fit``: the shape is not a
-    circle (or ellipse), or clutter remains."""
-    rows = []
-    for sec in sections:
-        xy = sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]
-        f = fit_circle(xy, robust=robust, min_points=min_points) if fit == "circle" else \
-            fit_ellipse(xy, robust=robust, min_points=min_points)
-        row = f.to_row()
-        if row["status"] == "ok" and row["rmse"] > poor_rmse:
-            row["status"] = "poor_fit"
-        if fit == "circle":
-            row.update(a=np.nan, b=np.nan, se_a=np.nan, se_b=np.nan, angle_deg=np.nan,
-                       se_angle_deg=np.nan, ovalisation=np.nan)
-        centre = sec.origin + row["x_c"] * sec.left + row["y_c"] * sec.up
-        row.update(station=sec.station, ring=sec.ring, cx=centre[0], cy=centre[1], cz=centre[2],
-                   frame_ox=sec.origin[0], frame_oy=sec.origin[1], frame_oz=sec.origin[2],
-                   frame_lx=sec.left[0], frame_ly=sec.left[1], frame_lz=sec.left[2],
-                   frame_ux=sec.up[0], frame_uy=sec.up[1], frame_uz=sec.up[2],
-                   thickness=sec.thickness)
-        if design_radius is not None:
-            row.update(design_radius=design_radius, dr_design=row["r"] - design_radius,
-                       se_dr_design=row["se_r"])
-        else:
-            row.update(design_radius=np.nan, dr_design=np.nan, se_dr_design=np.nan)
-        rows.append(row)
-    return rows
+    circle (or ellipse, or chain of ``n_arcs`` arcs), or clutter remains."""
+    with one_blas_thread():
+        return [_fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse,
+                         n_arcs, invert) for sec in sections]
+
+
+def _fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse, n_arcs, invert):
+    """One sections row: the fit of one section's (masked) points and its frame."""
+    xy = sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]
+    if fit == "arcs":
+        f = fit_arcs(xy, n_arcs=n_arcs, invert=invert, robust=robust, min_points=min_points)
+    elif fit == "circle":
+        f = fit_circle(xy, robust=robust, min_points=min_points)
+    else:
+        f = fit_ellipse(xy, robust=robust, min_points=min_points)
+    row = f.to_row()
+    if row["status"] == "ok" and row["rmse"] > poor_rmse:
+        row["status"] = "poor_fit"
+    if fit in ("circle", "arcs"):
+        row.update(a=np.nan, b=np.nan, se_a=np.nan, se_b=np.nan, angle_deg=np.nan,
+                   se_angle_deg=np.nan, ovalisation=np.nan)
+    centre = sec.origin + row["x_c"] * sec.left + row["y_c"] * sec.up
+    row.update(station=sec.station, ring=sec.ring, cx=centre[0], cy=centre[1], cz=centre[2],
+               frame_ox=sec.origin[0], frame_oy=sec.origin[1], frame_oz=sec.origin[2],
+               frame_lx=sec.left[0], frame_ly=sec.left[1], frame_lz=sec.left[2],
+               frame_ux=sec.up[0], frame_uy=sec.up[1], frame_uz=sec.up[2],
+               thickness=sec.thickness)
+    if design_radius is not None and fit != "arcs":   # arcs: see the deviation table
+        row.update(design_radius=design_radius, dr_design=row["r"] - design_radius,
+                   se_dr_design=row["se_r"])
+    else:
+        row.update(design_radius=np.nan, dr_design=np.nan, se_dr_design=np.nan)
+    return row

@@ -7,7 +7,8 @@ import numpy as np
 
 from tunnelclean.io.common import atomic_path
 
-__all__ = ["plot_section_fit", "plot_profile_along", "plot_epoch_change", "save"]
+__all__ = ["plot_section_fit", "plot_profile_along", "plot_epoch_change", "plot_deviation_map",
+           "plot_span_crown", "save"]
 
 
 def _plt():
@@ -27,8 +28,17 @@ def save(fig, path: Path, dpi: int = 110) -> Path:
 
 
 def _outline(row):
-    """Points of the fitted circle / ellipse of a sections row, and a legend text."""
+    """Points of the fitted circle / ellipse / chain of arcs of a sections row, and a legend
+    text."""
     t = np.linspace(0, 2 * np.pi, 721)
+    if row["fit"] == "arcs":
+        from tunnelclean.geometry.arcs import chain_from_row
+
+        chain = chain_from_row(row)
+        if chain is None:
+            return np.zeros((0, 2)), "arcs: no fit"
+        span = "" if not np.isfinite(row.span) else f", span {row.span:.4f} m"
+        return chain.points(), f"{int(row.n_arcs)} arcs (joints: black){span}"
     if row["fit"] == "circle":
         return (np.stack([row.x_c + row.r * np.cos(t), row.y_c + row.r * np.sin(t)], 1),
                 f"circle r = {row.r:.4f} m")
@@ -38,10 +48,21 @@ def _outline(row):
     return ex + [row.x_c, row.y_c], f"ellipse a = {a:.4f}, b = {b:.4f} m"
 
 
-def plot_section_fit(section, row, path: Path, under=None, under_row=None, labels=("raw", None)) -> Path:
-    """A cross-section: points, fitted circle/ellipse and residuals by angle (method's Fig. 15);
-    ``under`` (grey, its fit dashed) is the same station from a second cloud, e.g. raw under
-    cleaned."""
+def _residuals(row, xy):
+    if row["fit"] == "arcs":
+        from tunnelclean.geometry.arcs import chain_from_row
+
+        chain = chain_from_row(row)
+        return chain.distance(xy)[0] if chain is not None else np.full(len(xy), np.nan)
+    r = row.r if row["fit"] == "circle" else np.sqrt(row.a * row.b)
+    return np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - r
+
+
+def plot_section_fit(section, row, path: Path, under=None, under_row=None, labels=("raw", None),
+                     design=None) -> Path:
+    """A cross-section: points, fitted circle/ellipse/arcs (joints marked) and the design, and
+    residuals by angle (method's Fig. 15); ``under`` (grey, its fit dashed) is the same station
+    from a second cloud, e.g. raw under cleaned."""
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     xy = section.xy
@@ -51,12 +72,22 @@ def plot_section_fit(section, row, path: Path, under=None, under_row=None, label
             line, text = _outline(under_row)
             ax[0].plot(line[:, 0], line[:, 1], "k--", lw=1, label=f"{labels[1]}: {text}")
     ax[0].scatter(xy[:, 0], xy[:, 1], s=1, c="tab:blue", label=labels[0])
+    if design is not None:
+        ax[0].plot(design.xy[:, 0], design.xy[:, 1], color="0.2", ls=":", lw=1.2,
+                   label=f"design: {design.name}")
+        if design.envelope is not None:
+            ax[0].plot(design.envelope[:, 0], design.envelope[:, 1], color="tab:orange", lw=1,
+                       label="clearance envelope")
     line, text = _outline(row)
     ax[0].plot(line[:, 0], line[:, 1], "r-", lw=1, label=f"{labels[0]}: {text}")
-    if row["fit"] == "circle":
-        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - row.r
-    else:
-        d = np.hypot(xy[:, 0] - row.x_c, xy[:, 1] - row.y_c) - np.sqrt(row.a * row.b)
+    if row["fit"] == "arcs" and len(line):
+        from tunnelclean.geometry.arcs import chain_from_row
+
+        chain = chain_from_row(row)
+        if chain is not None:
+            j = chain.ends()[0][:-1] if not chain.closed else chain.ends()[0]
+            ax[0].plot(j[:, 0], j[:, 1], "kD", ms=3, zorder=6)
+    d = _residuals(row, xy)
     ax[0].set_aspect("equal")
     ax[0].set_xlabel("across (m)")
     ax[0].set_ylabel("up (m)")
@@ -69,8 +100,10 @@ def plot_section_fit(section, row, path: Path, under=None, under_row=None, label
     ax[1].axhline(0, color="r", lw=1)
     lim = max(10.0, 1000 * np.nanpercentile(np.abs(d), 99) * 1.2) if len(d) else 10.0
     ax[1].set_ylim(-lim, lim)
-    ax[1].set_xlabel("angle about the centre (deg)")
-    ax[1].set_ylabel("radial residual (mm)")
+    ax[1].set_xlabel("angle about the centre (deg)" if row["fit"] != "arcs" else
+                     "angle about the crown element's centre (deg)")
+    ax[1].set_ylabel("radial residual (mm)" if row["fit"] != "arcs" else
+                     "residual normal to the arcs (mm)")
     ax[1].set_title(f"{labels[0]}: RMSE {1000 * row.rmse:.2f} mm, chi2_red {row.chi2_red:.1f}, "
                     f"R^2 {row.r2:.6f}, n = {int(row.n_points)}")
     ax[1].grid(alpha=0.3)
@@ -105,6 +138,69 @@ def plot_profile_along(df, path: Path) -> Path:
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=8)
     ax[0].set_title("cross-section fits along the tunnel (x: poor fit)")
+    return save(fig, path)
+
+
+def plot_deviation_map(dev, path: Path, title: str | None = None,
+                       lim_mm: float | None = None) -> Path:
+    """The lining unrolled: chainage across, angle about the pole up, deviation (mm, + outward;
+    red out, blue in) as colour; white where no points were."""
+    plt = _plt()
+    st = np.unique(dev.station.to_numpy())
+    ang = np.arange(-90, 270)          # the invert (-90) at the edges, the crown (90) mid-way
+    grid = np.full((len(ang), len(st)), np.nan)
+    i = np.searchsorted(st, dev.station.to_numpy())
+    j = (np.rint(dev.angle_deg.to_numpy()).astype(int) + 90) % 360
+    grid[j, i] = 1000 * dev.deviation.to_numpy()
+    if lim_mm is None:
+        finite = np.abs(grid[np.isfinite(grid)])
+        lim_mm = max(1.0, float(np.percentile(finite, 98))) if len(finite) else 1.0
+    fig, ax = plt.subplots(figsize=(12, 5.5))
+    step = np.median(np.diff(st)) if len(st) > 1 else 1.0
+    extent = (st[0] - step / 2, st[-1] + step / 2, -90.5, 269.5)
+    im = ax.imshow(grid, origin="lower", aspect="auto", extent=extent, cmap="RdBu_r",
+                   vmin=-lim_mm, vmax=lim_mm, interpolation="nearest")
+    rows = np.flatnonzero(np.isfinite(grid).any(axis=1))
+    if len(rows):
+        ax.set_ylim(ang[rows[0]] - 2, ang[rows[-1]] + 2)
+    fig.colorbar(im, ax=ax, label="mm (+ outward)")
+    ax.set_xlabel("chainage (m)")
+    ax.set_ylabel("angle about the pole (deg; 0 = +x, 90 = up)")
+    name = dev.reference_name.iloc[0] if "reference_name" in dev and len(dev) else "reference"
+    ax.set_title(title or f"radial deviation of the lining from the {name}")
+    return save(fig, path)
+
+
+def plot_span_crown(tables: dict, path: Path, change=None) -> Path:
+    """Span and crown of arcs fits along the chainage with 1-sigma bars, one series per entry of
+    ``tables`` (name -> sections rows, e.g. two epochs); with ``change`` (epoch_change rows) a
+    third panel of d_span and d_crown."""
+    plt = _plt()
+    n = 3 if change is not None else 2
+    fig, ax = plt.subplots(n, 1, figsize=(12, 3.2 * n), sharex=True)
+    for name, g in tables.items():
+        g = g[g.fit == "arcs"].sort_values("station") if "fit" in g else g.sort_values("station")
+        ok = g.status.isin(["ok", "poor_fit"])
+        ax[0].errorbar(g.station[ok], g.span[ok], yerr=g.se_span[ok], fmt="o-", ms=3, lw=0.8,
+                       capsize=2, label=name)
+        ax[1].errorbar(g.station[ok], g.crown[ok], yerr=g.se_crown[ok], fmt="o-", ms=3, lw=0.8,
+                       capsize=2, label=name)
+    ax[0].set_ylabel("span (m)")
+    ax[1].set_ylabel("crown height (m)")
+    if change is not None:
+        c = change.sort_values("station")
+        ax[2].errorbar(c.station, 1000 * c.d_span, yerr=1000 * c.se_d_span, fmt="o", ms=3,
+                       capsize=2, label="span change")
+        ax[2].errorbar(c.station, 1000 * c.d_crown, yerr=1000 * c.se_d_crown, fmt="s", ms=3,
+                       capsize=2, label="crown change")
+        ax[2].axhline(0, color="k", lw=0.8)
+        ax[2].set_ylabel("change (mm)")
+        ax[2].legend(fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=8)
+    ax[-1].set_xlabel("chainage (m)")
+    ax[0].set_title("span (greatest width) and crown of the arcs fits along the tunnel")
     return save(fig, path)
 
 
