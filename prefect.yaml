@@ -51,7 +51,7 @@ deployments:
     entrypoint: flows/denoise.py:denoise_flow
     description: Clean one cloud (labelled, clean and noise outputs).
     parameters:
-      params: {input: inbox/scan.laz, out: out/denoise, model: wuxi, overwrite: true}
+      params: {input: inbox/scan.laz, out: out/denoise, model: tunnel, overwrite: true}
     work_pool: *pool
 
   - name: sections
@@ -95,7 +95,7 @@ deployments:
     entrypoint: flows/inspection.py:inspect_flow
     description: Monthly inspection of metro line 2 (the scan dropped in its inbox folder).
     parameters:
-      params: {input: inbox/metro-line-2, tunnel: metro-line-2, runs: runs, model: wuxi,
+      params: {input: inbox/metro-line-2, tunnel: metro-line-2, runs: runs, model: tunnel,
                section_spacing: 1.0, design_radius: 2.75, alert_threshold: 0.005}
     schedules:
       - cron: "0 2 1 * *"
@@ -106,7 +106,7 @@ deployments:
     entrypoint: flows/inspection.py:inspect_flow
     description: Monthly inspection of road tunnel A (3-class road model).
     parameters:
-      params: {input: inbox/road-tunnel-a, tunnel: road-tunnel-a, runs: runs, model: dpt,
+      params: {input: inbox/road-tunnel-a, tunnel: road-tunnel-a, runs: runs, model: tunnel,
                section_spacing: 2.0, fit: ellipse, alert_threshold: 0.01}
     schedules:
       - cron: "0 3 1 * *"
@@ -118,7 +118,7 @@ deployments:
     entrypoint: flows/inspection.py:inspect_flow
     description: Inspect each scan the inbox watcher announces.
     parameters:
-      params: {input: inbox/scan.laz, tunnel: tunnel, runs: runs, model: wuxi}
+      params: {input: inbox/scan.laz, tunnel: tunnel, runs: runs, model: tunnel}
     work_pool: *pool
     triggers:
       - type: event
@@ -132,7 +132,7 @@ deployments:
             input: "{{ event.resource['tunnelclean.path'] }}"
             tunnel: "{{ event.resource['tunnelclean.tunnel'] }}"
             runs: runs
-            model: wuxi
+            model: tunnel
 
   - name: watch-inbox
     entrypoint: flows/watch.py:watch_inbox

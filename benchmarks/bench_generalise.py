@@ -77,7 +77,7 @@ def synthetic(models: list[str], sets: dict, work: Path) -> dict:
         for name, files in sets.items():
             cm, suspect, sch = None, 0, None
             for f in files:
-                s, lab = run(f, m, work / m / f.stem)
+                s, lab = run(f, m, work / Path(m).name / f.stem)
                 sch = get_scheme(s["scheme"])
                 truth = sch.codes_to_index(read(f).attributes["classification"])
                 pred = sch.codes_to_index(read(lab).attributes["classification"])
@@ -101,7 +101,7 @@ def moshnet(models: list[str], real: Path, work: Path) -> dict:
     truth = (read(f).attributes["classification"] >= 1).astype(int)     # 1 lining, 0 other
     out = {}
     for m in models:
-        s, lab = run(f, m, work / m / "moshnet")
+        s, lab = run(f, m, work / Path(m).name / "moshnet")
         pred = (read(lab).attributes["classification"] == 64).astype(int)
         sc = score(confusion(1 - truth, 1 - pred, 2), ["lining", "other"])
         out[m] = {"oa": sc["oa"], "miou": sc["miou"], "qa": s["qa"]["status"],
@@ -124,7 +124,7 @@ def ringo(models: list[str], real: Path, work: Path) -> dict:
     th = QAThresholds()
     out = {}
     for m in models:
-        s, lab = run(f, m, work / m / "ringo")
+        s, lab = run(f, m, work / Path(m).name / "ringo")
         c = read(lab)
         xyz = c.world
         cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])

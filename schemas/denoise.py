@@ -6,6 +6,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
+from tunnelclean.defaults import DEFAULT_MODEL
 
 __all__ = ["DenoiseParams", "METHODS", "SENSOR_VOXEL"]
 
@@ -19,7 +20,7 @@ class DenoiseParams(Strict):
     input: InputFile
     out: OutputDir
     method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
-    model: str = "wuxi"                 # shipped model name (wuxi, dpt) or a model folder
+    model: str = DEFAULT_MODEL          # shipped model name (tunnel, wuxi, dpt) or a model folder
     voxel: VoxelSize | None = None   # default: the model's record, else by sensor
     sensor: Literal["tls", "photogrammetry"] = "tls"
     tile_length: float = Field(40.0, gt=0)

@@ -4,14 +4,22 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from schemas.common import OutputDir, Strict
 
-__all__ = ["EvaluateParams", "DEFAULT_METHODS", "parse_labels"]
+__all__ = ["EvaluateParams", "DEFAULT_METHODS", "default_methods", "parse_labels"]
 
+#: ``randla`` is the default model; ``randla@wuxi`` / ``randla@dpt`` the paper's reproduction.
 DEFAULT_METHODS = ["randla", "point-transformer", "ensemble", "geometric", "sor:10:1", "sor:5:1",
                    "sor:5:2"]
+
+
+def default_methods(scheme: str) -> list[str]:
+    """The evaluation's default methods for a scoring scheme: the default model, then the paper's
+    model of that scheme where one is shipped (wuxi, dpt), then the baselines."""
+    paper = [f"randla@{scheme}"] if scheme in ("wuxi", "dpt") else []
+    return DEFAULT_METHODS[:1] + paper + DEFAULT_METHODS[1:]
 
 
 class EvaluateParams(Strict):
@@ -19,12 +27,18 @@ class EvaluateParams(Strict):
     out: OutputDir
     scheme: Literal["dpt", "wuxi", "full"] = "wuxi"
     labels: str = "codes"                     # "codes" (LAS class codes) or e.g. "0:other,1-6:lining"
-    methods: list[str] = Field(default_factory=lambda: list(DEFAULT_METHODS))
+    methods: list[str] | None = None          # default: default_methods(scheme)
     models: dict[str, str] = Field(default_factory=dict)   # method -> model (default per scheme)
     max_files: int | None = Field(None, ge=1)  # per folder
     figures: bool = True
     isolate: bool = True                      # one process per run (honest peak memory)
     overwrite: bool = True
+
+    @model_validator(mode="after")
+    def _default_methods(self):
+        if self.methods is None:
+            self.methods = default_methods(self.scheme)
+        return self
 
 
 def parse_labels(spec: str, scheme) -> "callable":

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from schemas.common import OutputDir, Strict, VoxelSize, check_tiling
+from tunnelclean.defaults import DEFAULT_MODEL
 
 __all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
 
@@ -37,7 +38,7 @@ class InspectParams(Strict):
     tunnel: SafeName = "tunnel"
     epoch: SafeName | None = None             # default: the scan's date (UTC)
     runs: OutputDir = Path("runs")            # run folders: runs/<tunnel>/<epoch>/<run id>/
-    model: str = "wuxi"
+    model: str = DEFAULT_MODEL
     method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
     voxel: VoxelSize | None = None
     tile_length: float = Field(40.0, gt=0)

@@ -233,5 +233,9 @@ def test_shipped_models_load_for_their_methods():
     assert pt.model_dir.name == "wuxi-pt" and pt.cfg.aggregator == "point_transformer"
     net = NetworkMethod(MethodSpec(method="randla", model="dpt", device="cpu"))
     assert net.model_dir.name == "dpt" and net.scheme.name == "dpt" and net.voxel == 0.05
+    default = NetworkMethod(MethodSpec(device="cpu"))      # the default model: any tunnel, 4 classes
+    assert default.model_dir.name == "tunnel" and default.scheme.name == "full"
+    assert default.cfg.frame == "section" and "envelope" in default.cfg.features
+    assert default.record["trained_on"] == "synthetic data only"
     with pytest.raises(ModelFileError, match="not what --method randla needs"):
         NetworkMethod(MethodSpec(method="randla", model="wuxi-pt", device="cpu"))

@@ -59,7 +59,7 @@ def test_evaluate_writes_table4_and_figures(small_tunnel, tiny_model, tmp_path):
     t = pq.read_table(tmp_path / "evaluation.parquet")
     assert t.schema.equals(EVALUATION, check_metadata=False)
     df = t.to_pandas()
-    assert list(df.method) == ["RandLA-Net (shipped)", "SOR (K=10, sigma=1)",
+    assert list(df.method) == [f"RandLA-Net (model {tiny_model.name})", "SOR (K=10, sigma=1)",
                                "geometric (robust profile)"]
     for _, r in df.iterrows():
         cm = np.array(json.loads(r.confusion))
@@ -85,16 +85,27 @@ def test_cli_errors_are_one_line_with_exit_2(tmp_path):
 
 
 @pytest.mark.real
-def test_shipped_model_on_the_real_metro_scan(real_dir, tmp_path):
-    """moshnet-1-1 (real TLS, lining = classes 1..6): the shipped wuxi model, trained on
-    synthetic data only, beats the method's reported OA 89.68 % / mIoU 80.06 %."""
-    s = denoise(DenoiseParams(input=real_dir / "moshnet-1-1.laz", out=tmp_path / "o"))
+@pytest.mark.parametrize("model,oa,miou", [("wuxi", 0.93, 0.87), ("tunnel", OA_TUNNEL, MIOU_TUNNEL)])
+def test_shipped_model_on_the_real_metro_scan(real_dir, tmp_path, model, oa, miou):
+    """moshnet-1-1 (real TLS, lining = classes 1..6): the shipped models, trained on synthetic
+    data only, beat the method's reported OA 89.68 % / mIoU 80.06 %, and the guard passes."""
+    s = denoise(DenoiseParams(input=real_dir / "moshnet-1-1.laz", out=tmp_path / "o", model=model))
     pred = read(tmp_path / "o" / s["outputs"]["labelled"]).attributes["classification"] == 64
     truth = read(real_dir / "moshnet-1-1.laz").attributes["classification"] > 0
     from tunnelclean.metrics import confusion, scores
 
     sc = scores(confusion(truth.astype(int), pred.astype(int), 2))
-    assert sc["oa"] > 0.93 and sc["miou"] > 0.87
+    assert sc["oa"] > oa and sc["miou"] > miou
+    assert s["qa"]["status"] == "ok"
+
+
+@pytest.mark.real
+def test_guard_flags_the_metro_model_on_a_horseshoe_railway_tunnel(real_dir, tmp_path):
+    """ringo (real horseshoe double-track railway tunnel, profile scanner): the metro-only model
+    removes most of the surface, and the run says so instead of exiting quietly."""
+    s = denoise(DenoiseParams(input=real_dir / "ringo.laz", out=tmp_path / "o", model="wuxi"))
+    assert s["qa"]["status"] == "suspect"
+    assert s["qa"]["surface_removed"] > 0.5 and s["qa"]["stations_flagged"] > 20
 
 
 def test_main_job_runs_and_scores_against_its_truth(tmp_path):

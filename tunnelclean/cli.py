@@ -12,6 +12,7 @@ from typing import Optional
 
 import typer
 
+from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.errors import TunnelcleanError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -193,8 +194,9 @@ def denoise(
     input: Path = typer.Argument(..., help="point cloud (LAS/LAZ, PLY, PCD, XYZ/TXT/CSV, NPZ, Parquet)"),
     out: Path = typer.Option(..., help="output folder"),
     method: str = typer.Option("randla", help="randla, point-transformer, ensemble, geometric, sor, radius"),
-    model: str = typer.Option("wuxi", help="shipped model (wuxi: metro lining/other; dpt: road "
-                              "pavement/lining/noise) or a model folder"),
+    model: str = typer.Option(DEFAULT_MODEL, help="shipped model (tunnel: any tunnel, 4 classes; "
+                              "wuxi: metro lining/other; dpt: road pavement/lining/noise, the "
+                              "paper's) or a model folder"),
     voxel: Optional[float] = typer.Option(None, help="voxel size (m); default from the model"),
     sensor: str = typer.Option("tls", help="tls or photogrammetry (voxel default without a model)"),
     tile_length: float = typer.Option(40.0, help="tile length along the axis (m)"),
@@ -396,9 +398,10 @@ def evaluate(
     scheme: str = typer.Option("wuxi", help="class scheme to score in: wuxi, dpt or full"),
     labels: str = typer.Option("codes", help="'codes' (LAS class codes) or a mapping such as "
                                "'0:other,1-6:lining' (moshnet)"),
-    methods: str = typer.Option(",".join(["randla", "point-transformer", "ensemble", "geometric",
-                                          "sor:10:1", "sor:5:1", "sor:5:2"]),
-                                help="comma list; sor:K:sigma, radius:n:r, geometric:threshold"),
+    methods: Optional[str] = typer.Option(
+        None, help="comma list (default: the default model, the paper's model of the scheme, "
+        "point-transformer, ensemble, geometric, sor:10:1, sor:5:1, sor:5:2); randla@MODEL, "
+        "sor:K:sigma, radius:n:r, geometric:threshold"),
     max_files: Optional[int] = typer.Option(None, help="at most this many files per folder"),
     no_figures: bool = typer.Option(False, "--no-figures"),
     engine: str = typer.Option("local", help="local or prefect (the evaluate flow)"),
@@ -407,7 +410,8 @@ def evaluate(
     from schemas.evaluate import EvaluateParams
 
     params = EvaluateParams(clouds=clouds, out=out, scheme=scheme, labels=labels,
-                            methods=[m.strip() for m in methods.split(",") if m.strip()],
+                            methods=[m.strip() for m in methods.split(",") if m.strip()]
+                            if methods else None,
                             max_files=max_files, figures=not no_figures)
     if engine == "prefect":
         from flows.evaluate import evaluate_flow
@@ -449,7 +453,7 @@ def inspect(
     tunnel: str = typer.Option("tunnel", help="tunnel id (runs/<tunnel>/<epoch>/<run id>)"),
     epoch: Optional[str] = typer.Option(None, help="inspection epoch label (default: scan date)"),
     runs: Path = typer.Option(Path("runs"), help="root of the run folders and the stage cache"),
-    model: str = typer.Option("wuxi"),
+    model: str = typer.Option(DEFAULT_MODEL),
     method: str = typer.Option("randla"),
     voxel: Optional[float] = typer.Option(None),
     tile_length: float = typer.Option(40.0),
@@ -525,7 +529,7 @@ def run_stage(
 def demo(
     out: Path = typer.Option(Path("out/demo"), help="output folder"),
     seed: int = typer.Option(7, help="seed of the embedded synthetic tunnel"),
-    model: str = typer.Option("wuxi", help="model to clean it with"),
+    model: str = typer.Option(DEFAULT_MODEL, help="model to clean it with"),
 ):
     """The main job on its embedded default: a synthetic curved metro tunnel with known truth,
     generated on the fly, cleaned with the shipped default model, scored against the truth."""

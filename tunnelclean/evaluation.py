@@ -15,6 +15,7 @@ import pandas as pd
 from schemas.classes import get_scheme
 from schemas.evaluate import EvaluateParams, parse_labels
 from schemas.tables import EVALUATION
+from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
 from tunnelclean.metrics import confusion, scores
 
@@ -22,13 +23,15 @@ __all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]
 
 log = logging.getLogger(__name__)
 
-LABELS = {"randla": "RandLA-Net (shipped)", "point-transformer": "Point Transformer variant",
+LABELS = {"randla": "RandLA-Net", "point-transformer": "Point Transformer variant",
           "ensemble": "stacked ensemble", "geometric": "geometric (robust profile)",
           "radius": "radius outlier removal"}
 
 
 def method_params(method: str, scheme: str, models: dict) -> dict:
-    """DenoiseParams fields for a method token (``sor:10:1`` = SOR with K=10, sigma=1)."""
+    """DenoiseParams fields for a method token (``sor:10:1`` = SOR with K=10, sigma=1;
+    ``randla@wuxi`` = RandLA-Net with the model ``wuxi``; plain ``randla`` = the default model)."""
+    method, _, model = method.partition("@")
     parts = method.split(":")
     name = parts[0]
     kw = {"method": name}
@@ -40,13 +43,20 @@ def method_params(method: str, scheme: str, models: dict) -> dict:
                   radius_r=float(parts[2]) if len(parts) > 2 else 0.1)
     elif name == "geometric":
         kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1 else 0.05, model=scheme)
-    kw["model"] = models.get(name, scheme)   # point-transformer: the shipped <scheme>-pt
+    # point-transformer: the shipped <scheme>-pt; randla: the default model
+    kw["model"] = model or models.get(name, DEFAULT_MODEL if name == "randla" else scheme)
     if name == "ensemble":
         kw["ensemble_model"] = models.get("ensemble", f"ensemble-{scheme}")
     return kw
 
 
-def label(method: str) -> str:
+def label(method: str, models: dict | None = None) -> str:
+    method, _, model = method.partition("@")
+    model = model or (models or {}).get(method, "")
+    if model:
+        return f"{LABELS.get(method, method)} (model {Path(model).name})"
+    if method == "randla":
+        return f"RandLA-Net (default model {DEFAULT_MODEL})"
     parts = method.split(":")
     if parts[0] == "sor":
         return f"SOR (K={parts[1] if len(parts) > 1 else 10}, sigma={parts[2] if len(parts) > 2 else 1})"
@@ -111,7 +121,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
                 sc = scores(cm, list(scheme.classes))
                 bi = scores(cmb, ["kept", "removed"])
                 removed = [c for c in scheme.classes if c not in scheme.keep][0]
-                rows.append({"cloud": gname, "method": label(m), "scheme": scheme.name,
+                rows.append({"cloud": gname, "method": label(m, p.models), "scheme": scheme.name,
                              "oa": sc["oa"], "miou": sc["miou"], "iou": json.dumps(sc["iou"]),
                              "noise_precision": sc["precision"][removed],
                              "noise_recall": sc["recall"][removed], "confusion": json.dumps(cm.tolist()),
@@ -120,7 +130,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
                 if progress:
                     progress(rows[-1])
             if p.figures and len(files) == 1:
-                _figures(files[0], truths[0], {label(m): preds[(gname, m)] for m in p.methods},
+                _figures(files[0], truths[0], {label(m, p.models): preds[(gname, m)] for m in p.methods},
                          scheme, out / f"sidebyside_{gname}.png")
     finally:
         if pool:

@@ -16,6 +16,7 @@ import numpy as np
 
 from schemas.classes import ClassScheme, get_scheme
 from schemas.model import ModelConfig
+from tunnelclean.defaults import DEFAULT_MODEL
 
 __all__ = ["MethodSpec", "get_method", "NetworkMethod"]
 
@@ -25,7 +26,7 @@ class MethodSpec:
     """A small, hashable description of a method (what tasks pass around, never a model)."""
 
     method: str = "randla"
-    model: str = "wuxi"
+    model: str = DEFAULT_MODEL
     device: str = "auto"
     stride: float = 0.5
     options: str = "{}"          # JSON of method-specific parameters
