@@ -18,6 +18,10 @@ from tunnelclean.denoise import denoise
 from tunnelclean.evaluation import evaluate
 from tunnelclean.io import read
 
+#: What the default model must reach on moshnet-1-1 (lining vs other): the method's paper reported
+#: OA 89.68 % / mIoU 80.06 % for its metro model; measured figures are in the README.
+OA_TUNNEL, MIOU_TUNNEL = 0.8968, 0.8006
+
 
 def test_label_mapping_spec():
     f = parse_labels("0:other,1-6:lining", get_scheme("wuxi"))
