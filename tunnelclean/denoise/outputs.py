@@ -14,13 +14,15 @@ import numpy as np
 
 from tunnelclean.errors import OutputExistsError
 from tunnelclean.io import PointCloud, atomic_path, format_of, write
-from tunnelclean.io.las import _laz_backend, to_modern_format
+from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
 from tunnelclean.io.staging import open_stage, publish_stage
 
 __all__ = ["OutputSet", "output_names", "prepare_out_dir", "publish", "previous_outputs",
            "PARTIAL"]
 
 NOISE_DIM = "noise_prob"
+#: The noise_prob extra-bytes description (LAS allows 32 characters).
+NOISE_DESCRIPTION = "P(removed: noise/ancillary)"
 #: Suffix of an output file still being written: no reader takes it for a point cloud.
 PARTIAL = ".partial"
 
@@ -78,8 +80,7 @@ class _LasStreams:
         las = to_modern_format(laspy.LasData(header=copy.deepcopy(self.in_header), points=rec))
         if NOISE_DIM not in las.point_format.dimension_names:
             las.add_extra_dim(laspy.ExtraBytesParams(
-                name=NOISE_DIM, type=np.float32,
-                description="P(not lining/pavement)"))
+                name=NOISE_DIM, type=np.float32, description=NOISE_DESCRIPTION))
         las.classification = codes
         las[NOISE_DIM] = prob
         return las
@@ -89,6 +90,7 @@ class _LasStreams:
         if self.writers is None:
             header = copy.deepcopy(las.header)
             header.point_count = 0
+            add_class_lookup(header)
             self.writers = {
                 k: self.laspy.open(p, mode="w", header=copy.deepcopy(header),
                                    do_compress=self.final[k].suffix.lower() == ".laz",
@@ -167,14 +169,21 @@ class _StagedChunks:
                 return
             self.pending = None
             write(self.stage / self.names["labelled"], cloud, classification=codes,
-                  extra={NOISE_DIM: prob})
+                  extra={NOISE_DIM: prob}, **_described(self.names["labelled"]))
             write(self.stage / self.names["clean"], cloud.subset(keep), classification=codes[keep],
-                  extra={NOISE_DIM: prob[keep]})
+                  extra={NOISE_DIM: prob[keep]},
+                  **_described(self.names["clean"]))
             write(self.stage / self.names["noise"], cloud.subset(~keep),
-                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]})
+                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]},
+                  **_described(self.names["noise"]))
         finally:
             if self.dir is not None:
                 shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _described(name: str) -> dict:
+    """write()'s keyword giving noise_prob its description, for the formats that carry one."""
+    return {"descriptions": {NOISE_DIM: NOISE_DESCRIPTION}} if format_of(name) == "las" else {}
 
 
 class OutputSet:

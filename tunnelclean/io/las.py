@@ -13,7 +13,8 @@ from tunnelclean.io.cloud import PointCloud
 from tunnelclean.io.common import atomic_path, check_coordinates
 
 __all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header",
-           "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format"]
+           "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format",
+           "class_lookup_vlr", "add_class_lookup", "read_class_lookup"]
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +133,57 @@ def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 
     return header
 
 
+#: The LAS 1.4 Classification Lookup VLR: user id "LASF_Spec", record id 0, 256 entries of
+#: (class number uint8, description char[15]).
+CLASS_LOOKUP_USER_ID, CLASS_LOOKUP_RECORD_ID = "LASF_Spec", 0
+_LOOKUP_ENTRY = np.dtype([("code", "u1"), ("description", "S15")])
+
+
+def class_lookup_vlr(names: dict[int, str] | None = None):
+    """The Classification Lookup VLR naming ``names`` (code -> text of at most 15 ASCII
+    characters; default: the tunnelclean codes, schemas.classes.CLASS_NAMES); unused entries
+    carry their code and an empty description."""
+    import laspy
+
+    if names is None:
+        from schemas.classes import CLASS_NAMES as names
+    table = np.zeros(256, dtype=_LOOKUP_ENTRY)
+    table["code"] = np.arange(256)
+    for code, text in names.items():
+        raw = text.encode("ascii")
+        if len(raw) > 15:
+            raise ValueError(f"class {code} description {text!r} is longer than 15 characters")
+        table["description"][int(code)] = raw
+    return laspy.VLR(user_id=CLASS_LOOKUP_USER_ID, record_id=CLASS_LOOKUP_RECORD_ID,
+                     description="Classification Lookup", record_data=table.tobytes())
+
+
+def _is_class_lookup(vlr) -> bool:
+    return (getattr(vlr, "user_id", "").rstrip("\0") == CLASS_LOOKUP_USER_ID
+            and getattr(vlr, "record_id", None) == CLASS_LOOKUP_RECORD_ID)
+
+
+def add_class_lookup(header, names: dict[int, str] | None = None) -> None:
+    """Put the Classification Lookup VLR in ``header`` (replacing one the input carried)."""
+    header.vlrs[:] = [v for v in header.vlrs if not _is_class_lookup(v)]
+    header.vlrs.append(class_lookup_vlr(names))
+
+
+def read_class_lookup(header) -> dict[int, str]:
+    """The named entries of a header's Classification Lookup VLR ({} when it has none)."""
+    for vlr in header.vlrs:
+        if not _is_class_lookup(vlr):
+            continue
+        if hasattr(vlr, "lookups"):        # laspy parsed it (laspy.vlrs.known)
+            return {int(c): d for c, d in vlr.lookups.items() if d}
+        data = bytes(vlr.record_data)
+        n = len(data) // _LOOKUP_ENTRY.itemsize
+        table = np.frombuffer(data[:n * _LOOKUP_ENTRY.itemsize], dtype=_LOOKUP_ENTRY)
+        return {int(c): d.decode("ascii", "replace") for c, d in
+                zip(table["code"], table["description"]) if d}
+    return {}
+
+
 #: formats 6..10 store the scan angle in units of 0.006 degree (int16); 0..5 in whole degrees
 SCAN_ANGLE_UNIT = 0.006
 
@@ -157,12 +209,14 @@ def to_modern_format(las):
 
 def write_las(path: Path, cloud: PointCloud, classification: np.ndarray | None = None,
               extra: dict[str, np.ndarray] | None = None, *, scale: float = 0.001,
-              creation_date=None) -> Path:
+              creation_date=None, descriptions: dict[str, str] | None = None) -> Path:
     """Write ``cloud`` to LAS/LAZ atomically (temporary name, then rename).
 
     A cloud read from LAS keeps its header (scales, offsets, VLRs, point format) and raw records;
     only ``classification`` (when given) and the ``extra`` dimensions change. Legacy point formats
-    are converted to 6..10 when a class code above 31 must be stored.
+    are converted to 6..10 when a class code above 31 must be stored. A written classification
+    brings the Classification Lookup VLR (:func:`class_lookup_vlr`); ``descriptions`` gives an
+    extra dimension's extra-bytes description (32 characters at most).
     """
     import laspy
 
@@ -180,8 +234,11 @@ def write_las(path: Path, cloud: PointCloud, classification: np.ndarray | None =
     for name, values in extra.items():
         values = np.asarray(values)
         if name not in las.point_format.dimension_names:
-            las.add_extra_dim(laspy.ExtraBytesParams(name=name, type=values.dtype))
+            las.add_extra_dim(laspy.ExtraBytesParams(
+                name=name, type=values.dtype, description=(descriptions or {}).get(name, "")))
         las[name] = values
+    if classification is not None:
+        add_class_lookup(las.header)
     if creation_date is not None:
         las.header.creation_date = creation_date
     with atomic_path(path) as tmp:
