@@ -284,3 +284,38 @@ def test_strict_exits_3_when_the_filter_removes_the_lining(small_tunnel, tmp_pat
     assert res.exit_code == 3
     assert "suspect" in res.output
     assert (out / summary["outputs"]["clean"]).exists()      # outputs are still written
+
+
+def test_guard_tells_a_lost_wall_from_scattered_fittings(rng):
+    local, truth, th = _labelled_section(rng)
+    n = len(th)
+    # fittings on the lining: many narrow patches (3 degrees each) removed, 15 % of the surface
+    narrow = np.zeros(len(truth), bool)
+    centres = np.radians(np.arange(-40, 220, 17))
+    narrow[:n] = (np.abs(((th[:, None] - centres[None]) + np.pi) % (2 * np.pi) - np.pi)
+                  < np.radians(1.5)).any(1)
+    scattered = np.where(narrow, 3, truth)
+    ok = _check("full", local, scattered)
+    assert ok["status"] == "ok" and 0.05 < ok["surface_removed"] < 0.3
+    assert ok["max_lost_arc_deg"] <= 10
+    # one wall (60 degrees) labelled ancillary: less of the surface, but one piece
+    wall = np.r_[(th > np.radians(-40)) & (th < np.radians(20)), np.zeros(len(truth) - n, bool)]
+    res = _check("full", local, np.where(wall, 3, truth))
+    assert res["surface_removed"] < 0.3
+    assert res["status"] == "suspect" and res["max_lost_arc_deg"] >= 50
+
+
+def test_longest_lost_run_wraps_and_skips_holes():
+    from tunnelclean.denoise.qa import _longest_lost_run
+
+    measured = np.ones(12, bool)
+    kept = np.ones(12, bool)
+    kept[[10, 11, 0, 1]] = False                     # a run across the wrap-around
+    assert _longest_lost_run(measured, kept) == 4
+    measured[5] = False                               # a hole in the data splits nothing
+    kept[[4, 6]] = False
+    assert _longest_lost_run(measured, kept) == 4
+    kept[3] = False
+    kept[7] = False
+    assert _longest_lost_run(measured, kept) == 4     # 3, 4, (5 unmeasured), 6, 7
+    assert _longest_lost_run(measured, np.zeros(12, bool)) == 11

@@ -10,7 +10,9 @@ lining / other scheme removes by design) and measures
   them). A model used on a tunnel it cannot handle removes the lining itself: ringo through the
   metro-only model loses most of its surface.
 - ``coverage``: the share of the angle sectors holding envelope voxels that still hold a kept
-  one (a crown or a wall deleted whole shows here even when the rest is fine).
+  one, and ``lost_arc_deg``, the longest run of measured sectors with nothing kept (a crown or a
+  wall deleted whole shows here even when the rest is fine; cables, bolt pockets and brackets on
+  the lining are removed rightly but are a few degrees wide).
 
 and over the run, the predicted class shares against those of the model's training data.
 ``status`` is ``"suspect"`` when the surface removed, the coverage lost or the class shares
@@ -39,11 +41,12 @@ class QAThresholds:
     station: float = 5.0            # chainage slab of one station
     depth: float = 0.05             # envelope band: within this of the outer surface
     bins: int = 72                  # angle sectors for the coverage (5 degrees)
-    run_removed: float = 0.10       # suspect above this share of the surface removed overall
-    station_removed: float = 0.30   # a station is flagged above this share
-    station_coverage: float = 0.75  # ... or below this coverage of its measured sectors
-    station_share: float = 0.10     # suspect when more than this share of stations is flagged
-    min_envelope: int = 50          # stations with fewer envelope voxels are not judged
+    run_removed: float = 0.30       # suspect above this share of the surface removed overall
+    station_removed: float = 0.50   # a station is flagged above this share
+    lost_arc_deg: float = 45.0      # ... or when it lost a contiguous arc of surface this wide
+    station_share: float = 0.20     # suspect when more than this share of stations is flagged
+    min_envelope: int = 50          # stations with fewer envelope voxels are not judged, nor
+    min_envelope_share: float = 0.3  # those with less than this share of the median station's
     floor_band: float = 0.3         # envelope this close above the lowest one is the floor
     lining_share_ratio: float = 0.25  # suspect if the lining share < this x the training share
 
@@ -114,19 +117,22 @@ class SurfaceCheck:
     def result(self) -> dict:
         th = self.th
         rows = []
+        sizes = [int(v[0]) for v in self.stations.values()]
+        floor = max(th.min_envelope, th.min_envelope_share * float(np.median(sizes))) if sizes else 0
         for k in sorted(self.stations):
             env, rem = (int(v) for v in self.stations[k])
             meas = int(self.measured[k].sum())
             cov = float((self.kept[k] & self.measured[k]).sum() / meas) if meas else 1.0
-            judged = env >= th.min_envelope
+            lost = _longest_lost_run(self.measured[k], self.kept[k]) * 360.0 / th.bins
+            judged = env >= floor
             share = rem / env if env else 0.0
-            flagged = judged and (share > th.station_removed or cov < th.station_coverage)
+            flagged = judged and (share > th.station_removed or lost > th.lost_arc_deg)
             rows.append({"station": k, "chainage": k * th.station, "envelope": env,
                          "removed": round(share, 4), "coverage": round(cov, 4),
-                         "flagged": bool(flagged)})
-        env_total = sum(r["envelope"] for r in rows)
-        removed_total = sum(int(self.stations[r["station"]][1]) for r in rows)
-        judged = [r for r in rows if r["envelope"] >= th.min_envelope]
+                         "lost_arc_deg": lost, "judged": bool(judged), "flagged": bool(flagged)})
+        judged = [r for r in rows if r["judged"]]
+        env_total = sum(r["envelope"] for r in judged)
+        removed_total = sum(int(self.stations[r["station"]][1]) for r in judged)
         flagged = [r for r in judged if r["flagged"]]
         run_removed = removed_total / env_total if env_total else 0.0
         total = max(int(self.counts.sum()), 1)
@@ -137,8 +143,8 @@ class SurfaceCheck:
                            f"(limit {100 * th.run_removed:.0f} %)")
         if judged and len(flagged) > th.station_share * len(judged):
             reasons.append(f"{len(flagged)} of {len(judged)} stations lost more than "
-                           f"{100 * th.station_removed:.0f} % of their surface or "
-                           f"{100 * (1 - th.station_coverage):.0f} % of its extent")
+                           f"{100 * th.station_removed:.0f} % of their surface or an arc of it "
+                           f"wider than {th.lost_arc_deg:g} degrees")
         if self.train_shares and "lining" in shares and self.train_shares.get("lining"):
             if shares["lining"] < th.lining_share_ratio * self.train_shares["lining"]:
                 reasons.append(f"lining is {100 * shares['lining']:.1f} % of the voxels, against "
@@ -147,11 +153,13 @@ class SurfaceCheck:
         if not judged:
             reasons.append("no station had enough surface to judge")
         cov = [r["coverage"] for r in judged]
+        arcs = [r["lost_arc_deg"] for r in judged]
         return {
             "status": "suspect" if reasons else "ok",
             "reasons": reasons,
             "surface_removed": round(run_removed, 4),
             "median_coverage": round(float(np.median(cov)), 4) if cov else None,
+            "max_lost_arc_deg": float(max(arcs)) if arcs else None,
             "stations_judged": len(judged),
             "stations_flagged": len(flagged),
             "suspect_stations": [r["chainage"] for r in flagged],
@@ -161,6 +169,20 @@ class SurfaceCheck:
             "thresholds": asdict(th),
             "stations": rows,
         }
+
+
+def _longest_lost_run(measured: np.ndarray, kept: np.ndarray) -> int:
+    """Longest circular run of measured sectors holding nothing kept (unmeasured sectors, holes
+    in the data, neither break nor extend a run)."""
+    lost = ~kept[measured]
+    if not lost.any():
+        return 0
+    if lost.all():
+        return int(len(lost))
+    k = int(np.argmin(lost))              # start just after a kept sector: no run wraps
+    seq = np.r_[lost[k:], lost[:k]].astype(np.int8)
+    edges = np.diff(np.r_[0, seq, 0])
+    return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
 
 
 def surface_check(method, tiles: list[TileSpec]) -> SurfaceCheck:
