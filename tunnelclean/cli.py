@@ -26,6 +26,23 @@ def _setup_logging(verbose: bool) -> None:
     logging.getLogger("tunnelclean").setLevel(logging.INFO if verbose else logging.WARNING)
 
 
+#: ``--log-level``: the orchestrator's console lines from this level up (default WARNING: no
+#: INFO lines from Prefect's engine, the Dask scheduler and workers; ``--verbose`` means INFO).
+LOG_LEVEL = typer.Option(None, "--log-level", help="console lines of Prefect / Dask from this "
+                         "level: DEBUG, INFO, WARNING (default), ERROR")
+
+
+def _orchestrator(verbose: bool, log_level: str | None):
+    """The block a flow runs in: Prefect's and Dask's INFO lines hidden unless asked for. Enter
+    it before the flows are imported, so the settings reach Prefect and every Dask worker."""
+    from tunnelclean.console import console_level, orchestrator_logging
+
+    level = console_level(verbose, log_level)
+    if log_level:
+        logging.getLogger("tunnelclean").setLevel(level)
+    return orchestrator_logging(level)
+
+
 def friendly(fn):
     """Print package errors and invalid parameters as one line, exit code 2; no traceback."""
 
@@ -96,6 +113,7 @@ def synthesize(
     dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler (prefect engine)"),
     overwrite: bool = typer.Option(False, help="replace existing samples"),
     verbose: bool = typer.Option(False, "-v", "--verbose"),
+    log_level: Optional[str] = LOG_LEVEL,
 ):
     """Generate labelled synthetic tunnels (LAZ + JSON sidecar each, and a manifest)."""
     from flows.runners import local_workers
@@ -110,18 +128,20 @@ def synthesize(
                               start_index=start_index, overrides=_parse_sets(set_),
                               dask_address=dask_address, overwrite=overwrite)
     if engine == "prefect":
-        from flows.server import api_server
-        from flows.synthesize import run_synthesize
+        with _orchestrator(verbose, log_level):
+            from flows.server import api_server
+            from flows.synthesize import run_synthesize
 
-        with api_server():
-            summary = run_synthesize(params)
+            with api_server():
+                summary = run_synthesize(params)
     else:
+        from tunnelclean.console import progress
         from tunnelclean.synth.batch import synthesize_local
 
-        done = []
-        summary = synthesize_local(
-            params, progress=lambda r: (done.append(r), typer.echo(
-                f"  [{len(done)}/{n}] {Path(r['laz']).name}: {r['n_points']:,} points", err=True)))
+        with progress("samples", "samples", total=n, fallback=lambda i, total, text: typer.echo(
+                f"  [{i}/{total}] {text}", err=True)) as step:
+            summary = synthesize_local(params, progress=lambda r: step(
+                n, f"{Path(r['laz']).name}: {r['n_points']:,} points"))
     typer.echo(json.dumps({k: summary[k] for k in ("n", "total_points", "dataset_hash", "wall_s")},
                           indent=1))
 
@@ -219,6 +239,7 @@ def denoise(
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (outputs are still written)"),
     verbose: bool = typer.Option(False, "-v", "--verbose"),
+    log_level: Optional[str] = LOG_LEVEL,
 ):
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
     from schemas.denoise import DenoiseParams
@@ -231,17 +252,19 @@ def denoise(
                            sor_k=sor_k, sor_sigma=sor_sigma, radius_nb=radius_nb, radius_r=radius_r,
                            geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
     if engine == "prefect":
-        from flows.denoise import run_denoise
-        from flows.server import api_server
+        with _orchestrator(verbose, log_level):
+            from flows.denoise import run_denoise
+            from flows.server import api_server
 
-        with api_server():
-            summary = run_denoise(params)
+            with api_server():
+                summary = run_denoise(params)
     else:
+        from tunnelclean.console import progress
         from tunnelclean.denoise import denoise as run
 
-        summary = run(params, progress=lambda t, n: typer.echo(
-            f"  tile {getattr(t, 'index', t.get('index') if isinstance(t, dict) else t) + 1}/{n}",
-            err=True))
+        with progress("tiles", "tiles", fallback=lambda i, n, text: typer.echo(
+                f"  tile {i}/{n}", err=True)) as step:
+            summary = run(params, progress=lambda t, n: step(n))
     _print_denoise(summary, out)
     _qa_exit(summary, strict)
 
@@ -405,6 +428,8 @@ def evaluate(
     max_files: Optional[int] = typer.Option(None, help="at most this many files per folder"),
     no_figures: bool = typer.Option(False, "--no-figures"),
     engine: str = typer.Option("local", help="local or prefect (the evaluate flow)"),
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="Prefect / Dask INFO lines"),
+    log_level: Optional[str] = LOG_LEVEL,
 ):
     """Run each method on labelled clouds and score it: the method's Table 4 and more."""
     from schemas.evaluate import EvaluateParams
@@ -414,11 +439,12 @@ def evaluate(
                             if methods else None,
                             max_files=max_files, figures=not no_figures)
     if engine == "prefect":
-        from flows.evaluate import evaluate_flow
-        from flows.server import api_server
+        with _orchestrator(verbose, log_level):
+            from flows.evaluate import evaluate_flow
+            from flows.server import api_server
 
-        with api_server():
-            evaluate_flow(params)
+            with api_server():
+                evaluate_flow(params)
     else:
         from tunnelclean.evaluation import evaluate as run
 
@@ -468,23 +494,39 @@ def inspect(
     dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler"),
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (the run folder is still complete)"),
+    json_: bool = typer.Option(False, "--json", help="print the run record as JSON instead of "
+                               "the summary"),
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="Prefect / Dask INFO lines"),
+    log_level: Optional[str] = LOG_LEVEL,
 ):
     """One inspection campaign end to end (the inspect flow): denoise, sections, comparison
-    with the previous epoch, report. Cached stages are reused on re-runs."""
-    from flows.inspection import run_inspect
-    from flows.server import api_server
+    with the previous epoch, report. Cached stages are reused on re-runs. Ends with a summary
+    (outputs, points per class, guard, sections, time); --json prints the record instead."""
+    import time
+
     from schemas.inspect import InspectParams
+    from tunnelclean.console import inspect_summary
+
+    _setup_logging(verbose)
+    t0 = time.perf_counter()
 
     params = InspectParams(
         input=input, tunnel=tunnel, epoch=epoch, runs=runs, model=model, method=method,
         voxel=voxel, tile_length=tile_length, section_spacing=section_spacing, by_ring=by_ring,
         fit=fit, design_radius=design_radius, design=design, alert_threshold=alert_threshold,
         refresh=refresh or [], workers=workers, dask_address=dask_address)
-    with api_server():
-        res = run_inspect(params)
-    typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
-                          {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
-                          indent=1, default=str))
+    with _orchestrator(verbose, log_level):
+        from flows.inspection import run_inspect
+        from flows.server import api_server
+
+        with api_server():
+            res = run_inspect(params)
+    if json_:
+        typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
+                              {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
+                              indent=1, default=str))
+    else:
+        typer.echo("\n".join(inspect_summary(res, t0)))
     _qa_exit(res, strict)
 
 

@@ -1,0 +1,114 @@
+"""The console: the orchestrator's INFO lines are off by default and back with --verbose, the
+inspect summary, --json, and progress that is a bar only on a terminal."""
+from __future__ import annotations
+
+import io
+import json
+import logging
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+
+
+def _info_lines(text: str) -> list[str]:
+    return [ln for ln in text.splitlines() if "INFO" in ln]
+
+
+@pytest.mark.server
+def test_inspect_is_quiet_by_default_verbose_on_request_and_json_parses(
+        small_tunnel, tiny_model, tmp_path, prefect_server):
+    runs = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "tunnelclean.cli", "inspect", str(small_tunnel), "--tunnel", "t1",
+           "--epoch", "2026-01", "--runs", str(runs), "--model", str(tiny_model),
+           "--tile-length", "8", "--workers", "1"]
+    env = dict(os.environ, PREFECT_API_URL=prefect_server)
+    quiet = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert quiet.returncode == 0, quiet.stderr[-3000:]
+    assert _info_lines(quiet.stdout + quiet.stderr) == [], quiet.stderr[-3000:]
+    out = quiet.stdout
+    assert out.startswith("inspection t1 / 2026-01:")
+    for needle in ("labelled", "clean", "noise", "counts:", "guard:", "sections:", "time:"):
+        assert needle in out, out
+    assert not out.lstrip().startswith("{")
+    loud = subprocess.run(cmd + ["--epoch", "2026-02", "--verbose", "--json"], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert loud.returncode == 0, loud.stderr[-3000:]
+    info = _info_lines(loud.stderr)
+    assert any("prefect" in ln for ln in info), loud.stderr[-3000:]
+    rec = json.loads(loud.stdout)                  # stdout is the JSON record alone
+    assert rec["epoch"] == "2026-02" and rec["comparison"]["previous_epoch"] == "2026-01"
+    assert "stations" not in rec["qa"]
+
+
+def test_orchestrator_logging_filters_and_restores():
+    from tunnelclean.console import console_level, orchestrator_logging
+
+    buf = io.StringIO()
+    handler = logging.StreamHandler(buf)
+    root = logging.getLogger()
+    root.addHandler(handler)
+    engine = logging.getLogger("prefect")
+    old_level = engine.level
+    engine.setLevel(logging.INFO)                  # as Prefect's own logging set-up does
+    try:
+        pre = os.environ.get("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL")
+        with orchestrator_logging(console_level(False, None)):
+            assert os.environ["PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"] == "WARNING"
+            assert os.environ["DASK_LOGGING__DISTRIBUTED"] == "warning"
+            logging.getLogger("prefect.flow_runs").info("hidden engine line")
+            logging.getLogger("prefect.flow_runs").warning("shown engine warning")
+            logging.getLogger("tunnelclean.x").warning("shown own warning")
+        with orchestrator_logging(console_level(True, None)):
+            logging.getLogger("prefect.flow_runs").info("verbose engine line")
+        assert os.environ.get("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL") == pre
+        assert not handler.filters
+    finally:
+        root.removeHandler(handler)
+        engine.setLevel(old_level)
+    text = buf.getvalue()
+    assert "hidden" not in text and "shown engine warning" in text and "shown own" in text
+    assert "verbose engine line" in text
+    from tunnelclean.errors import TunnelcleanError
+
+    with pytest.raises(TunnelcleanError, match="--log-level"):
+        console_level(False, "LOUD")
+    assert console_level(False, "debug") == "DEBUG"
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere():
+    from tunnelclean.console import progress
+
+    seen = []
+    with progress("tiles", "tiles", fallback=lambda i, n, t: seen.append((i, n, t))) as step:
+        for _ in range(3):
+            step(3, "x")
+    assert seen == [(1, 3, "x"), (2, 3, "x"), (3, 3, "x")]
+    tty = _Tty()
+    with progress("tiles", "tiles", fallback=lambda *a: seen.append(a), stream=tty) as step:
+        for _ in range(4):
+            step(4)
+    assert len(seen) == 3                          # the terminal got a bar, not lines
+    text = tty.getvalue()
+    assert "tiles" in text and "4/4" in text and "tiles/s" in text and "ETA" in text
+
+
+def test_local_denoise_cli_keeps_deterministic_tile_lines(tube_cloud, tmp_path):
+    from typer.testing import CliRunner
+
+    from tunnelclean.cli import app
+    from tunnelclean.io import write
+
+    inp = write(tmp_path / "tube.laz", tube_cloud)
+    r = CliRunner().invoke(app, ["denoise", str(inp), "--out", str(tmp_path / "o"),
+                                 "--method", "sor", "--tile-length", "4"])
+    assert r.exit_code == 0, r.output
+    assert "tile 1/" in r.output and "INFO" not in r.output

@@ -1,0 +1,192 @@
+"""What the command line shows on the terminal: the orchestrator's log level, progress bars and
+the inspection summary. The CLI uses it; the core never does (no handlers attached by library
+code, house style 9)."""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+__all__ = ["LOG_LEVELS", "console_level", "orchestrator_logging", "progress", "inspect_summary"]
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+#: Loggers of the orchestrator whose INFO lines the CLI hides by default.
+_QUIET_LOGGERS = ("distributed", "prefect.server", "uvicorn", "fastapi")
+
+
+def console_level(verbose: bool, log_level: str | None) -> str:
+    """The level of the orchestrator's console lines: ``--log-level``, else INFO with
+    ``--verbose``, else WARNING."""
+    if log_level:
+        level = log_level.upper()
+        if level not in LOG_LEVELS:
+            from tunnelclean.errors import TunnelcleanError
+
+            raise TunnelcleanError(f"--log-level {log_level!r}: choose one of {', '.join(LOG_LEVELS)}")
+        return level
+    return "INFO" if verbose else "WARNING"
+
+
+def _env_for(level: str) -> dict[str, str]:
+    """Environment read by Prefect and Dask when they start, in this process and in every worker
+    it spawns. Only the console handler is raised: Prefect's API handler still records the flow
+    and task runs' INFO lines on the server (the UI shows them)."""
+    return {"PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": level,
+            "PREFECT_LOGGING_LEVEL": "DEBUG" if level == "DEBUG" else "INFO",
+            "PREFECT_SERVER_LOGGING_LEVEL": level,
+            "DASK_LOGGING__DISTRIBUTED": level.lower()}
+
+
+class _Below(logging.Filter):
+    """Drops the orchestrator's records below a level; every other logger's pass."""
+
+    PREFIXES = ("prefect", "distributed", "uvicorn", "fastapi")
+
+    def __init__(self, level: int):
+        super().__init__()
+        self.level = level
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= self.level or not record.name.startswith(self.PREFIXES)
+
+
+def _console_handlers() -> list[logging.Handler]:
+    """The handlers that print to the terminal now: the root's (Prefect's console handler once
+    Prefect is imported, or the CLI's own) and those of the loggers that do not propagate."""
+    out = []
+    for name in (None, "uvicorn", "fastapi"):
+        out.extend(h for h in logging.getLogger(name).handlers if h not in out)
+    return out
+
+
+@contextlib.contextmanager
+def orchestrator_logging(level: str) -> Iterator[None]:
+    """Show the orchestrator's (Prefect's, Dask's) console lines from ``level`` up while the block
+    runs; entered before the flows are imported, it reaches the Dask workers too (environment).
+    Prefect's API handler still sends the runs' INFO lines to the server. Everything is put back
+    afterwards (a test's process runs many commands)."""
+    numeric = getattr(logging, level)
+    saved_env = {k: os.environ.get(k) for k in _env_for(level)}
+    os.environ.update(_env_for(level))
+    below = _Below(numeric)
+    handlers = _console_handlers()
+    loggers = [(lg, lg.level) for lg in map(logging.getLogger, _QUIET_LOGGERS)]
+    try:
+        for h in handlers:
+            h.addFilter(below)
+        for lg, _ in loggers:
+            lg.setLevel(numeric)
+        yield
+    finally:
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        for h in handlers:
+            h.removeFilter(below)
+        for lg, old in loggers:
+            lg.setLevel(old)
+
+
+@contextlib.contextmanager
+def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | None = None,
+             total: int | None = None, stream=None) -> Iterator[Callable[[int, str], None]]:
+    """A progress bar on stderr (count, rate, elapsed, ETA) when stderr is a terminal; elsewhere
+    (pipes, logs, tests) each step goes to ``fallback(done, total, text)``, deterministic.
+
+    Yields ``step(total, text)``: one more ``unit`` done of ``total`` (known at the first step
+    when the caller learns it late)."""
+    stream = stream or sys.stderr
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    state = {"done": 0, "bar": None, "task": None}
+    bar = None
+    if tty:
+        from rich.console import Console
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn,
+                                   TextColumn, TimeElapsedColumn, TimeRemainingColumn)
+        from rich.text import Text
+
+        class Rate(ProgressColumn):
+            def render(self, task):
+                speed = task.finished_speed or task.speed
+                return Text(f"{speed:.2f} {unit}/s" if speed else f"- {unit}/s")
+
+        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                       Rate(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                       console=Console(file=stream), transient=False)
+
+    def step(n_total: int | None = None, text: str = "") -> None:
+        n_total = n_total or total
+        state["done"] += 1
+        if bar is not None:
+            if state["task"] is None:
+                state["task"] = bar.add_task(label, total=n_total)
+            bar.update(state["task"], advance=1, total=n_total)
+        elif fallback is not None:
+            fallback(state["done"], n_total or 0, text)
+
+    if bar is not None:
+        with bar:
+            if total:
+                state["task"] = bar.add_task(label, total=total)
+            yield step
+    else:
+        yield step
+
+
+def _sections_count(run: Path, record: dict) -> int | None:
+    try:
+        import pyarrow.parquet as pq
+
+        return pq.ParquetFile(run / record.get("sections", "sections.parquet")).metadata.num_rows
+    except Exception:     # the summary never fails a finished run
+        return None
+
+
+def inspect_summary(res: dict, started: float | None = None) -> list[str]:
+    """The one-screen summary of an inspection run: where its outputs are, points per class,
+    the guard's verdict, the sections and the epoch comparison, and the time."""
+    import json
+
+    run = Path(res["run_dir"])
+    try:
+        record = json.loads((run / "run.json").read_text())
+    except (OSError, ValueError):
+        record = {}
+    lines = [f"inspection {res.get('tunnel')} / {res.get('epoch')}: {res.get('points', 0):,} points"
+             f" -> {run}/"]
+    outputs = dict(record.get("outputs") or {})
+    for k, name in outputs.items():
+        lines.append(f"  {k:10s} {run / name}")
+    for k in ("sections.parquet", "report.md"):
+        if (run / k).exists():
+            lines.append(f"  {k.split('.')[0]:10s} {run / k}")
+    counts = res.get("counts_by_class") or {}
+    total = sum(counts.values()) or 1
+    lines.append("  counts:    " + ", ".join(f"{k} {v:,} ({100 * v / total:.1f} %)"
+                                            for k, v in counts.items()))
+    qa = res.get("qa") or {}
+    if qa:
+        text = f"  guard:     {qa.get('status')}"
+        if "surface_removed" in qa:
+            text += (f" (surface removed {100 * qa['surface_removed']:.1f} %, "
+                     f"{qa.get('stations_flagged', 0)} of {qa.get('stations_judged', 0)} "
+                     "stations flagged)")
+        lines.append(text)
+    n_sec = _sections_count(run, record)
+    if n_sec is not None:
+        lines.append(f"  sections:  {n_sec:,} stations")
+    cmp = res.get("comparison")
+    if cmp:
+        lines.append(f"  compared:  with epoch {cmp.get('previous_epoch')}: "
+                     f"{cmp.get('alerts', 0)} alert(s)")
+    wall = time.perf_counter() - started if started is not None else res.get("total_s")
+    if wall is not None:
+        lines.append(f"  time:      {wall:.1f} s")
+    return lines
