@@ -66,3 +66,83 @@ def test_lookup_replaces_an_inputs_own_and_rejects_long_names(tube_cloud, tmp_pa
     assert _lookup_from_bytes(again) == EXPECTED_NAMES     # one VLR, not two
     with pytest.raises(ValueError, match="15"):
         class_lookup_vlr({64: "a lining longer than fifteen"})
+
+
+def _quat(axis, angle):
+    """(w, x, y, z) of a rotation of ``angle`` radians about ``axis``."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.r_[np.cos(angle / 2), np.sin(angle / 2) * axis]
+
+
+def _write_two_scans(path, tube_cloud):
+    """Two scans of the tube in their scanners' own frames, each with its pose: the file's
+    frame holds the tube at its world position."""
+    from scipy.spatial.transform import Rotation
+
+    pye57 = pytest.importorskip("pye57", reason="pye57 (the [e57] extra) is not installed")
+    world = tube_cloud.world
+    half = len(world) // 2
+    poses = [(_quat([0, 0, 1], 0.7), np.array([512003.0, 5402001.0, 201.0])),
+             (_quat([1, 1, 0], -0.4), np.array([512006.0, 5401999.5, 199.0]))]
+    e57 = pye57.E57(str(path), mode="w")
+    truth = []
+    for k, (q, t) in enumerate(poses):
+        pts = world[:half] if k == 0 else world[half:]
+        rot = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()  # scipy: x, y, z, w
+        local = (pts - t) @ rot                       # inverse pose: R^T (p - t)
+        inten = np.linspace(0, 1, len(pts))
+        e57.write_scan_raw({"cartesianX": local[:, 0], "cartesianY": local[:, 1],
+                            "cartesianZ": local[:, 2], "intensity": inten,
+                            "colorRed": np.full(len(pts), 200, np.uint8),
+                            "colorGreen": np.full(len(pts), 100, np.uint8),
+                            "colorBlue": np.full(len(pts), 50, np.uint8)},
+                           name=f"station {k}", rotation=q, translation=t)
+        truth.append(pts)
+    e57.close()
+    return truth
+
+
+def test_e57_scans_land_in_one_frame_with_their_ids(tube_cloud, tmp_path):
+    from tunnelclean.io import read
+
+    path = tmp_path / "two.e57"
+    truth = _write_two_scans(path, tube_cloud)
+    c = read(path)
+    assert len(c) == sum(map(len, truth))
+    ids = np.asarray(c.attributes["point_source_id"])
+    for k, pts in enumerate(truth):
+        got = c.world[ids == k]
+        assert len(got) == len(pts)
+        assert np.abs(got - pts).max() < 1e-6          # each pose applied (metres)
+    assert np.asarray(c.attributes["red"]).max() == 200 * 257
+    c32 = read(path, dtype=np.float32)
+    assert np.abs(c32.world - c.world).max() < 1e-3 and np.any(c32.origin)
+
+
+def test_e57_denoise_writes_laz_keeping_scan_ids(tube_cloud, tmp_path):
+    from schemas.denoise import DenoiseParams
+    from tunnelclean.denoise import denoise
+
+    path = tmp_path / "two.e57"
+    _write_two_scans(path, tube_cloud)
+    s = denoise(DenoiseParams(input=path, out=tmp_path / "out", method="sor"))
+    assert s["outputs"]["labelled"] == "two.labelled.laz"
+    las = laspy.read(tmp_path / "out" / "two.labelled.laz")
+    assert las.header.point_count == len(tube_cloud)
+    assert sorted(np.unique(las.point_source_id)) == [0, 1]
+    assert _lookup_from_bytes(tmp_path / "out" / "two.labelled.laz") == EXPECTED_NAMES
+
+
+def test_e57_without_pye57_names_the_file_and_the_install(tmp_path, monkeypatch):
+    import sys
+
+    from tunnelclean.errors import UnsupportedFormatError
+    from tunnelclean.io import read
+
+    path = tmp_path / "scan.e57"
+    path.write_bytes(b"ASTM-E57" + bytes(100))
+    monkeypatch.setitem(sys.modules, "pye57", None)
+    with pytest.raises(UnsupportedFormatError) as err:
+        read(path)
+    assert str(path) in str(err.value) and "pip install" in str(err.value)
+    assert "[e57]" in str(err.value)

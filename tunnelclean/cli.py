@@ -211,7 +211,8 @@ def train(
 @app.command()
 @friendly
 def denoise(
-    input: Path = typer.Argument(..., help="point cloud (LAS/LAZ, PLY, PCD, XYZ/TXT/CSV, NPZ, Parquet)"),
+    input: Path = typer.Argument(..., help="point cloud (LAS/LAZ, E57, PLY, PCD, XYZ/TXT/CSV, NPZ, "
+                                 "Parquet)"),
     out: Path = typer.Option(..., help="output folder"),
     method: str = typer.Option("randla", help="randla, point-transformer, ensemble, geometric, sor, radius"),
     model: str = typer.Option(DEFAULT_MODEL, help="shipped model (tunnel: any tunnel, 4 classes; "

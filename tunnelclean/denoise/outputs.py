@@ -28,10 +28,10 @@ PARTIAL = ".partial"
 
 
 def output_names(input_path: Path) -> dict[str, str]:
-    """``<stem>.labelled.<ext>``, ``<stem>.clean.<ext>``, ``<stem>.noise.<ext>``: LAS input gives
-    LAZ, other formats keep theirs."""
+    """``<stem>.labelled.<ext>``, ``<stem>.clean.<ext>``, ``<stem>.noise.<ext>``: LAS and E57
+    input give LAZ, other formats keep theirs."""
     p = Path(input_path)
-    ext = ".laz" if format_of(p) == "las" else p.suffix.lower()
+    ext = ".laz" if format_of(p) in ("las", "e57") else p.suffix.lower()
     return {k: f"{p.stem}.{k}{ext}" for k in ("labelled", "clean", "noise")}
 
 

@@ -1,4 +1,5 @@
-"""Point-cloud input and output: LAS/LAZ, PLY, PCD, XYZ/TXT/CSV, NPZ and Parquet.
+"""Point-cloud input and output: LAS/LAZ, PLY, PCD, XYZ/TXT/CSV, NPZ and Parquet; E57 input
+(with the optional ``[e57]`` extra).
 
 ``read(path)`` returns a :class:`PointCloud`; ``write(path, cloud, classification=..., extra=...)``
 writes one atomically. The format follows the file extension.
@@ -25,7 +26,7 @@ __all__ = [
 READ_FORMATS = {
     ".las": "las", ".laz": "las", ".ply": "o3d", ".pcd": "o3d",
     ".xyz": "text", ".txt": "text", ".csv": "text", ".pts": "text",
-    ".npz": "npz", ".parquet": "parquet", ".pq": "parquet",
+    ".npz": "npz", ".parquet": "parquet", ".pq": "parquet", ".e57": "e57",
 }
 
 
@@ -52,6 +53,9 @@ def read(path: str | Path, dtype=np.float64, origin=None) -> PointCloud:
     check_input_file(path)
     if fmt == "las":
         return read_las(path, dtype=dtype, origin=origin)
+    if fmt == "e57":
+        from tunnelclean.io.e57 import read_e57
+        return read_e57(path, dtype=dtype, origin=origin)
     if fmt == "o3d":
         from tunnelclean.io.o3d import read_o3d
         return read_o3d(path, dtype=dtype, origin=origin)
@@ -71,6 +75,9 @@ def write(path: str | Path, cloud: PointCloud, classification=None, extra=None, 
     fmt = format_of(path)
     if fmt == "las":
         return write_las(path, cloud, classification=classification, extra=extra, **kw)
+    if fmt == "e57":
+        raise UnsupportedFormatError(path, "tunnelclean reads E57 but does not write it",
+                                     "write LAS/LAZ (.laz) instead")
     if fmt == "o3d":
         from tunnelclean.io.o3d import write_o3d
         return write_o3d(path, cloud, classification, extra)
