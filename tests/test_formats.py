@@ -146,3 +146,82 @@ def test_e57_without_pye57_names_the_file_and_the_install(tmp_path, monkeypatch)
         read(path)
     assert str(path) in str(err.value) and "pip install" in str(err.value)
     assert "[e57]" in str(err.value)
+
+
+def _sorted_records(x, y, z, cls):
+    a = np.c_[np.asarray(x), np.asarray(y), np.asarray(z), np.asarray(cls)].astype(np.int64)
+    return a[np.lexsort(a.T[::-1])]
+
+
+def test_denoise_copc_output_reads_back_with_laspys_copc_reader(tube_cloud, tmp_path):
+    pytest.importorskip("copclib", reason="copclib (the [copc] extra) is not installed")
+    import json
+
+    from typer.testing import CliRunner
+
+    from tunnelclean.cli import app
+    from tunnelclean.io import write
+
+    inp = write(tmp_path / "tube.laz", tube_cloud)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["denoise", str(inp), "--out", str(out), "--method", "sor",
+                                 "--copc"])
+    assert r.exit_code == 0, r.output
+    copc = out / "tube.labelled.copc.laz"
+    assert str(copc) in r.output
+    assert json.loads((out / "summary.json").read_text())["outputs"]["copc"] == copc.name
+    labelled = laspy.read(out / "tube.labelled.laz")
+    with laspy.CopcReader.open(copc) as reader:            # laspy's reader, not copclib's
+        pts = reader.query()
+        assert reader.header.point_count == len(pts) == len(labelled.points)
+        box = laspy.copc.Bounds(mins=np.array([512002.0, 5401990.0, 190.0]),
+                                maxs=np.array([512003.5, 5402010.0, 210.0]))
+        part = reader.query(bounds=box)
+    # the same records (raw integer coordinates and codes), in octree order
+    assert np.array_equal(_sorted_records(pts.X, pts.Y, pts.Z, pts.classification),
+                          _sorted_records(labelled.X, labelled.Y, labelled.Z,
+                                          labelled.classification))
+    inside = (labelled.x >= 512002.0) & (labelled.x <= 512003.5)
+    assert len(part) == int(inside.sum()) > 0               # the octree's bounds are right
+    # a deep octree (many nodes, several levels) reads back the same way
+    from tunnelclean.io.copc import write_copc
+
+    deep = write_copc(tmp_path / "deep.copc.laz", labelled, grid=16, max_node_points=1_000)
+    with laspy.CopcReader.open(deep) as reader:
+        assert len(list(reader.root_page.entries.values())) > 8
+        pts = reader.query()
+        part = reader.query(bounds=box)
+        coarse = reader.query(level=0)
+    assert np.array_equal(_sorted_records(pts.X, pts.Y, pts.Z, pts.classification),
+                          _sorted_records(labelled.X, labelled.Y, labelled.Z,
+                                          labelled.classification))
+    assert len(part) == int(inside.sum()) and 0 < len(coarse) <= 16 ** 3
+
+
+def test_octree_keys_bound_their_nodes():
+    from tunnelclean.io.copc import octree_keys
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(0, 10, (50_000, 3))
+    keys = octree_keys(xyz, center=np.full(3, 5.0), halfsize=5.0, grid=8, max_node_points=2_000)
+    assert keys[:, 0].max() >= 2
+    nodes, counts = np.unique(keys, axis=0, return_counts=True)
+    for (d, *ijk), c in zip(nodes, counts):
+        size = 10.0 / 2 ** d
+        sel = np.all(keys == [d, *ijk], axis=1)
+        assert np.all(xyz[sel] >= np.array(ijk) * size - 1e-9)
+        assert np.all(xyz[sel] <= (np.array(ijk) + 1) * size + 1e-9)
+        assert c <= max(2_000, 8 ** 3)
+
+
+def test_copc_without_copclib_names_the_install(tube_cloud, tmp_path, monkeypatch):
+    import sys
+
+    from tunnelclean.errors import UnsupportedFormatError
+    from tunnelclean.io import write
+    from tunnelclean.io.copc import write_copc
+
+    inp = write(tmp_path / "t.las", tube_cloud)
+    monkeypatch.setitem(sys.modules, "copclib", None)
+    with pytest.raises(UnsupportedFormatError, match=r"pip install 'tunnelclean\[copc\]'"):
+        write_copc(tmp_path / "t.copc.laz", laspy.read(inp))

@@ -239,6 +239,8 @@ def denoise(
     ensemble_model: Optional[str] = typer.Option(None, help="ensemble: model file"),
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (outputs are still written)"),
+    copc: bool = typer.Option(False, "--copc", help="also write <stem>.labelled.copc.laz (COPC, "
+                              "for QGIS and web viewers; needs the [copc] extra)"),
     verbose: bool = typer.Option(False, "-v", "--verbose"),
     log_level: Optional[str] = LOG_LEVEL,
 ):
@@ -266,6 +268,10 @@ def denoise(
         with progress("tiles", "tiles", fallback=lambda i, n, text: typer.echo(
                 f"  tile {i}/{n}", err=True)) as step:
             summary = run(params, progress=lambda t, n: step(n))
+    if copc:
+        from tunnelclean.denoise.outputs import add_copc
+
+        add_copc(out, summary)
     _print_denoise(summary, out)
     _qa_exit(summary, strict)
 

@@ -18,7 +18,7 @@ from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
 from tunnelclean.io.staging import open_stage, publish_stage
 
 __all__ = ["OutputSet", "output_names", "prepare_out_dir", "publish", "previous_outputs",
-           "PARTIAL"]
+           "PARTIAL", "add_copc"]
 
 NOISE_DIM = "noise_prob"
 #: The noise_prob extra-bytes description (LAS allows 32 characters).
@@ -179,6 +179,33 @@ class _StagedChunks:
         finally:
             if self.dir is not None:
                 shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def add_copc(out: Path, summary: dict) -> Path:
+    """Write ``<stem>.labelled.copc.laz`` (COPC, tunnelclean.io.copc) beside the published
+    labelled LAS/LAZ output and list it in summary.json's outputs (``copc``), so the folder's
+    next run replaces it with the rest."""
+    import laspy
+
+    from tunnelclean.errors import UnsupportedFormatError
+    from tunnelclean.io.copc import write_copc
+
+    out = Path(out)
+    labelled = out / summary["outputs"]["labelled"]
+    if format_of(labelled) != "las":
+        raise UnsupportedFormatError(labelled, "COPC is written from a LAS/LAZ labelled output",
+                                     "give LAS/LAZ or E57 input for --copc")
+    name = f"{labelled.name[:-len(labelled.suffix)]}.copc.laz"
+    write_copc(out / name, laspy.read(labelled, laz_backend=_laz_backend()))
+    summary["outputs"] = {**summary["outputs"], "copc": name}
+    try:
+        on_disk = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        on_disk = dict(summary)
+    on_disk["outputs"] = {**on_disk.get("outputs", {}), "copc": name}
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(on_disk, indent=1, default=str))
+    return out / name
 
 
 def _described(name: str) -> dict:
