@@ -225,3 +225,21 @@ def test_copc_without_copclib_names_the_install(tube_cloud, tmp_path, monkeypatc
     monkeypatch.setitem(sys.modules, "copclib", None)
     with pytest.raises(UnsupportedFormatError, match=r"pip install 'tunnelclean\[copc\]'"):
         write_copc(tmp_path / "t.copc.laz", laspy.read(inp))
+
+
+def test_copc_keeps_the_crs_wkt(tmp_path):
+    pytest.importorskip("copclib", reason="copclib (the [copc] extra) is not installed")
+    from laspy.vlrs.known import WktCoordinateSystemVlr
+
+    from tunnelclean.io.copc import write_copc
+
+    h = laspy.LasHeader(point_format=6, version="1.4")
+    h.scales, h.offsets = [0.001] * 3, [512000.0, 5402000.0, 0.0]
+    wkt = 'PROJCS["ETRS89 / UTM zone 32N",GEOGCS["ETRS89"]]'
+    h.vlrs.append(WktCoordinateSystemVlr(wkt))
+    las = laspy.LasData(h)
+    las.x, las.y, las.z = 512000 + np.arange(100.0) / 10, np.full(100, 5402000.0), np.zeros(100)
+    back = laspy.read(write_copc(tmp_path / "w.copc.laz", las))
+    found = [v.string for v in [*back.header.vlrs, *(back.header.evlrs or [])]
+             if v.record_id == 2112]
+    assert [s.rstrip("\0") for s in found] == [wkt]
