@@ -99,6 +99,7 @@ def api_server(timeout_s: float | None = None) -> Iterator[str]:
             with temporary_settings(updates={PREFECT_API_URL: url}):
                 yield url
         finally:
+            _drain_api_logs()
             os.environ.pop("PREFECT_API_URL", None)
     finally:
         proc.terminate()
@@ -107,6 +108,17 @@ def api_server(timeout_s: float | None = None) -> Iterator[str]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def _drain_api_logs() -> None:
+    """Send the runs' queued log records while the server still answers; otherwise Prefect
+    flushes them at exit, finds no server and prints "Error logging to API"."""
+    try:
+        from prefect.logging.handlers import APILogWorker
+
+        APILogWorker.drain_all(timeout=5)
+    except Exception:      # never fail a finished run over its log records
+        pass
 
 
 def _wait(url: str, proc: subprocess.Popen, timeout_s: float, log: Path) -> None:

@@ -112,3 +112,27 @@ def test_local_denoise_cli_keeps_deterministic_tile_lines(tube_cloud, tmp_path):
                                  "--method", "sor", "--tile-length", "4"])
     assert r.exit_code == 0, r.output
     assert "tile 1/" in r.output and "INFO" not in r.output
+
+
+@pytest.mark.server
+def test_denoise_prefect_engine_is_quiet_and_flushes_its_logs_before_the_server_stops(
+        tube_cloud, tmp_path):
+    """The CLI's own server (no PREFECT_API_URL): no INFO lines, and the runs' log records reach
+    the server before it stops (else Prefect retries at exit for about a minute, then prints
+    "Error logging to API")."""
+    import time
+
+    from tunnelclean.io import write
+
+    inp = write(tmp_path / "tube.laz", tube_cloud)
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    cmd = [sys.executable, "-m", "tunnelclean.cli", "denoise", str(inp), "--out",
+           str(tmp_path / "o"), "--method", "sor", "--engine", "prefect", "--workers", "1"]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    wall = time.perf_counter() - t0
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _info_lines(r.stdout + r.stderr) == [], r.stderr[-3000:]
+    assert "Error logging to API" not in r.stderr
+    assert "tube.labelled.laz" in r.stdout
+    print(f"\ndenoise --engine prefect (own server): {wall:.1f} s")
