@@ -136,3 +136,24 @@ def test_denoise_prefect_engine_is_quiet_and_flushes_its_logs_before_the_server_
     assert "Error logging to API" not in r.stderr
     assert "tube.labelled.laz" in r.stdout
     print(f"\ndenoise --engine prefect (own server): {wall:.1f} s")
+
+
+def test_inspect_summary_lists_the_run_folder(tmp_path):
+    from tunnelclean.console import inspect_summary
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"outputs": {"labelled": "s.labelled.laz"}}))
+    for name in ("report.html", "report.md"):
+        (run / name).write_text("x")
+    res = {"run_dir": str(run), "tunnel": "t", "epoch": "e", "points": 1000,
+           "counts_by_class": {"lining": 750, "noise": 250}, "total_s": 2.0,
+           "qa": {"status": "suspect", "surface_removed": 0.4, "stations_flagged": 3,
+                  "stations_judged": 9},
+           "comparison": {"previous_epoch": "d", "alerts": 2}}
+    text = "\n".join(inspect_summary(res))
+    assert text.splitlines()[0] == f"inspection t / e: 1,000 points -> {run}/"
+    for needle in ("s.labelled.laz", "report.html", "report.md", "lining 750 (75.0 %)",
+                   "guard:     suspect (surface removed 40.0 %, 3 of 9 stations flagged)",
+                   "with epoch d: 2 alert(s)", "time:      2.0 s"):
+        assert needle in text, text

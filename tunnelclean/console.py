@@ -164,9 +164,11 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
     outputs = dict(record.get("outputs") or {})
     for k, name in outputs.items():
         lines.append(f"  {k:10s} {run / name}")
-    for k in ("sections.parquet", "report.md"):
-        if (run / k).exists():
-            lines.append(f"  {k.split('.')[0]:10s} {run / k}")
+    html = (run / "report.html").exists()
+    for label, name in (("sections", "sections.parquet"), ("report", "report.html"),
+                        ("report.md" if html else "report", "report.md")):
+        if (run / name).exists():
+            lines.append(f"  {label:10s} {run / name}")
     counts = res.get("counts_by_class") or {}
     total = sum(counts.values()) or 1
     lines.append("  counts:    " + ", ".join(f"{k} {v:,} ({100 * v / total:.1f} %)"
