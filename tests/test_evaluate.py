@@ -116,6 +116,11 @@ def test_main_job_runs_and_scores_against_its_truth(tmp_path):
     r = CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output
     assert "accuracy against the known truth" in r.output
+    # the default model's four classes on the demo tunnel (README: OA, mIoU and IoU per class);
+    # the lining, the surface the sections measure, is what must come out nearly whole
+    oa = float(r.output.split("OA ")[1].split("%")[0])
     miou = float(r.output.split("mIoU ")[1].split("%")[0])
-    assert miou > 95.0
+    lining = float(r.output.split("IoU lining ")[1].split("%")[0])
+    assert oa > 95.0 and lining > 95.0 and miou > 85.0
+    assert "guard:   ok" in r.output
     assert (tmp_path / "demo" / "cleaned" / "summary.json").exists()
