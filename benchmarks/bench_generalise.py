@@ -111,8 +111,12 @@ def moshnet(models: list[str], real: Path, work: Path) -> dict:
     return out
 
 
-def ringo(models: list[str], real: Path, work: Path) -> dict:
-    """Guard figures, surface kept and fixtures removed, from the labelled output's voxels."""
+def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
+    """From a labelled output's 4 cm voxels, per ``slab`` of chainage (ringo: one measured
+    profile per 0.5 m, so the envelope is that profile's own surface, however rough the rock is
+    along the tunnel), above the floor band (as the guard): the share of the envelope (the
+    surface) kept, and the share of the voxels more than 12 cm inside it (what hangs inside:
+    fixtures, cables, catenary) removed."""
     from schemas.classes import get_scheme
     from tunnelclean.denoise.qa import QAThresholds
     from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
@@ -120,41 +124,46 @@ def ringo(models: list[str], real: Path, work: Path) -> dict:
     from tunnelclean.io import read
     from tunnelclean.model.data import section_envelope
 
-    f = real / "ringo.laz"
     th = QAThresholds()
+    c = read(lab)
+    xyz = c.world
+    cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
+    g = voxel_downsample(xyz, 0.04)
+    loc = cl.to_local(xyz[g.index])
+    sch = get_scheme(scheme_name)
+    keep = np.array([k in sch.keep for k in sch.classes])[
+        sch.codes_to_index(c.attributes["classification"][g.index])]
+    st = np.floor(loc[:, 0] / slab).astype(np.int64)
+    order = np.argsort(st, kind="stable")
+    env_kept = env_n = deep_removed = deep_n = 0
+    for sel in np.split(order, np.flatnonzero(np.diff(st[order])) + 1):
+        if len(sel) < 100:
+            continue
+        depth, scale = section_envelope(loc[sel, 1:])
+        env = np.abs(depth) <= th.depth
+        z = loc[sel, 2]
+        floor = np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
+        env &= z > floor
+        deep = (depth > 0.12) & (z > floor)
+        env_n += int(env.sum())
+        env_kept += int((env & keep[sel]).sum())
+        deep_n += int(deep.sum())
+        deep_removed += int((deep & ~keep[sel]).sum())
+    return {"surface_kept": env_kept / max(env_n, 1), "inside_removed": deep_removed / max(deep_n, 1)}
+
+
+def ringo(models: list[str], real: Path, work: Path) -> dict:
+    """Guard figures, surface kept and fixtures removed, from the labelled output's voxels."""
+    f = real / "ringo.laz"
     out = {}
     for m in models:
         s, lab = run(f, m, work / Path(m).name / "ringo")
-        c = read(lab)
-        xyz = c.world
-        cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
-        g = voxel_downsample(xyz, 0.04)
-        loc = cl.to_local(xyz[g.index])
-        sch = get_scheme(s["scheme"])
-        keep = np.array([k in sch.keep for k in sch.classes])[
-            sch.codes_to_index(c.attributes["classification"][g.index])]
-        st = np.floor(loc[:, 0] / th.station).astype(np.int64)
-        env_kept = env_n = deep_removed = deep_n = 0
-        for k in np.unique(st):
-            sel = np.flatnonzero(st == k)
-            if len(sel) < 100:
-                continue
-            depth, scale = section_envelope(loc[sel, 1:])
-            env = np.abs(depth) <= th.depth
-            z = loc[sel, 2]
-            floor = np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
-            env &= z > floor
-            deep = depth > 0.12
-            env_n += int(env.sum())
-            env_kept += int((env & keep[sel]).sum())
-            deep_n += int(deep.sum())
-            deep_removed += int((deep & ~keep[sel]).sum())
+        fig = surface_figures(lab, s["scheme"])
         q = s["qa"]
         out[m] = {"qa": q["status"], "surface_removed": q["surface_removed"],
                   "median_coverage": q["median_coverage"],
                   "stations_flagged": f"{q['stations_flagged']}/{q['stations_judged']}",
-                  "surface_kept": env_kept / max(env_n, 1),
-                  "inside_removed": deep_removed / max(deep_n, 1)}
+                  **fig}
         print(f"  {m:8s} ringo  guard {q['status']:7s} surface kept {100 * out[m]['surface_kept']:6.2f} %"
               f"  fixtures (>12 cm inside) removed {100 * out[m]['inside_removed']:6.2f} %  "
               f"stations flagged {out[m]['stations_flagged']}", flush=True)
