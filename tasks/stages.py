@@ -27,6 +27,7 @@ from pathlib import Path
 from prefect import task
 
 from tunnelclean._version import code_version
+from tunnelclean.errors import naming
 from tunnelclean.denoise import tilefiles as tf
 from tunnelclean.denoise.methods import MethodSpec, get_method
 
@@ -206,7 +207,7 @@ def method_info_task(spec: MethodSpec) -> dict:
 @_cached("axis")
 def axis_stage(key: str, cache_dir: str, input_path: str, curved: str, chunk_size: int) -> dict:
     b = _Building(cache_dir)
-    with b as d:
+    with b as d, naming(input_path):
         path = tf.axis_file(Path(input_path), curved, chunk_size, d)
     return b.rebase({"centreline": str(path)})
 

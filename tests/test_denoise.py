@@ -155,7 +155,7 @@ def test_not_a_tunnel_fails_cleanly(tmp_path, tiny_model, rng, shape):
         xyz /= np.linalg.norm(xyz, axis=1, keepdims=True)
     inp = write(tmp_path / f"{shape}.laz", PointCloud(xyz=xyz * 3))
     out = tmp_path / "out"
-    with pytest.raises(NotATunnelError):
+    with pytest.raises(NotATunnelError, match=f"{shape}.laz: "):    # the message names the file
         _run(inp, out, tiny_model)
     assert not out.exists() or not any(out.iterdir())
     assert not [p for p in tmp_path.iterdir() if "partial" in p.name]

@@ -5,6 +5,8 @@ file, say what is wrong with it and what to do, so the CLI can print them withou
 """
 from __future__ import annotations
 
+import contextlib
+
 from pathlib import Path
 
 __all__ = [
@@ -81,6 +83,19 @@ class ModelOutputError(TunnelcleanError):
 
 class NotATunnelError(TunnelcleanError):
     """The cloud's shape is not that of a tunnel (plane, ball, too few points, too short)."""
+
+
+@contextlib.contextmanager
+def naming(path):
+    """Name ``path`` in a :class:`NotATunnelError` raised inside: the geometry that finds the
+    cloud is no tunnel works on arrays and does not know which file they came from."""
+    try:
+        yield
+    except NotATunnelError as exc:
+        msg = str(exc)
+        if str(path) in msg:
+            raise
+        raise NotATunnelError(f"{path}: {msg}") from None
 
 
 class OutputExistsError(TunnelcleanError):

@@ -13,8 +13,9 @@ import pandas as pd
 from schemas.sections import CompareParams, SectionsParams
 from schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
                             SECTIONS, conform)
-from tunnelclean.errors import InputFileError, OutputExistsError
-from tunnelclean.geometry.axis import Centreline, fit_axis
+from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
+from tunnelclean.errors import InputFileError, OutputExistsError, naming
+from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
@@ -52,8 +53,9 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
     if p.centreline:
         d = json.loads(Path(p.centreline).read_text())
         return Centreline.from_dict(d)
-    mode = {"auto": "auto", "yes": True, "no": False}[p.curved]
-    return fit_axis(xyz[:: max(1, len(xyz) // 200_000)], curved=mode)
+    # the same axis sample and fit as denoise, so sections and denoise agree on the axis
+    with naming(p.input):
+        return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved)
 
 
 def load_design_curve(path) -> DesignCurve | None:

@@ -22,7 +22,7 @@ from tunnelclean.denoise.qa import check_file, surface_check
 from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_centreline,
                                         grid_origin_of, peak_rss_mb, plan, sample_range,
                                         segment_points, tiles_for)
-from tunnelclean.errors import MissingFileError
+from tunnelclean.errors import MissingFileError, naming
 from tunnelclean.io.staging import abandon_stage
 from tunnelclean.io import file_hash, format_of, read
 from tunnelclean.model.dataset import extra_features
@@ -98,7 +98,9 @@ def denoise(p: DenoiseParams, progress=None) -> dict:
     format_of(p.input)
     stage_dir = prepare_out_dir(p.out, p.overwrite)
     try:
-        summary = (_denoise_streamed if should_stream(p) else _denoise_memory)(p, stage_dir, progress)
+        with naming(p.input):
+            summary = (_denoise_streamed if should_stream(p) else _denoise_memory)(p, stage_dir,
+                                                                                 progress)
         publish(stage_dir, p.out)
         return summary
     finally:

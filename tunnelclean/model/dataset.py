@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.classes import ClassScheme
-from tunnelclean.errors import ConfigError, InputFileError
+from tunnelclean.errors import ConfigError, InputFileError, naming
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.voxel import voxel_downsample
 from tunnelclean.io import file_hash, read
@@ -86,7 +86,8 @@ def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str]
         raise InputFileError(path, f"class codes {bad} are not in scheme {scheme.name!r}")
     g = voxel_downsample(cloud.xyz, voxel)
     xyz = cloud.xyz[g.index]
-    cl = fit_axis(xyz)
+    with naming(path):
+        cl = fit_axis(xyz)
     ex = {k: v[g.index] for k, v in extra_features(cloud, features).items()}
     return make_tile(cl.to_local(xyz), labels[g.index], ex)
 
