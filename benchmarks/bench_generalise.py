@@ -118,11 +118,10 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     surface) kept, and the share of the voxels more than 12 cm inside it (what hangs inside:
     fixtures, cables, catenary) removed."""
     from schemas.classes import get_scheme
-    from tunnelclean.denoise.qa import QAThresholds
+    from tunnelclean.denoise.qa import QAThresholds, surface_band
     from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample
     from tunnelclean.io import read
-    from tunnelclean.model.data import section_envelope
 
     th = QAThresholds()
     c = read(lab)
@@ -139,12 +138,8 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     for sel in np.split(order, np.flatnonzero(np.diff(st[order])) + 1):
         if len(sel) < 100:
             continue
-        depth, scale = section_envelope(loc[sel, 1:])
-        env = np.abs(depth) <= th.depth
-        z = loc[sel, 2]
-        floor = np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
-        env &= z > floor
-        deep = (depth > 0.12) & (z > floor)
+        depth, env, above = surface_band(loc[sel], th)
+        deep = (depth > 0.12) & above
         env_n += int(env.sum())
         env_kept += int((env & keep[sel]).sum())
         deep_n += int(deep.sum())

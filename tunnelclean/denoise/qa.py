@@ -29,7 +29,7 @@ from tunnelclean.geometry.tiling import TileSpec, core_tile
 from tunnelclean.model.data import section_envelope
 
 __all__ = ["QAThresholds", "SurfaceCheck", "training_shares", "surface_check", "check_file",
-           "qa_from_files"]
+           "qa_from_files", "surface_band"]
 
 log = logging.getLogger(__name__)
 
@@ -95,14 +95,7 @@ class SurfaceCheck:
             if len(grp) < 10:
                 continue
             k = int(st[grp[0]])
-            depth, scale = section_envelope(local[grp, 1:])
-            env = np.abs(depth) <= self.th.depth
-            if env.any():
-                # the floor (pavement, track bed, invert fill) is not the lining: a scheme
-                # without a pavement class removes it by design
-                z = local[grp, 2]
-                floor = np.percentile(z[env], 2) + max(self.th.floor_band, 0.1 * scale)
-                env &= z > floor
+            _, env, _ = surface_band(local[grp], self.th)
             kept = self.keep[cls[grp]]
             th = np.arctan2(local[grp, 2], local[grp, 1])
             sector = np.minimum(((th + np.pi) / (2 * np.pi) * self.th.bins).astype(np.int64),
@@ -169,6 +162,20 @@ class SurfaceCheck:
             "thresholds": asdict(th),
             "stations": rows,
         }
+
+
+def surface_band(local: np.ndarray, th: QAThresholds):
+    """For a slab's points (s, x, z): depth inside the envelope (m), the mask of the surface
+    the guard judges (within ``th.depth`` of the envelope and above the floor band: pavement,
+    track bed and invert fill are not the lining, and a scheme without a pavement class removes
+    them by design), and the mask of points above the floor band."""
+    depth, scale = section_envelope(local[:, 1:])
+    env = np.abs(depth) <= th.depth
+    z = local[:, 2]
+    above = np.ones(len(z), bool)
+    if env.any():
+        above = z > np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
+    return depth, env & above, above
 
 
 def _longest_lost_run(measured: np.ndarray, kept: np.ndarray) -> int:

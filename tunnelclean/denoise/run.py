@@ -122,10 +122,6 @@ def tile_warning(length: float, p) -> list[str]:
     return []
 
 
-def _tile_warning(cl, p) -> list[str]:
-    return tile_warning(cl.length, p)
-
-
 def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
     timer = Timer()
     with timer.stage("load_method"):
@@ -163,7 +159,7 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
         outs.close()
     counts = dict(zip(*np.unique(codes, return_counts=True)))
     summary = _summary(p, method, voxel, cl, tiles, counts, n, timer, n_vox, False,
-                       _tile_warning(cl, p))
+                       tile_warning(cl.length, p))
     summary["qa"] = check.result()
     summary["outputs"] = outs.names
     outs.write_summary(summary)
@@ -206,7 +202,7 @@ def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     n_vox = sum(v["voxels"] for v in vox)
     summary = _summary(p, method, voxel, cl, tf.tile_specs(binned["plan"]), counts, binned["n"],
-                       timer, n_vox, True, _tile_warning(cl, p))
+                       timer, n_vox, True, tile_warning(cl.length, p))
     summary["qa"] = check.result()
     summary["outputs"] = outs.names
     outs.write_summary(summary)

@@ -76,6 +76,12 @@ class Scene:
                                 self.rng, self.jitter)[0]
 
 
+def _gather(*pieces) -> list[Part]:
+    """One Part per component from ``(list of point arrays, component name)`` pairs, in order;
+    components that produced no pieces are left out."""
+    return [Part(np.concatenate(pts), COMPONENTS[name]) for pts, name in pieces if pts]
+
+
 def _rep(v, k):
     return np.repeat(np.asarray(v, dtype=np.float64)[None], k, axis=0)
 
@@ -181,12 +187,7 @@ def _cables(sc: Scene, p) -> list[Part]:
                 cables.append(sc.cylinders([[0, xc, zc]], [_S], L, rc, [facing]))
                 sc.shade(xc + side * rc, zc, rc * 1.2, 0, L)
             z += dz
-    parts = []
-    if arms:
-        parts.append(Part(np.concatenate(arms), COMPONENTS["bracket"]))
-    if cables:
-        parts.append(Part(np.concatenate(cables), COMPONENTS["cable"]))
-    return parts
+    return _gather((arms, "bracket"), (cables, "cable"))
 
 
 def _pipes(sc: Scene, p, component: str = "pipe") -> list[Part]:
@@ -217,12 +218,7 @@ def _pipes(sc: Scene, p, component: str = "pipe") -> list[Part]:
             e1 = np.array([0.0, *(-nout)])
             org = np.stack([st, np.full(k, wall[0]), np.full(k, wall[1])], 1)
             clamps.append(sc.rects(org, _rep(e1, k), _rep(_S, k), gap + rp, 0.04))
-    parts = []
-    if pipes:
-        parts.append(Part(np.concatenate(pipes), COMPONENTS[component]))
-    if clamps:
-        parts.append(Part(np.concatenate(clamps), COMPONENTS["bracket"]))
-    return parts
+    return _gather((pipes, component), (clamps, "bracket"))
 
 
 def _fixtures(sc: Scene, p) -> list[Part]:
@@ -258,12 +254,7 @@ def _fixtures(sc: Scene, p) -> list[Part]:
         s0 = rng.uniform(0, L)
         facing = np.array([0.0, -np.sign(xc), 0.0])
         poles.append(sc.cylinders([[s0, xc, pav]], [_Z], h, rp, [facing], arc_deg=240.0))
-    parts = []
-    if boxes:
-        parts.append(Part(np.concatenate(boxes), COMPONENTS["box"]))
-    if poles:
-        parts.append(Part(np.concatenate(poles), COMPONENTS["pole"]))
-    return parts
+    return _gather((boxes, "box"), (poles, "pole"))
 
 
 def _crown_z(sc: Scene, x: float) -> float | None:
@@ -310,12 +301,7 @@ def _catenary(sc: Scene, p) -> list[Part]:
         for s0 in np.arange(rng.random() * 5.0, L, 5.0):   # droppers
             hangers.append(sc.cylinders([[s0, x, zc]], [_Z], max(zm - zc, 0.05), 0.004,
                                         [np.array([0.0, 1.0, 0.0])]))
-    parts = []
-    if wires:
-        parts.append(Part(np.concatenate(wires), COMPONENTS["cable"]))
-    if hangers:
-        parts.append(Part(np.concatenate(hangers), COMPONENTS["bracket"]))
-    return parts
+    return _gather((wires, "cable"), (hangers, "bracket"))
 
 
 def _hanging(sc: Scene, p) -> list[Part]:
@@ -339,7 +325,7 @@ def _hanging(sc: Scene, p) -> list[Part]:
         boxes.append(sc.rects([[s0, x0, zb], [s0 + a, x0, zb]], _rep(_X, 2), _rep(_Z, 2), b, c))
         boxes.append(sc.rects([[s0 + a / 2, x - 0.03, zt]], [_Z], [_X], top - zt, 0.06))
         sc.shade(x, top, b / 2, s0, s0 + a)
-    return [Part(np.concatenate(boxes), COMPONENTS["box"])] if boxes else []
+    return _gather((boxes, "box"))
 
 
 def build_ancillary(sc: Scene, params) -> list[Part]:
