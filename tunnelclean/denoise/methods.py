@@ -94,6 +94,10 @@ class NetworkMethod:
 def _match_dask_threads() -> None:
     """Inside a Dask worker, use as many torch threads as the worker has task threads: worker
     processes share the machine's cores, and oversubscribed thread pools run far slower."""
+    import sys
+
+    if "distributed" not in sys.modules:      # not in a worker; importing it costs about 1 s
+        return
     try:
         from distributed import get_worker
 
