@@ -274,7 +274,7 @@ def test_guard_flags_a_lining_share_far_below_training():
 def test_strict_exits_3_when_the_filter_removes_the_lining(small_tunnel, tmp_path):
     from typer.testing import CliRunner
 
-    from tunnelclean.cli import app
+    from tunnelclean_cli import app
 
     out = tmp_path / "sor"
     res = CliRunner().invoke(app, ["denoise", str(small_tunnel), "--out", str(out), "--method",

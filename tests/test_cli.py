@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from schemas.denoise import DenoiseParams
 from schemas.inspect import InspectParams
 from schemas.train import TrainParams
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.errors import ConfigError
 from tunnelclean.io import write
 

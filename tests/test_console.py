@@ -22,7 +22,7 @@ def _info_lines(text: str) -> list[str]:
 def test_inspect_is_quiet_by_default_verbose_on_request_and_json_parses(
         small_tunnel, tiny_model, tmp_path, prefect_server):
     runs = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "tunnelclean.cli", "inspect", str(small_tunnel), "--tunnel", "t1",
+    cmd = [sys.executable, "-m", "tunnelclean_cli", "inspect", str(small_tunnel), "--tunnel", "t1",
            "--epoch", "2026-01", "--runs", str(runs), "--model", str(tiny_model),
            "--tile-length", "8", "--workers", "1"]
     env = dict(os.environ, PREFECT_API_URL=prefect_server)
@@ -104,7 +104,7 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere():
 def test_local_denoise_cli_keeps_deterministic_tile_lines(tube_cloud, tmp_path):
     from typer.testing import CliRunner
 
-    from tunnelclean.cli import app
+    from tunnelclean_cli import app
     from tunnelclean.io import write
 
     inp = write(tmp_path / "tube.laz", tube_cloud)
@@ -126,7 +126,7 @@ def test_denoise_prefect_engine_is_quiet_and_flushes_its_logs_before_the_server_
 
     inp = write(tmp_path / "tube.laz", tube_cloud)
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-    cmd = [sys.executable, "-m", "tunnelclean.cli", "denoise", str(inp), "--out",
+    cmd = [sys.executable, "-m", "tunnelclean_cli", "denoise", str(inp), "--out",
            str(tmp_path / "o"), "--method", "sor", "--engine", "prefect", "--workers", "1"]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)

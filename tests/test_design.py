@@ -15,7 +15,7 @@ from schemas.design import DesignProfile, load_design
 from schemas.sections import SectionsParams
 from schemas.tables import ANGLE_CHANGE, DEVIATION
 from test_arcs import CONVERGE, HORSESHOE, SETTLE, _sections, _tunnel
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.errors import ConfigError, MissingFileError
 from tunnelclean.geometry.design import align_design, clearance, design_curve, deviations
 

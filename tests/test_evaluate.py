@@ -13,7 +13,7 @@ from schemas.denoise import DenoiseParams
 from schemas.evaluate import EvaluateParams, parse_labels
 from schemas.classes import get_scheme
 from schemas.tables import EVALUATION
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.denoise import denoise
 from tunnelclean.evaluation import evaluate
 from tunnelclean.io import read

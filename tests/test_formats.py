@@ -159,7 +159,7 @@ def test_denoise_copc_output_reads_back_with_laspys_copc_reader(tube_cloud, tmp_
 
     from typer.testing import CliRunner
 
-    from tunnelclean.cli import app
+    from tunnelclean_cli import app
     from tunnelclean.io import write
 
     inp = write(tmp_path / "tube.laz", tube_cloud)

@@ -73,7 +73,7 @@ def test_inspect_caches_inference_and_reruns_only_sections(small_tunnel, tiny_mo
 def test_run_one_stage_from_an_earlier_run(small_tunnel, tiny_model, tmp_path, prefect_server):
     from typer.testing import CliRunner
 
-    from tunnelclean.cli import app
+    from tunnelclean_cli import app
 
     runs = tmp_path / "runs"
     a = _inspect(small_tunnel, tiny_model, runs)
@@ -90,7 +90,7 @@ def test_run_one_stage_from_an_earlier_run(small_tunnel, tiny_model, tmp_path, p
 def test_killed_run_resumes_from_finished_tasks(small_tunnel, tiny_model, tmp_path, prefect_server):
     ref = _inspect(small_tunnel, tiny_model, tmp_path / "ref")
     runs = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "tunnelclean.cli", "inspect", str(small_tunnel), "--tunnel", "t1",
+    cmd = [sys.executable, "-m", "tunnelclean_cli", "inspect", str(small_tunnel), "--tunnel", "t1",
            "--epoch", "2026-01", "--runs", str(runs), "--model", str(tiny_model),
            "--tile-length", "8", "--workers", "1"]
     proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ), start_new_session=True,

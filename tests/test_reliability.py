@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 from conftest import REPO
 from schemas.denoise import DenoiseParams
 from schemas.sections import SectionsParams
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.errors import (InputFileError, OutputBusyError, OutputExistsError,
                                 OutputLocationError)
 from tunnelclean.io import PointCloud, read, write
@@ -217,7 +217,7 @@ def test_killed_prefect_cli_run_leaves_no_server(tube, tmp_path):
     """kill -9 of ``tunnelclean denoise --engine prefect`` once its server is up: no Prefect
     server (nor any other process of the run) survives it."""
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-    cli = subprocess.Popen([sys.executable, "-m", "tunnelclean.cli", "denoise", str(tube),
+    cli = subprocess.Popen([sys.executable, "-m", "tunnelclean_cli", "denoise", str(tube),
                             "--out", str(tmp_path / "o"), "--method", "sor", "--engine", "prefect",
                             "--workers", "1"], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)

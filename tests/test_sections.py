@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from schemas.sections import CompareParams, SectionsParams
 from schemas.synth import SynthesizeParams
 from schemas.tables import SECTIONS
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.io import PointCloud, read, write
 from tunnelclean.sectioning import compare_epochs, run_sections
 from tunnelclean.synth.batch import synthesize_local

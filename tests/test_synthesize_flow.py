@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from schemas.synth import SynthesizeParams
-from tunnelclean.cli import app
+from tunnelclean_cli import app
 from tunnelclean.synth.batch import synthesize_local
 
 OVR = {"length": 4.0, "resolution": 0.05}

@@ -611,9 +611,5 @@ def demo(
     typer.echo(f"  kept {kept.sum():,} of {len(pred):,} points in the clean cloud")
 
 
-def main() -> None:  # pragma: no cover
-    app()
-
-
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())
