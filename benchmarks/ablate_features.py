@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def tiles_for(data: Path | None, n: int, work: Path):
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from tunnelclean.model.dataset import load_tile
 
     if data is None:

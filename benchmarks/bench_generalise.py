@@ -68,7 +68,7 @@ def score(cm: np.ndarray, classes) -> dict:
 
 
 def synthetic(models: list[str], sets: dict, work: Path) -> dict:
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from tunnelclean.io import read
     from tunnelclean.metrics import confusion
 
@@ -93,7 +93,7 @@ def synthetic(models: list[str], sets: dict, work: Path) -> dict:
 
 
 def moshnet(models: list[str], real: Path, work: Path) -> dict:
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from tunnelclean.io import read
     from tunnelclean.metrics import confusion
 
@@ -117,7 +117,7 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     along the tunnel), above the floor band (as the guard): the share of the envelope (the
     surface) kept, and the share of the voxels more than 12 cm inside it (what hangs inside:
     fixtures, cables, catenary) removed."""
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.qa import QAThresholds, surface_band
     from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample

@@ -584,7 +584,7 @@ def demo(
     generated on the fly, cleaned with the shipped default model, scored against the truth."""
     import numpy as np
 
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from schemas.denoise import DenoiseParams
     from schemas.synth import SynthesizeParams
     from tunnelclean.denoise import denoise as run

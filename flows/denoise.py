@@ -11,7 +11,7 @@ from prefect import flow, get_run_logger
 
 from flows.pipeline import denoise_stages
 from flows.runners import dask_runner, deployment_runner
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 from schemas.denoise import SENSOR_VOXEL, DenoiseParams
 
 __all__ = ["denoise_flow", "run_denoise"]

@@ -210,7 +210,7 @@ def inspect_flow(params: InspectParams) -> dict:
     for f in Path(secs["out"]).iterdir():
         if not f.name.startswith("."):
             _link(f, run / f.name)
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.run import class_counts
 
     record.update(

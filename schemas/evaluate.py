@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
 
 from pydantic import Field, model_validator
 
+from schemas.classes import SchemeName
 from schemas.common import OutputDir, Strict
 
-__all__ = ["EvaluateParams", "DEFAULT_METHODS", "default_methods", "parse_labels"]
+__all__ = ["EvaluateParams", "DEFAULT_METHODS", "default_methods"]
 
 #: ``randla`` is the default model; ``randla@wuxi`` / ``randla@dpt`` the paper's reproduction.
 DEFAULT_METHODS = ["randla", "point-transformer", "ensemble", "geometric", "sor:10:1", "sor:5:1",
@@ -25,7 +25,7 @@ def default_methods(scheme: str) -> list[str]:
 class EvaluateParams(Strict):
     clouds: list[Path]                        # labelled clouds, or folders of them
     out: OutputDir
-    scheme: Literal["dpt", "wuxi", "full"] = "wuxi"
+    scheme: SchemeName = "wuxi"
     labels: str = "codes"                     # "codes" (LAS class codes) or e.g. "0:other,1-6:lining"
     methods: list[str] | None = None          # default: default_methods(scheme)
     models: dict[str, str] = Field(default_factory=dict)   # method -> model (default per scheme)
@@ -40,22 +40,3 @@ class EvaluateParams(Strict):
             self.methods = default_methods(self.scheme)
         return self
 
-
-def parse_labels(spec: str, scheme) -> "callable":
-    """A function mapping a cloud's classification values to class indices of ``scheme``."""
-    import numpy as np
-
-    if spec == "codes":
-        return scheme.codes_to_index
-    lut = np.full(65536, -1, dtype=np.int64)
-    for part in spec.split(","):
-        vals, name = part.split(":")
-        if "-" in vals:
-            lo, hi = (int(v) for v in vals.split("-"))
-            rng = range(lo, hi + 1)
-        else:
-            rng = [int(vals)]
-        idx = scheme.index(name.strip())
-        for v in rng:
-            lut[v] = idx
-    return lambda codes: lut[np.asarray(codes, dtype=np.int64)]

@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from schemas.classes import SchemeName
 from schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
                             PositiveRange, Range, Strict)
 
@@ -264,7 +265,7 @@ class SynthParams(Strict):
     """One synthetic tunnel sample's recipe."""
 
     name: str = "custom"
-    scheme: Literal["dpt", "wuxi", "full"] = "full"
+    scheme: SchemeName = "full"
     length: PositiveRange = 40.0
     resolution: PositiveRange = 0.01   # surface sampling step (m)
     roughness: NonNegRange = 0.002     # sigma of normal jitter (m)

@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
+from schemas.classes import SchemeName
 from schemas.common import OutputDir, Strict, VoxelSize
 
 __all__ = ["TrainParams", "DEFAULT_VOXEL"]
@@ -21,7 +22,7 @@ class TrainParams(Strict):
     out: OutputDir
     preset: Literal["cpu", "paper"] = "cpu"
     model: dict = Field(default_factory=dict)   # ModelConfig overrides (aggregator, features, ...)
-    scheme: Literal["dpt", "wuxi", "full"] | None = None   # default: the data's scheme
+    scheme: SchemeName | None = None   # default: the data's scheme
     voxel: VoxelSize | None = None
     epochs: int = Field(40, ge=1)
     steps_per_epoch: int = Field(100, ge=1)

@@ -244,7 +244,7 @@ def inference_stage(key: str, cache_dir: str, voxel_path, spec: MethodSpec, seed
 @_cached("merge")
 def merge_stage(key: str, cache_dir: str, tiles: list[dict], voxels: list[dict],
                 probs: list[dict], n: int, scheme: str) -> dict:
-    from schemas.classes import get_scheme
+    from tunnelclean.labels import get_scheme
 
     b = _Building(cache_dir)
     with b as d:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import nested
-from schemas.classes import COMPONENTS, get_scheme
+from schemas.classes import COMPONENTS
+from tunnelclean.labels import get_scheme
 from schemas.synth import SynthParams, load_preset
 from tunnelclean.denoise.qa import QAThresholds, SurfaceCheck, training_shares
 from tunnelclean.geometry.axis import fit_axis

@@ -10,8 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from schemas.denoise import DenoiseParams
-from schemas.evaluate import EvaluateParams, parse_labels
-from schemas.classes import get_scheme
+from schemas.evaluate import EvaluateParams
+from tunnelclean.labels import get_scheme, parse_labels
 from schemas.tables import EVALUATION
 from tunnelclean_cli import app
 from tunnelclean.denoise import denoise

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from schemas.classes import get_scheme
-from schemas.evaluate import EvaluateParams, parse_labels
+from schemas.evaluate import EvaluateParams
 from schemas.tables import EVALUATION
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
+from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
 
 __all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 from tunnelclean._version import code_version
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path

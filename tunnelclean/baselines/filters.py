@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 
 __all__ = ["SORFilter", "RadiusFilter"]
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 
 __all__ = ["GeometricFilter"]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.classes import ClassScheme, get_scheme
+from tunnelclean.labels import ClassScheme, get_scheme
 from schemas.model import ModelConfig
 from tunnelclean.defaults import DEFAULT_MODEL
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.classes import ClassScheme
+from tunnelclean.labels import ClassScheme
 from tunnelclean.errors import ConfigError, InputFileError, naming
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.voxel import voxel_downsample
@@ -74,7 +74,7 @@ def extra_features(cloud, features: list[str]) -> dict:
 
 def load_tile(path: Path, scheme: ClassScheme, voxel: float, features: list[str],
               labels_spec: str = "codes") -> Tile:
-    from schemas.evaluate import parse_labels
+    from tunnelclean.labels import parse_labels
 
     cloud = read(path)
     cls = cloud.attributes.get("classification")

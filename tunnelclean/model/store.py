@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 from schemas.model import ModelConfig
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path

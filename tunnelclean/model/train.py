@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from schemas.classes import get_scheme
+from tunnelclean.labels import get_scheme
 from schemas.model import model_preset
 from schemas.train import DEFAULT_VOXEL, TrainParams
 from tunnelclean._version import code_version

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.classes import COMPONENTS, get_scheme
+from schemas.classes import COMPONENTS
+from tunnelclean.labels import get_scheme
 from schemas.common import sample
 from schemas.synth import SynthParams
 from tunnelclean.synth.alignment import Alignment
