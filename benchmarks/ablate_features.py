@@ -59,7 +59,7 @@ def main():
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "ablation")
     a = ap.parse_args()
     import tunnelclean.model.data as data
-    from schemas.model import ModelConfig
+    from tunnelclean_schemas.model import ModelConfig
     from tunnelclean.model.store import load_model
 
     model, rec = load_model(a.model)

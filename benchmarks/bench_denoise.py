@@ -20,7 +20,7 @@ import numpy as np
 
 
 def make_cloud(path: Path, points: float) -> int:
-    from schemas.synth import apply_overrides, load_preset
+    from tunnelclean_schemas.synth import apply_overrides, load_preset
     from tunnelclean.io import PointCloud, write
     from tunnelclean.synth import generate
 
@@ -51,7 +51,7 @@ def main():
     import laspy
 
     n = laspy.open(cloud).header.point_count
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
     t0 = time.perf_counter()

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_sets(out: Path, n: int, length: float) -> dict[str, list[Path]]:
-    from schemas.synth import load_preset
+    from tunnelclean_schemas.synth import load_preset
     from tunnelclean.synth.generator import generate
     from tunnelclean.synth.writer import write_sample
 
@@ -54,7 +54,7 @@ def make_sets(out: Path, n: int, length: float) -> dict[str, list[Path]]:
 
 
 def run(cloud: Path, model: str, out: Path) -> tuple[dict, Path]:
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
     s = denoise(DenoiseParams(input=cloud, out=out, model=model, overwrite=True))

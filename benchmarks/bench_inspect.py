@@ -58,13 +58,13 @@ def main():
         if real.exists():
             cloud = real
         else:
-            from schemas.synth import SynthesizeParams
+            from tunnelclean_schemas.synth import SynthesizeParams
             from tunnelclean.synth.batch import synthesize_local
 
             m = synthesize_local(SynthesizeParams(preset="demo", n=1, out=work / "scan", workers=1))
             cloud = work / "scan" / m["samples"][0]["laz"]
-    from flows.inspection import run_inspect
-    from schemas.inspect import InspectParams
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_schemas.inspect import InspectParams
 
     rows = []
     try:

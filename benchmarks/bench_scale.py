@@ -14,8 +14,8 @@ from pathlib import Path
 
 RUN = r"""
 import json, resource, sys, time
-from schemas.denoise import DenoiseParams
 from tunnelclean.denoise import denoise
+from tunnelclean_schemas.denoise import DenoiseParams
 t0 = time.perf_counter()
 s = denoise(DenoiseParams(input=sys.argv[1], out=sys.argv[2], model=sys.argv[3], stream=sys.argv[4],
                           overwrite=True, chunk_size=2_000_000))
@@ -27,7 +27,7 @@ print(json.dumps({"wall": time.perf_counter() - t0, "points": s["points"], "voxe
 
 
 def make(path: Path, preset: str, overrides: dict) -> None:
-    from schemas.synth import apply_overrides, load_preset
+    from tunnelclean_schemas.synth import apply_overrides, load_preset
     from tunnelclean.io import PointCloud, write
     from tunnelclean.synth import generate
 

@@ -19,8 +19,8 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from schemas.synth import apply_overrides, load_preset  # noqa: E402
 from tunnelclean.synth import generate, sample_seed, write_sample  # noqa: E402
+from tunnelclean_schemas.synth import apply_overrides, load_preset  # noqa: E402
 
 
 def main() -> None:

@@ -116,8 +116,8 @@ def synthesize(
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Generate labelled synthetic tunnels (LAZ + JSON sidecar each, and a manifest)."""
-    from flows.runners import local_workers
-    from schemas.synth import SynthesizeParams
+    from tunnelclean_flows.runners import local_workers
+    from tunnelclean_schemas.synth import SynthesizeParams
 
     from tunnelclean.io import check_output_dir
 
@@ -129,8 +129,8 @@ def synthesize(
                               dask_address=dask_address, overwrite=overwrite)
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
-            from flows.server import api_server
-            from flows.synthesize import run_synthesize
+            from tunnelclean_flows.server import api_server
+            from tunnelclean_flows.synthesize import run_synthesize
 
             with api_server():
                 summary = run_synthesize(params)
@@ -180,7 +180,7 @@ def train(
     verbose: bool = typer.Option(True, "-v/-q", "--verbose/--quiet"),
 ):
     """Train a segmentation model on synthetic data (resumes from its last checkpoint)."""
-    from schemas.train import TrainParams
+    from tunnelclean_schemas.train import TrainParams
 
     _setup_logging(verbose)
     model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
@@ -193,8 +193,8 @@ def train(
                          max_minutes=max_minutes, seed=seed, device=device, threads=threads,
                          resume=not no_resume, init_from=init_from, labels=labels, scheme=scheme)
     if engine == "prefect":
-        from flows.server import api_server
-        from flows.train import train_flow
+        from tunnelclean_flows.server import api_server
+        from tunnelclean_flows.train import train_flow
 
         with api_server():
             summary = train_flow(params)
@@ -245,7 +245,7 @@ def denoise(
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
 
     _setup_logging(verbose)
     params = DenoiseParams(input=input, out=out, method=method, model=model, voxel=voxel,
@@ -256,8 +256,8 @@ def denoise(
                            geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
-            from flows.denoise import run_denoise
-            from flows.server import api_server
+            from tunnelclean_flows.denoise import run_denoise
+            from tunnelclean_flows.server import api_server
 
             with api_server():
                 summary = run_denoise(params)
@@ -374,7 +374,7 @@ def sections(
 ):
     """Slice cross-sections along the axis and fit circles / ellipses / arcs into a Parquet
     table, with the per-degree deviation from the design (or the median section)."""
-    from schemas.sections import SectionsParams
+    from tunnelclean_schemas.sections import SectionsParams
 
     if by_ring:
         spacing = None
@@ -388,8 +388,8 @@ def sections(
         compare_with=compare_with, source=source, compare_source=compare_source,
         centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)
     if engine == "prefect":
-        from flows.sections import sections_flow
-        from flows.server import api_server
+        from tunnelclean_flows.sections import sections_flow
+        from tunnelclean_flows.server import api_server
 
         with api_server():
             res = sections_flow(params)
@@ -412,7 +412,7 @@ def compare(
 ):
     """Per-station change in radius, centre and ovalisation (arcs: span and crown) between two
     inspection epochs, and per degree from each run's deviation.parquet."""
-    from schemas.sections import CompareParams
+    from tunnelclean_schemas.sections import CompareParams
     from tunnelclean.sectioning import compare_epochs
 
     res = compare_epochs(CompareParams(old=old, new=new, out=out, threshold=threshold,
@@ -439,7 +439,7 @@ def evaluate(
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Run each method on labelled clouds and score it: the method's Table 4 and more."""
-    from schemas.evaluate import EvaluateParams
+    from tunnelclean_schemas.evaluate import EvaluateParams
 
     params = EvaluateParams(clouds=clouds, out=out, scheme=scheme, labels=labels,
                             methods=[m.strip() for m in methods.split(",") if m.strip()]
@@ -447,8 +447,8 @@ def evaluate(
                             max_files=max_files, figures=not no_figures)
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
-            from flows.evaluate import evaluate_flow
-            from flows.server import api_server
+            from tunnelclean_flows.evaluate import evaluate_flow
+            from tunnelclean_flows.server import api_server
 
             with api_server():
                 evaluate_flow(params)
@@ -511,7 +511,7 @@ def inspect(
     (outputs, points per class, guard, sections, time); --json prints the record instead."""
     import time
 
-    from schemas.inspect import InspectParams
+    from tunnelclean_schemas.inspect import InspectParams
     from tunnelclean.console import inspect_summary
 
     _setup_logging(verbose)
@@ -523,8 +523,8 @@ def inspect(
         fit=fit, design_radius=design_radius, design=design, alert_threshold=alert_threshold,
         refresh=refresh or [], workers=workers, dask_address=dask_address)
     with _orchestrator(verbose, log_level):
-        from flows.inspection import run_inspect
-        from flows.server import api_server
+        from tunnelclean_flows.inspection import run_inspect
+        from tunnelclean_flows.server import api_server
 
         with api_server():
             res = run_inspect(params)
@@ -549,9 +549,9 @@ def run_stage(
 ):
     """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
-    from flows.inspection import run_inspect
-    from flows.server import api_server
-    from schemas.inspect import STAGES, InspectParams
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_flows.server import api_server
+    from tunnelclean_schemas.inspect import STAGES, InspectParams
     from tunnelclean.errors import InputFileError
 
     if stage not in STAGES:
@@ -585,8 +585,8 @@ def demo(
     import numpy as np
 
     from tunnelclean.labels import get_scheme
-    from schemas.denoise import DenoiseParams
-    from schemas.synth import SynthesizeParams
+    from tunnelclean_schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.synth import SynthesizeParams
     from tunnelclean.denoise import denoise as run
     from tunnelclean.io import read
     from tunnelclean.metrics import confusion, scores

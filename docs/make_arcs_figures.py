@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from schemas.sections import CompareParams, SectionsParams
-from schemas.synth import SynthParams
 from tunnelclean.io import PointCloud, write
 from tunnelclean.sectioning import compare_epochs, run_sections
 from tunnelclean.synth import generate
+from tunnelclean_schemas.sections import CompareParams, SectionsParams
+from tunnelclean_schemas.synth import SynthParams
 
 OUT = Path(__file__).resolve().parent / "img"
 WALL = float(np.degrees(np.arcsin(2.15 / 8.5)))

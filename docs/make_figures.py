@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.classes import COMPONENTS
-from schemas.synth import apply_overrides, load_preset
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.report.plots import _plt, save
 from tunnelclean.synth import generate
+from tunnelclean_schemas.classes import COMPONENTS
+from tunnelclean_schemas.synth import apply_overrides, load_preset
 
 OUT = Path(__file__).resolve().parent / "img"
 NAMES = {v: k for k, v in COMPONENTS.items()}

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from prefect import flow
 
-from schemas.sections import CompareParams
-from tasks.sections import compare_task
+from tunnelclean_schemas.sections import CompareParams
+from tunnelclean_tasks.sections import compare_task
 
 __all__ = ["compare_flow"]
 

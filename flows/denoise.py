@@ -9,10 +9,10 @@ from pathlib import Path
 
 from prefect import flow, get_run_logger
 
-from flows.pipeline import denoise_stages
-from flows.runners import dask_runner, deployment_runner
+from tunnelclean_flows.pipeline import denoise_stages
+from tunnelclean_flows.runners import dask_runner, deployment_runner
 from tunnelclean.labels import get_scheme
-from schemas.denoise import SENSOR_VOXEL, DenoiseParams
+from tunnelclean_schemas.denoise import SENSOR_VOXEL, DenoiseParams
 
 __all__ = ["denoise_flow", "run_denoise"]
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from prefect import flow
 
-from schemas.evaluate import EvaluateParams
-from tasks.evaluate import evaluate_task
+from tunnelclean_schemas.evaluate import EvaluateParams
+from tunnelclean_tasks.evaluate import evaluate_task
 
 __all__ = ["evaluate_flow"]
 

@@ -21,11 +21,11 @@ from prefect import flow, get_run_logger, task
 from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
                                create_table_artifact)
 
-from flows.pipeline import denoise_stages, stage
-from flows.runners import dask_runner, deployment_runner
-from schemas.denoise import SENSOR_VOXEL
-from schemas.inspect import InspectParams
-from tasks.stages import key_of
+from tunnelclean_flows.pipeline import denoise_stages, stage
+from tunnelclean_flows.runners import dask_runner, deployment_runner
+from tunnelclean_schemas.denoise import SENSOR_VOXEL
+from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_tasks.stages import key_of
 from tunnelclean.io import file_hash
 from tunnelclean.io.common import check_room
 from tunnelclean.io.staging import space_needed
@@ -78,7 +78,7 @@ def _link(src: Path, dst: Path) -> None:
 
 @task(name="compare-epochs")
 def compare_stage(old_sections: str, new_sections: str, out: str, threshold: float, fit: str) -> dict:
-    from schemas.sections import CompareParams
+    from tunnelclean_schemas.sections import CompareParams
     from tunnelclean.sectioning import compare_epochs
 
     return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,

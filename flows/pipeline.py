@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tasks.qa import qa_task
-from tasks.stages import STAGE_TASKS, damage, ingest_task, key_of, method_info_task
+from tunnelclean_tasks.qa import qa_task
+from tunnelclean_tasks.stages import STAGE_TASKS, damage, ingest_task, key_of, method_info_task
 
 __all__ = ["denoise_stages", "stage"]
 

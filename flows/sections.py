@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from prefect import flow
 
-from schemas.sections import SectionsParams
-from tasks.sections import sections_task
+from tunnelclean_schemas.sections import SectionsParams
+from tunnelclean_tasks.sections import sections_task
 
 __all__ = ["sections_flow"]
 

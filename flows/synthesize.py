@@ -6,10 +6,10 @@ from pathlib import Path
 
 from prefect import flow, get_run_logger
 
-from flows.runners import dask_runner, deployment_runner
-from schemas.synth import SynthesizeParams
-from tasks.synthesize import generate_sample_task
 from tunnelclean.synth.batch import prepare_output, resolve_config, write_manifest
+from tunnelclean_flows.runners import dask_runner, deployment_runner
+from tunnelclean_schemas.synth import SynthesizeParams
+from tunnelclean_tasks.synthesize import generate_sample_task
 
 __all__ = ["synthesize", "run_synthesize"]
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from prefect import flow
 
-from schemas.train import TrainParams
-from tasks.train import train_task
+from tunnelclean_schemas.train import TrainParams
+from tunnelclean_tasks.train import train_task
 
 __all__ = ["train_flow"]
 

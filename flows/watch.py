@@ -9,7 +9,7 @@ from pathlib import Path
 from prefect import flow, get_run_logger
 from prefect.events import emit_event
 
-from schemas.inspect import WatchParams
+from tunnelclean_schemas.inspect import WatchParams
 
 __all__ = ["watch_inbox", "SCAN_EVENT"]
 

@@ -5,8 +5,8 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
 from tunnelclean.defaults import DEFAULT_MODEL
+from tunnelclean_schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
 
 __all__ = ["DenoiseParams", "METHODS", "SENSOR_VOXEL"]
 

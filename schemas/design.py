@@ -23,7 +23,7 @@ from pathlib import Path
 
 from pydantic import Field, model_validator
 
-from schemas.common import Positive, Strict
+from tunnelclean_schemas.common import Positive, Strict
 
 __all__ = ["DesignArc", "DesignLine", "DesignElement", "DesignProfile", "load_design"]
 

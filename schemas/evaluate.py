@@ -5,8 +5,8 @@ from pathlib import Path
 
 from pydantic import Field, model_validator
 
-from schemas.classes import SchemeName
-from schemas.common import OutputDir, Strict
+from tunnelclean_schemas.classes import SchemeName
+from tunnelclean_schemas.common import OutputDir, Strict
 
 __all__ = ["EvaluateParams", "DEFAULT_METHODS", "default_methods"]
 

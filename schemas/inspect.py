@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
-from schemas.common import OutputDir, Strict, VoxelSize, check_tiling
+from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize, check_tiling
 from tunnelclean.defaults import DEFAULT_MODEL
 
 __all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
@@ -50,7 +50,7 @@ class InspectParams(Strict):
     fit: Literal["circle", "ellipse", "both", "arcs"] = "circle"
     n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: by BIC)
     design_radius: float | None = Field(None, gt=0)
-    design: Path | None = None                # design profile YAML (schemas.design)
+    design: Path | None = None                # design profile YAML (tunnelclean_schemas.design)
     alert_threshold: float = Field(0.005, gt=0)   # m
     chunk_size: int = Field(2_000_000, ge=10_000)
     workers: int | None = Field(None, ge=1)

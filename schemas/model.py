@@ -5,7 +5,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import Strict
+from tunnelclean_schemas.common import Strict
 
 __all__ = ["ModelConfig", "MODEL_PRESETS", "FEATURES", "feature_channels", "model_preset"]
 

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.common import InputFile, OutputDir, Strict
+from tunnelclean_schemas.common import InputFile, OutputDir, Strict
 
 __all__ = ["SectionsParams", "CompareParams"]
 
@@ -30,7 +30,7 @@ class SectionsParams(Strict):
     invert: bool = False                      # arcs: an invert arc closes the chain below
     robust: Literal["none", "soft_l1", "huber"] = "none"
     design_radius: float | None = Field(None, gt=0)
-    design: InputFile | None = None           # design profile YAML (schemas.design)
+    design: InputFile | None = None           # design profile YAML (tunnelclean_schemas.design)
     exclude_angles: list[tuple[float, float]] | None = None
     centreline: Path | None = None            # reuse an axis (centreline.json) from another run
     curved: Literal["auto", "yes", "no"] = "auto"

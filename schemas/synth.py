@@ -10,8 +10,8 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from schemas.classes import SchemeName
-from schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
+from tunnelclean_schemas.classes import SchemeName
+from tunnelclean_schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
                             PositiveRange, Range, Strict)
 
 __all__ = [

@@ -6,8 +6,8 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.classes import SchemeName
-from schemas.common import OutputDir, Strict, VoxelSize
+from tunnelclean_schemas.classes import SchemeName
+from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize
 
 __all__ = ["TrainParams", "DEFAULT_VOXEL"]
 

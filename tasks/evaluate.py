@@ -4,8 +4,8 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from schemas.evaluate import EvaluateParams
 from tunnelclean.evaluation import evaluate
+from tunnelclean_schemas.evaluate import EvaluateParams
 
 __all__ = ["evaluate_task"]
 

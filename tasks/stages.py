@@ -27,9 +27,9 @@ from pathlib import Path
 from prefect import task
 
 from tunnelclean._version import code_version
-from tunnelclean.errors import naming
 from tunnelclean.denoise import tilefiles as tf
 from tunnelclean.denoise.methods import MethodSpec, get_method
+from tunnelclean.errors import naming
 
 __all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
@@ -264,7 +264,7 @@ def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk
 
 @_cached("sections")
 def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
-    from schemas.sections import SectionsParams
+    from tunnelclean_schemas.sections import SectionsParams
     from tunnelclean.sectioning import run_sections
 
     b = _Building(cache_dir)

@@ -6,8 +6,8 @@ from pathlib import Path
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from schemas.synth import SynthParams
 from tunnelclean.synth.writer import generate_sample
+from tunnelclean_schemas.synth import SynthParams
 
 __all__ = ["generate_sample_task"]
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 from prefect import get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
-from schemas.train import TrainParams
 from tunnelclean.model.train import train
+from tunnelclean_schemas.train import TrainParams
 
 __all__ = ["train_task"]
 

@@ -118,7 +118,7 @@ def real_dir() -> Path:
 @pytest.fixture(scope="session")
 def small_config():
     """A 6 m metro-like tunnel at 3 cm: every generator feature on, fast to build."""
-    from schemas.synth import SynthParams
+    from tunnelclean_schemas.synth import SynthParams
 
     return SynthParams.model_validate({
         "name": "small", "scheme": "full", "length": 6.0, "resolution": 0.03, "roughness": 0.002,
@@ -141,8 +141,8 @@ def tiny_model(session_tmp):
     enough for pipeline mechanics, good enough to predict both classes."""
     import torch
 
-    from schemas.synth import SynthesizeParams
-    from schemas.train import TrainParams
+    from tunnelclean_schemas.synth import SynthesizeParams
+    from tunnelclean_schemas.train import TrainParams
     from tunnelclean.model.train import train
     from tunnelclean.synth.batch import synthesize_local
 
@@ -166,7 +166,7 @@ def tiny_model(session_tmp):
 @pytest.fixture(scope="session")
 def small_tunnel(session_tmp):
     """A 30 m curved metro tunnel (LAZ, about 0.3 M points) with known truth, georeferenced."""
-    from schemas.synth import SynthesizeParams
+    from tunnelclean_schemas.synth import SynthesizeParams
     from tunnelclean.synth.batch import synthesize_local
 
     out = session_tmp / "small-tunnel"

@@ -10,15 +10,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from conftest import nested
-from schemas.sections import CompareParams
-from schemas.synth import SynthParams
-from schemas.tables import SECTIONS
 from tunnelclean.geometry.arcs import chain_from_row, fit_arcs
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.sections import fit_sections, slice_sections
 from tunnelclean.sectioning import compare_epochs, write_table
 from tunnelclean.synth import generate
 from tunnelclean.synth.profile import Profile
+from tunnelclean_schemas.sections import CompareParams
+from tunnelclean_schemas.synth import SynthParams
+from tunnelclean_schemas.tables import SECTIONS
 
 HORSESHOE = {"kind": "horseshoe", "width": 8.5, "height": 6.4}
 SETTLE, CONVERGE = 0.010, 0.004

@@ -7,12 +7,12 @@ import pytest
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from schemas.denoise import DenoiseParams
-from schemas.inspect import InspectParams
-from schemas.train import TrainParams
-from tunnelclean_cli import app
 from tunnelclean.errors import ConfigError
 from tunnelclean.io import write
+from tunnelclean_cli import app
+from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.train import TrainParams
 
 
 @pytest.fixture

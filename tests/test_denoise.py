@@ -8,11 +8,11 @@ import laspy
 import numpy as np
 import pytest
 
-from schemas.denoise import DenoiseParams
 from tunnelclean.denoise import denoise
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.errors import ModelFileError, NotATunnelError, OutputExistsError
 from tunnelclean.io import PointCloud, read, write
+from tunnelclean_schemas.denoise import DenoiseParams
 
 
 def _run(inp, out, model, **kw):
@@ -204,7 +204,7 @@ def test_model_loaded_once_per_process(tiny_model):
 
 @pytest.mark.server
 def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, prefect_server):
-    from flows.denoise import run_denoise
+    from tunnelclean_flows.denoise import run_denoise
 
     local = _run(small_tunnel, tmp_path / "local", tiny_model, tile_length=12.0)
     flow = run_denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "flow",

@@ -11,13 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from schemas.design import DesignProfile, load_design
-from schemas.sections import SectionsParams
-from schemas.tables import ANGLE_CHANGE, DEVIATION
+from tunnelclean_schemas.design import DesignProfile, load_design
+from tunnelclean_schemas.sections import SectionsParams
+from tunnelclean_schemas.tables import ANGLE_CHANGE, DEVIATION
 from test_arcs import CONVERGE, HORSESHOE, SETTLE, _sections, _tunnel
-from tunnelclean_cli import app
 from tunnelclean.errors import ConfigError, MissingFileError
 from tunnelclean.geometry.design import align_design, clearance, design_curve, deviations
+from tunnelclean_cli import app
 
 # the true horseshoe 8.5 m wide (horseshoe_arcs): crown arc about the centre, walls of radius
 # 8.5 m down to the pavement 2.15 m below the centre
@@ -188,8 +188,8 @@ def test_inspect_flow_fits_arcs_and_compares_epochs(small_tunnel, tiny_model, tm
     """`fit: arcs` in the inspect flow's parameters: its sections stage fits chains of arcs,
     measures from the design, and the second epoch's comparison holds span, crown and the
     per-degree change (same scan twice: no change, no alert)."""
-    from flows.inspection import run_inspect
-    from schemas.inspect import InspectParams
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_schemas.inspect import InspectParams
 
     (tmp_path / "d.yaml").write_text("name: metro\ncircle: 2.75\nalign: true\n")
     base = dict(input=small_tunnel, tunnel="t1", runs=tmp_path / "runs", model=str(tiny_model),

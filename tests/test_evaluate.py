@@ -9,14 +9,14 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from schemas.denoise import DenoiseParams
-from schemas.evaluate import EvaluateParams
-from tunnelclean.labels import get_scheme, parse_labels
-from schemas.tables import EVALUATION
-from tunnelclean_cli import app
 from tunnelclean.denoise import denoise
 from tunnelclean.evaluation import evaluate
 from tunnelclean.io import read
+from tunnelclean.labels import get_scheme, parse_labels
+from tunnelclean_cli import app
+from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_schemas.evaluate import EvaluateParams
+from tunnelclean_schemas.tables import EVALUATION
 
 #: What the default model must reach on moshnet-1-1 (lining vs other): the method's paper reported
 #: OA 89.68 % / mIoU 80.06 % for its metro model; measured figures are in the README.

@@ -7,12 +7,12 @@ import pandas as pd
 import pytest
 
 from conftest import nested
-from schemas.synth import SynthParams
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 from tunnelclean.geometry.sections import fit_sections, slice_sections
 from tunnelclean.synth import generate
 from tunnelclean.synth.alignment import Alignment
+from tunnelclean_schemas.synth import SynthParams
 
 
 def _tunnel(**kw):

@@ -37,7 +37,7 @@ def _lookup_from_bytes(path) -> dict[int, str]:
 
 @pytest.mark.parametrize("stream", ["no", "yes"])
 def test_labelled_las_names_its_classes_and_describes_noise_prob(tube_cloud, tmp_path, stream):
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
     from tunnelclean.io import write
     from tunnelclean.io.las import read_class_lookup
@@ -120,7 +120,7 @@ def test_e57_scans_land_in_one_frame_with_their_ids(tube_cloud, tmp_path):
 
 
 def test_e57_denoise_writes_laz_keeping_scan_ids(tube_cloud, tmp_path):
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
     path = tmp_path / "two.e57"

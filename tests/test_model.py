@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from schemas.model import ModelConfig, model_preset
-from schemas.synth import SynthesizeParams
-from schemas.train import TrainParams
 from tunnelclean.errors import ConfigError, ModelFileError
 from tunnelclean.model.data import build_layers, collate, make_patch, make_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
 from tunnelclean.model.store import load_model, save_model, write_record
 from tunnelclean.model.train import train
 from tunnelclean.synth.batch import synthesize_local
+from tunnelclean_schemas.model import ModelConfig, model_preset
+from tunnelclean_schemas.synth import SynthesizeParams
+from tunnelclean_schemas.train import TrainParams
 
 TINY = dict(dims=[8, 16], ratios=[4, 4], dim_features=4, k=8, num_points=1024)
 

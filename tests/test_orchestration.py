@@ -20,8 +20,8 @@ pytestmark = pytest.mark.server
 
 
 def _inspect(small_tunnel, tiny_model, runs, **kw):
-    from flows.inspection import run_inspect
-    from schemas.inspect import InspectParams
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_schemas.inspect import InspectParams
 
     base = dict(input=small_tunnel, tunnel="t1", epoch="2026-01", runs=runs, model=str(tiny_model),
                 tile_length=8.0, section_spacing=1.0, workers=1)
@@ -198,10 +198,10 @@ def dask_cluster(tmp_path):
 
 def test_external_dask_cluster_gives_the_serial_results(small_tunnel, tiny_model, tmp_path,
                                                         prefect_server, dask_cluster):
-    from flows.denoise import run_denoise
-    from flows.synthesize import run_synthesize
-    from schemas.denoise import DenoiseParams
-    from schemas.synth import SynthesizeParams
+    from tunnelclean_flows.denoise import run_denoise
+    from tunnelclean_flows.synthesize import run_synthesize
+    from tunnelclean_schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.synth import SynthesizeParams
     from tunnelclean.denoise import denoise
     from tunnelclean.synth.batch import synthesize_local
 
@@ -221,8 +221,8 @@ def test_external_dask_cluster_gives_the_serial_results(small_tunnel, tiny_model
 
 
 def test_inbox_watcher_announces_each_new_scan_once(tmp_path, prefect_server):
-    from flows.watch import watch_inbox
-    from schemas.inspect import WatchParams
+    from tunnelclean_flows.watch import watch_inbox
+    from tunnelclean_schemas.inspect import WatchParams
 
     inbox = tmp_path / "inbox"
     inbox.mkdir()

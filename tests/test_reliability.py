@@ -20,12 +20,12 @@ from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from conftest import REPO
-from schemas.denoise import DenoiseParams
-from schemas.sections import SectionsParams
-from tunnelclean_cli import app
 from tunnelclean.errors import (InputFileError, OutputBusyError, OutputExistsError,
                                 OutputLocationError)
 from tunnelclean.io import PointCloud, read, write
+from tunnelclean_cli import app
+from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_schemas.sections import SectionsParams
 
 
 def _gone(pid: int) -> bool:
@@ -163,7 +163,7 @@ def test_next_run_removes_staging_folders_of_dead_runs(tube, tmp_path):
 
 _TIED_CHILD = """
 import sys, time
-from flows.server import spawn_tied
+from tunnelclean_flows.server import spawn_tied
 p = spawn_tied([sys.executable, "-c", "import time; time.sleep(120)"])
 print(p.pid, flush=True)
 time.sleep(120)
@@ -357,7 +357,7 @@ def test_failed_sections_run_leaves_no_folder(sections_scene, tmp_path):
 # -- item 4: the inspect cache reuses only intact entries ---------------------------------------
 
 def _built(root: Path, payload: bytes = b"x" * 1000) -> Path:
-    from tasks.stages import _Building
+    from tunnelclean_tasks.stages import _Building
 
     b = _Building(str(root / "outputs" / "outputs-abc"))
     with b as d:
@@ -376,9 +376,9 @@ def _force_writable(path: Path) -> None:
 
 
 def test_damaged_cache_entry_is_not_reused(tmp_path):
-    from flows.inspection import _link
-    from flows.pipeline import stage
-    from tasks.stages import is_built
+    from tunnelclean_flows.inspection import _link
+    from tunnelclean_flows.pipeline import stage
+    from tunnelclean_tasks.stages import is_built
 
     entry = _built(tmp_path)
     assert is_built(entry) and not stage("outputs", [], str(entry)).refresh_cache
@@ -396,7 +396,7 @@ def test_damaged_cache_entry_is_not_reused(tmp_path):
         f.write(b"EDITED")
     assert not is_built(entry)
     assert stage("outputs", [], str(entry)).refresh_cache    # the flow recomputes it
-    from tasks.stages import damage
+    from tunnelclean_tasks.stages import damage
 
     assert damage(entry) == "t.clean.laz was modified"
     entry = _built(tmp_path / "2")
@@ -411,7 +411,7 @@ def test_damaged_cache_entry_is_not_reused(tmp_path):
 def test_building_folders_of_dead_processes_are_removed(tmp_path):
     import socket
 
-    from tasks.stages import _Building
+    from tunnelclean_tasks.stages import _Building
 
     b = _Building(str(tmp_path / "tile" / "tile-abc"))
     host = "".join(c if c.isalnum() or c in "_-" else "_" for c in socket.gethostname())
@@ -429,8 +429,8 @@ def test_building_folders_of_dead_processes_are_removed(tmp_path):
 @pytest.mark.server
 def test_edited_run_output_does_not_reach_later_runs(small_tunnel, tiny_model, tmp_path,
                                                      prefect_server):
-    from flows.inspection import run_inspect
-    from schemas.inspect import InspectParams
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_schemas.inspect import InspectParams
 
     def inspect(**kw):
         return run_inspect(InspectParams(input=small_tunnel, tunnel="t1", epoch="2026-01",
@@ -455,7 +455,7 @@ BAD_NAMES = ["..", ".", "../../etc", "a/b", "a\\b", ".cache", "-x", "", "a" * 10
 
 @pytest.mark.parametrize("name", BAD_NAMES)
 def test_tunnel_and_epoch_names_cannot_leave_runs(tmp_path, name):
-    from schemas.inspect import InspectParams, WatchParams
+    from tunnelclean_schemas.inspect import InspectParams, WatchParams
 
     for kw in ({"tunnel": name}, {"epoch": name}):
         with pytest.raises(ValidationError, match="cannot name a folder under runs/"):
@@ -468,7 +468,7 @@ def test_tunnel_and_epoch_names_cannot_leave_runs(tmp_path, name):
 def test_inspect_cli_and_the_event_deployment_refuse_unsafe_names(tube, tmp_path):
     import yaml
 
-    from schemas.inspect import InspectParams
+    from tunnelclean_schemas.inspect import InspectParams
 
     runs = tmp_path / "runs"
     for opt in ("--tunnel", "--epoch"):

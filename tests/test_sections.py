@@ -8,13 +8,13 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from schemas.sections import CompareParams, SectionsParams
-from schemas.synth import SynthesizeParams
-from schemas.tables import SECTIONS
-from tunnelclean_cli import app
 from tunnelclean.io import PointCloud, read, write
 from tunnelclean.sectioning import compare_epochs, run_sections
 from tunnelclean.synth.batch import synthesize_local
+from tunnelclean_cli import app
+from tunnelclean_schemas.sections import CompareParams, SectionsParams
+from tunnelclean_schemas.synth import SynthesizeParams
+from tunnelclean_schemas.tables import SECTIONS
 
 REQUIRED = ["station", "ring", "fit", "x_c", "y_c", "r", "se_r", "chi2_red", "r2", "rmse",
             "n_points", "source"]

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from schemas.classes import COMPONENTS
+from tunnelclean_schemas.classes import COMPONENTS
 from conftest import nested
-from schemas.synth import SynthParams, apply_overrides, load_preset
 from tunnelclean.errors import ConfigError
 from tunnelclean.synth import generate, sample_seed
 from tunnelclean.synth.alignment import Alignment
 from tunnelclean.synth.noise import cluster_sizes_until
 from tunnelclean.synth.surfaces import GridSurface, poisson_cavities
+from tunnelclean_schemas.synth import SynthParams, apply_overrides, load_preset
 
 
 def _params(**kw) -> SynthParams:

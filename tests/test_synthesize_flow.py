@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from schemas.synth import SynthesizeParams
-from tunnelclean_cli import app
 from tunnelclean.synth.batch import synthesize_local
+from tunnelclean_cli import app
+from tunnelclean_schemas.synth import SynthesizeParams
 
 OVR = {"length": 4.0, "resolution": 0.05}
 
@@ -49,7 +49,7 @@ def test_serial_and_process_pool_write_identical_files(tmp_path):
 
 @pytest.mark.server
 def test_flow_on_dask_matches_serial(tmp_path, prefect_server):
-    from flows.synthesize import run_synthesize
+    from tunnelclean_flows.synthesize import run_synthesize
 
     serial, dask = tmp_path / "serial", tmp_path / "dask"
     ms = synthesize_local(SynthesizeParams(preset="dpt", n=3, out=serial, seed=4, workers=1,

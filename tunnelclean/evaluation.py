@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from schemas.evaluate import EvaluateParams
-from schemas.tables import EVALUATION
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
+from tunnelclean_schemas.evaluate import EvaluateParams
+from tunnelclean_schemas.tables import EVALUATION
 
 __all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]
 
@@ -65,7 +65,7 @@ def label(method: str, models: dict | None = None) -> str:
 
 def run_one(job: dict) -> dict:
     """Denoise one cloud with one method (in its own process when isolated)."""
-    from schemas.denoise import DenoiseParams
+    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
     t0 = time.perf_counter()

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.classes import CLASS_CODES, COMPONENT_CLASS, COMPONENTS, SCHEME_TABLE
 from tunnelclean.errors import ConfigError
+from tunnelclean_schemas.classes import CLASS_CODES, COMPONENT_CLASS, COMPONENTS, SCHEME_TABLE
 
 __all__ = ["ClassScheme", "SCHEMES", "get_scheme", "parse_labels"]
 

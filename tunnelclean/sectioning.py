@@ -10,9 +10,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from schemas.sections import CompareParams, SectionsParams
-from schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
-                            SECTIONS, conform)
 from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
 from tunnelclean.errors import InputFileError, OutputExistsError, naming
 from tunnelclean.geometry.axis import Centreline
@@ -20,6 +17,9 @@ from tunnelclean.geometry.design import DesignCurve, align_design, clearance, de
 from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
 from tunnelclean.io.staging import abandon_stage, open_stage, publish_stage
+from tunnelclean_schemas.sections import CompareParams, SectionsParams
+from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
+                            SECTIONS, conform)
 
 __all__ = ["run_sections", "compare_sources", "compare_epochs", "compare_angles", "source_of",
            "write_table", "markdown_table", "load_design_curve", "SECTIONS_FILES"]
@@ -62,7 +62,7 @@ def load_design_curve(path) -> DesignCurve | None:
     """The design profile of a YAML file as a curve (None without a file)."""
     if path is None:
         return None
-    from schemas.design import load_design
+    from tunnelclean_schemas.design import load_design
     from tunnelclean.geometry.design import design_curve
 
     return design_curve(load_design(path))

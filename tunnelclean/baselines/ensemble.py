@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.labels import get_scheme
 from tunnelclean._version import code_version
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path
+from tunnelclean.labels import get_scheme
 
 __all__ = ["features", "train_ensemble", "EnsembleMethod"]
 
@@ -68,7 +68,7 @@ def train_ensemble(data: list[Path], val: list[Path], out: Path, scheme: str | N
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import SVC
 
-    from schemas.train import DEFAULT_VOXEL
+    from tunnelclean_schemas.train import DEFAULT_VOXEL
     from tunnelclean.metrics import confusion, scores
     from tunnelclean.model.dataset import dataset_info, list_samples, load_tiles
 

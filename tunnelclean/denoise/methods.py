@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.labels import ClassScheme, get_scheme
-from schemas.model import ModelConfig
 from tunnelclean.defaults import DEFAULT_MODEL
+from tunnelclean.labels import ClassScheme, get_scheme
+from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["MethodSpec", "get_method", "NetworkMethod"]
 

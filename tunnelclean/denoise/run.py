@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.denoise import SENSOR_VOXEL, DenoiseParams
+from tunnelclean_schemas.denoise import SENSOR_VOXEL, DenoiseParams
 from tunnelclean._version import code_version
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish

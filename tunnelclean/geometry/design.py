@@ -1,9 +1,9 @@
 """Design profiles as curves, and how far measured sections lie from them.
 
-A design (:class:`schemas.design.DesignProfile`) becomes a dense polyline in the section frame
-with a pole (its ``centre``). Deviation is radial about the pole: for each section and each
-degree of angle, the median over the points in that degree of (point's distance from the pole
-- the design's distance along the same ray), + outward, with the points behind it and the
+A design (:class:`tunnelclean_schemas.design.DesignProfile`) becomes a dense polyline in the
+section frame with a pole (its ``centre``). Deviation is radial about the pole: for each section
+and each degree of angle, the median over the points in that degree of (point's distance from the
+pole - the design's distance along the same ray), + outward, with the points behind it and the
 standard error of that median. Without a design the reference is the run's median section:
 per degree, the median over stations of each station's median radius. A clearance envelope
 (a closed chain) counts the lining points inside it and the least clearance per section.
@@ -103,7 +103,7 @@ def _chain(elements, tol: float, what: str, name: str) -> np.ndarray:
 
 
 def design_curve(d) -> DesignCurve:
-    """The polyline of a :class:`schemas.design.DesignProfile`."""
+    """The polyline of a :class:`tunnelclean_schemas.design.DesignProfile`."""
     pole = np.asarray(d.centre, float)
     if d.circle is not None:
         t = np.linspace(-np.pi, np.pi, max(64, int(2 * np.pi * d.circle / _STEP)) + 1)

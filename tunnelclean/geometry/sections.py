@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tunnelclean.errors import ConfigError
-from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.arcs import fit_arcs, one_blas_thread
+from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 
 __all__ = ["Section", "stations_regular", "slice_sections", "fit_sections", "angle_mask"]
@@ -99,8 +99,8 @@ def fit_sections(sections: list[Section], fit: str = "circle", robust: str | Non
                  design_radius: float | None = None, mask_fn=None, min_points: int = 20,
                  poor_rmse: float = 0.02, n_arcs: int | None = None,
                  invert: bool = False) -> list[dict]:
-    """One row per section (see :data:`schemas.tables.SECTIONS`). A fit whose RMSE exceeds
-    ``poor_rmse`` (m) keeps its numbers but is flagged ``poor_fit``: the shape is not a
+    """One row per section (see :data:`tunnelclean_schemas.tables.SECTIONS`). A fit whose RMSE
+    exceeds ``poor_rmse`` (m) keeps its numbers but is flagged ``poor_fit``: the shape is not a
     circle (or ellipse, or chain of ``n_arcs`` arcs), or clutter remains."""
     with one_blas_thread():
         return [_fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse,

@@ -141,12 +141,12 @@ _LOOKUP_ENTRY = np.dtype([("code", "u1"), ("description", "S15")])
 
 def class_lookup_vlr(names: dict[int, str] | None = None):
     """The Classification Lookup VLR naming ``names`` (code -> text of at most 15 ASCII
-    characters; default: the tunnelclean codes, schemas.classes.CLASS_NAMES); unused entries
+    characters; default: the tunnelclean codes, tunnelclean_schemas.classes.CLASS_NAMES); unused entries
     carry their code and an empty description."""
     import laspy
 
     if names is None:
-        from schemas.classes import CLASS_NAMES as names
+        from tunnelclean_schemas.classes import CLASS_NAMES as names
     table = np.zeros(256, dtype=_LOOKUP_ENTRY)
     table["code"] = np.arange(256)
     for code, text in names.items():

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from schemas.model import ModelConfig
+from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["Tile", "make_tile", "slab_starts", "patch_features", "build_layers", "collate",
            "augment", "PatchDataset", "section_envelope", "SECTION_REF"]

@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import torch
 
-from schemas.model import ModelConfig
+from tunnelclean_schemas.model import ModelConfig
 from tunnelclean.errors import ModelOutputError
 from tunnelclean.model.data import Tile, collate, make_patch, slab_starts, to_device
 

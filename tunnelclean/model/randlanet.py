@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from schemas.model import ModelConfig
+from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["RandLANet", "count_parameters", "Dense"]
 

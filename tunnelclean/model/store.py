@@ -10,10 +10,10 @@ from pathlib import Path
 
 import torch
 
-from tunnelclean.labels import get_scheme
-from schemas.model import ModelConfig
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path
+from tunnelclean.labels import get_scheme
+from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record",
            "write_record", "weights_sha256", "WEIGHTS_SHA256"]

@@ -17,18 +17,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tunnelclean.labels import get_scheme
-from schemas.model import model_preset
-from schemas.train import DEFAULT_VOXEL, TrainParams
 from tunnelclean._version import code_version
 from tunnelclean.errors import ConfigError
 from tunnelclean.io.common import atomic_path
+from tunnelclean.labels import get_scheme
 from tunnelclean.metrics import confusion, scores
 from tunnelclean.model.data import PatchDataset, collate, to_device
 from tunnelclean.model.dataset import dataset_info, list_samples, load_tiles
 from tunnelclean.model.predict import predict_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
 from tunnelclean.model.store import save_model, write_record
+from tunnelclean_schemas.model import model_preset
+from tunnelclean_schemas.train import DEFAULT_VOXEL, TrainParams
 
 __all__ = ["train", "resolve_device", "class_weights"]
 
@@ -121,7 +121,7 @@ def train(params: TrainParams, progress=None) -> dict:
     scheme = get_scheme(scheme_name)
     init = None
     if params.init_from:
-        from schemas.model import ModelConfig
+        from tunnelclean_schemas.model import ModelConfig
         from tunnelclean.model.store import load_model
 
         base, base_rec = load_model(params.init_from, scheme=scheme_name)

@@ -2,7 +2,7 @@
 pipes, wall boxes and poles, each with the lining it hides from a scanner (its shadow).
 
 Everything is built in local tunnel coordinates ``(s, x, z)`` and labelled by component id
-(:data:`schemas.classes.COMPONENTS`).
+(:data:`tunnelclean_schemas.classes.COMPONENTS`).
 """
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.classes import COMPONENTS
-from schemas.common import sample
 from tunnelclean.synth.primitives import sample_cylinders, sample_rectangles
+from tunnelclean_schemas.classes import COMPONENTS
+from tunnelclean_schemas.common import sample
 
 __all__ = ["Part", "Scene", "build_ancillary"]
 
@@ -329,7 +329,7 @@ def _hanging(sc: Scene, p) -> list[Part]:
 
 
 def build_ancillary(sc: Scene, params) -> list[Part]:
-    """All enabled components (``params``: :class:`schemas.synth.AncillaryParams`)."""
+    """All enabled components (``params``: :class:`tunnelclean_schemas.synth.AncillaryParams`)."""
     parts: list[Part] = []
     if params.track.enabled:
         parts += _track(sc, params.track)

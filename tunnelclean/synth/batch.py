@@ -12,11 +12,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 
-from schemas.synth import SynthesizeParams, SynthParams, apply_overrides, load_preset
 from tunnelclean._version import code_version
 from tunnelclean.errors import ConfigError, OutputExistsError
 from tunnelclean.io.common import atomic_path, file_hash
 from tunnelclean.synth.writer import generate_sample, sample_name
+from tunnelclean_schemas.synth import SynthesizeParams, SynthParams, apply_overrides, load_preset
 
 __all__ = ["resolve_config", "prepare_output", "synthesize_local", "write_manifest"]
 

@@ -12,15 +12,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.classes import COMPONENTS
 from tunnelclean.labels import get_scheme
-from schemas.common import sample
-from schemas.synth import SynthParams
 from tunnelclean.synth.alignment import Alignment
 from tunnelclean.synth.ancillary import Part, Scene, build_ancillary
 from tunnelclean.synth.noise import cluster_sizes_until, noise_clusters
 from tunnelclean.synth.profile import Profile
 from tunnelclean.synth.surfaces import GridSurface, poisson_cavities
+from tunnelclean_schemas.classes import COMPONENTS
+from tunnelclean_schemas.common import sample
+from tunnelclean_schemas.synth import SynthParams
 
 __all__ = ["SyntheticTunnel", "generate", "resolve"]
 

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.synth import SynthParams
 from tunnelclean._version import code_version
 from tunnelclean.io.cloud import PointCloud
 from tunnelclean.io.common import atomic_path
 from tunnelclean.io.las import las_header_for, write_las
 from tunnelclean.synth.generator import SyntheticTunnel, generate
+from tunnelclean_schemas.synth import SynthParams
 
 __all__ = ["sample_seed", "write_sample", "generate_sample", "sample_name"]
 
