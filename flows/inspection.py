@@ -96,9 +96,14 @@ def _qa_line(qa: dict | None) -> str:
 
 
 @task(name="report")
-def report_stage(run_dir: str, record: dict) -> dict:
-    """The run's Markdown report, and Prefect artifacts: summary, section table, output links."""
+def report_stage(run_dir: str, record: dict, class_names: dict, keep_codes: list,
+                 max_points: int) -> dict:
+    """The run's reports (``report.html``, ``report.md``), and Prefect artifacts: summary,
+    section table, links to the HTML report and the outputs. ``class_names``: LAS code -> class
+    of the run's scheme; ``keep_codes``: the classes of the cleaned cloud."""
     import pyarrow.parquet as pq
+
+    from tunnelclean.report.html import sections_headline, write_report
 
     run = Path(run_dir)
     sec = pq.read_table(run / "sections.parquet").to_pandas()
@@ -127,8 +132,12 @@ def report_stage(run_dir: str, record: dict) -> dict:
         lines.append("- no earlier epoch of this tunnel to compare with")
     md = "\n".join(lines) + "\n"
     (run / "report.md").write_text(md)
+    page = write_report(run, record, class_names, keep_codes, max_points=max_points,
+                        seed=(record.get("params") or {}).get("seed", 0))
     key = f"{record['tunnel']}-{record['epoch']}".lower().replace("_", "-").replace(".", "-")
     try:
+        create_link_artifact(page.resolve().as_uri(), link_text=page.name, key=f"report-{key}",
+                             description="the inspection report: open it in a browser")
         create_markdown_artifact(md, key=f"inspection-{key}", description="inspection summary")
         cols = ["station", "ring", "fit", "status", "r", "se_r", "x_c", "y_c", "rmse", "n_points"]
         create_table_artifact(sec[cols].head(500).round(5).astype(object)
@@ -139,7 +148,24 @@ def report_stage(run_dir: str, record: dict) -> dict:
                                  key=f"{kind}-{key}")
     except Exception as exc:  # artifacts are a courtesy; the files are the product
         get_run_logger().warning("could not create artifacts: %s", exc)
-    return {"report": str(run / "report.md")}
+    return {"report": str(page), "report_md": str(run / "report.md"),
+            "sections_summary": sections_headline(sec, record["params"]["fit"])}
+
+
+@task(name="tunnel-index")
+def index_stage(tunnel_dir: str) -> str:
+    """The tunnel's ``index.html``: every complete run, newest epoch first; a link artifact."""
+    from tunnelclean.report.html import write_tunnel_index
+
+    page = write_tunnel_index(tunnel_dir)
+    try:
+        name = Path(tunnel_dir).name.lower().replace("_", "-").replace(".", "-")
+        create_link_artifact(page.resolve().as_uri(), link_text=f"{Path(tunnel_dir).name}/"
+                             f"{page.name}", key=f"index-{name}",
+                             description="every inspection of this tunnel")
+    except Exception as exc:  # a courtesy, as in report_stage
+        get_run_logger().warning("could not create the index artifact: %s", exc)
+    return str(page)
 
 
 @flow(name="inspect", task_runner=deployment_runner())
@@ -229,16 +255,24 @@ def inspect_flow(params: InspectParams) -> dict:
         record["comparison"] = {**cmp, "previous_run": str(prev),
                                 "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}
     record["timings_s"] = timings
-    report_stage(str(run), record)
+    ts = time.perf_counter()
+    scheme = get_scheme(res["method"]["scheme"])
+    rep = report_stage(str(run), record, dict(zip(scheme.codes, scheme.classes)),
+                       [scheme.codes[scheme.index(c)] for c in scheme.keep], params.report_points)
+    timings["report"] = time.perf_counter() - ts
+    record.update(reports={"html": Path(rep["report"]).name, "md": Path(rep["report_md"]).name},
+                  sections_summary=rep["sections_summary"])
     record.update(status="complete", total_s=time.perf_counter() - t0, peak_rss_mb=peak_rss_mb(),
                   finished=dt.datetime.now(dt.timezone.utc).isoformat())
     tmp = run / ".run.json.tmp"
     tmp.write_text(json.dumps(record, indent=1, default=str))
     os.replace(tmp, run / "run.json")
+    index = index_stage(str(runs / params.tunnel))
     log.info("inspection %s/%s done in %.1f s: %s", params.tunnel, epoch, record["total_s"], run)
     return {"run_dir": str(run), **{k: record[k] for k in ("tunnel", "epoch", "run_id", "points",
                                                             "counts_by_class", "total_s")},
-            "comparison": record.get("comparison"), "timings_s": timings, "qa": record["qa"]}
+            "comparison": record.get("comparison"), "timings_s": timings, "qa": record["qa"],
+            "report": rep["report"], "index": index}
 
 
 def run_inspect(params: InspectParams) -> dict:

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize, check_tiling
-from tunnelclean.defaults import DEFAULT_MODEL
+from tunnelclean.defaults import DEFAULT_MODEL, DEFAULT_REPORT_POINTS
 
 __all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
 
@@ -52,6 +52,8 @@ class InspectParams(Strict):
     design_radius: float | None = Field(None, gt=0)
     design: Path | None = None                # design profile YAML (tunnelclean_schemas.design)
     alert_threshold: float = Field(0.005, gt=0)   # m
+    # points drawn at most in each 3D view of report.html (raw and cleaned; about 17 bytes each)
+    report_points: int = Field(DEFAULT_REPORT_POINTS, ge=1_000, le=2_000_000)
     chunk_size: int = Field(2_000_000, ge=10_000)
     workers: int | None = Field(None, ge=1)
     dask_address: str | None = None

@@ -169,6 +169,9 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
                         ("report.md" if html else "report", "report.md")):
         if (run / name).exists():
             lines.append(f"  {label:10s} {run / name}")
+    index = res.get("index")            # the tunnel's index of epochs (runs/<tunnel>/index.html)
+    if index and Path(index).exists():
+        lines.append(f"  {'index':10s} {index}")
     counts = res.get("counts_by_class") or {}
     total = sum(counts.values()) or 1
     lines.append("  counts:    " + ", ".join(f"{k} {v:,} ({100 * v / total:.1f} %)"

@@ -8,7 +8,7 @@ import numpy as np
 from tunnelclean.io.common import atomic_path
 
 __all__ = ["plot_section_fit", "plot_profile_along", "plot_epoch_change", "plot_deviation_map",
-           "plot_span_crown", "save"]
+           "plot_span_crown", "save", "CLASS_COLOURS"]
 
 
 def _plt():
@@ -226,8 +226,9 @@ def plot_epoch_change(res, path: Path, threshold: float) -> Path:
     return save(fig, path)
 
 
-_CLASS_COLOURS = {"lining": "#4C72B0", "pavement": "#8C8C8C", "noise": "#DD3333",
-                  "ancillary": "#E59400", "other": "#DD3333"}
+#: One colour per class name, shared by the PNG figures and the HTML report's 3D view.
+CLASS_COLOURS = {"lining": "#4C72B0", "pavement": "#8C8C8C", "noise": "#DD3333",
+                 "ancillary": "#E59400", "other": "#DD3333"}
 
 
 def plot_confusions(df, scheme, path: Path) -> Path:
@@ -263,7 +264,7 @@ def plot_side_by_side(local, truth, preds: dict, scheme, path: Path, slab: float
     mid = np.median(s)
     m = np.abs(s - mid) < slab / 2
     xy = local[m][:, 1:3]
-    cols = np.array([_CLASS_COLOURS.get(c, "k") for c in scheme.classes])
+    cols = np.array([CLASS_COLOURS.get(c, "k") for c in scheme.classes])
     panels = [("truth", truth[m])] + [(k, v[m]) for k, v in preds.items()]
     fig, axes = plt.subplots(2, len(panels), figsize=(3.6 * len(panels), 7.4), squeeze=False)
     low = xy[:, 1] < np.percentile(xy[:, 1], 12)

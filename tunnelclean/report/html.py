@@ -1,0 +1,658 @@
+"""The inspection report as one self-contained HTML page (``report.html`` in a run folder) and
+the tunnel's index of epochs (``runs/<tunnel>/index.html``).
+
+Both open offline from a file: plotly.js is embedded once, the point clouds travel as float32
+typed arrays, the PNG figures as data URIs; outputs (LAZ, Parquet) are relative links into the
+run folder. Each page is written under a temporary name and renamed into place."""
+from __future__ import annotations
+
+import base64
+import datetime as dt
+import html
+import json
+import logging
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+
+from tunnelclean.defaults import DEFAULT_REPORT_POINTS
+from tunnelclean.errors import InputFileError, MissingFileError
+from tunnelclean.io.common import atomic_path
+
+__all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
+           "sample_cloud", "sections_headline", "report_html", "write_report", "tunnel_index_html",
+           "write_tunnel_index"]
+
+log = logging.getLogger(__name__)
+
+REPORT_NAME = "report.html"
+INDEX_NAME = "index.html"
+
+#: The PNG figures of a run folder the report shows, in order: path in the run folder, caption.
+PNG_FIGURES = (
+    ("section_fit.png", "One cross-section of the cleaned and the raw cloud with their fits "
+                        "(legend), and the residuals of the upper layer's fit by angle."),
+    ("along_chainage.png", "Fits along the tunnel: radius and centre with 1-sigma bars, raw "
+                           "and cleaned (x: poor fit)."),
+    ("deviation_map.png", "The lining unrolled: radial deviation by chainage and angle "
+                          "(red outward, blue inward)."),
+    ("span_crown.png", "Span and crown of the arcs fits along the tunnel."),
+    ("comparison/epoch_change.png", "Change since the previous epoch: radius change and "
+                                    "centre shift per station, alerts in red."),
+    ("comparison/span_crown.png", "Span and crown of both epochs and their change."),
+    ("comparison/angle_change.png", "Radial change between the epochs per degree "
+                                    "(+ outward)."),
+)
+
+_CSS = """
+body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;color:#222;margin:0;
+background:#fafafa}
+header{background:#1f3b57;color:#fff;padding:14px 24px}header h1{margin:0;font-size:22px}
+header nav a{color:#cfe3ff;margin-right:16px}
+main{padding:8px 24px 32px;max-width:1500px}section{margin-top:22px}
+h2{font-size:18px;border-bottom:1px solid #ccc;padding-bottom:3px}
+table{border-collapse:collapse;background:#fff}td,th{border:1px solid #ddd;padding:3px 8px;
+text-align:left;vertical-align:top}th{background:#eef2f6}td.num{text-align:right;
+font-variant-numeric:tabular-nums}
+table.facts th{width:200px}tr.alert td{background:#fde0dc;color:#8a1c12;font-weight:600}
+.status-ok{color:#1a7f37;font-weight:600}.status-suspect{color:#b3261e;font-weight:700}
+.pair{display:grid;grid-template-columns:1fr 1fr;gap:12px}
+.plot{background:#fff;border:1px solid #ddd;margin:0}.plot figcaption,figure figcaption{
+padding:4px 8px;color:#555;font-size:13px}
+figure.png{background:#fff;border:1px solid #ddd;margin:12px 0;display:inline-block;
+max-width:100%}figure.png img{max-width:100%;display:block}
+.swatch{display:inline-block;width:12px;height:12px;border-radius:2px;margin-right:6px;
+vertical-align:-1px}
+.nowrap{white-space:nowrap}.note{color:#555}code{background:#eef2f6;padding:0 3px;border-radius:3px}
+.scroll{max-height:520px;overflow:auto;display:inline-block}
+@media (max-width:1000px){.pair{grid-template-columns:1fr}}
+"""
+
+#: plotly figure options: no logo, fills its box
+_CONFIG = {"displaylogo": False, "responsive": True}
+#: run after a figure is drawn: marks it (``data-ready``) for the page's scripts and tests
+_READY = "document.getElementById('{plot_id}').dataset.ready = '1';"
+
+# the two 3D views follow each other's camera, so the same viewpoint shows raw and cleaned
+_SYNC_CAMERAS = """
+window.addEventListener('load', function () {
+  var views = [document.getElementById('fig-cloud-raw'),
+               document.getElementById('fig-cloud-clean')];
+  if (!views[0] || !views[1] || !views[0].on || !views[1].on) return;
+  var busy = false;
+  views.forEach(function (src, i) {
+    var dst = views[1 - i];
+    src.on('plotly_relayout', function (ev) {
+      if (busy || !ev || !ev['scene.camera']) return;
+      busy = true;
+      Plotly.relayout(dst, {'scene.camera': ev['scene.camera']}).then(
+        function () { busy = false; }, function () { busy = false; });
+    });
+  });
+});
+"""
+
+
+def _class_colour(name: str) -> str:
+    from tunnelclean.report.plots import CLASS_COLOURS
+
+    return CLASS_COLOURS.get(name, "#7F3C8D")
+
+
+# -- the clouds --------------------------------------------------------------------------------
+
+
+@dataclass
+class CloudSample:
+    """A uniform random subset of a cloud's points for the 3D views: coordinates relative to
+    ``origin`` (float32, metres), LAS class codes, and a grey level (0-255) of what the scanner
+    recorded (``shade_of``: colour, intensity, or height where the file has neither)."""
+
+    xyz: np.ndarray
+    codes: np.ndarray
+    shade: np.ndarray
+    shade_of: str
+    origin: np.ndarray
+    total: int
+
+
+def _grey(values: np.ndarray) -> np.ndarray:
+    lo, hi = np.percentile(values, [1, 99]) if len(values) else (0.0, 1.0)
+    if not hi > lo:
+        hi = lo + 1.0
+    return np.rint(255 * np.clip((values - lo) / (hi - lo), 0, 1)).astype(np.uint8)
+
+
+def sample_cloud(path: str | Path, max_points: int = DEFAULT_REPORT_POINTS, seed: int = 0,
+                 chunk_size: int = 2_000_000) -> CloudSample:
+    """At most ``max_points`` points of a labelled cloud, drawn uniformly without replacement
+    in one streamed pass (memory: the sample plus one chunk): each point gets a random key and
+    the smallest keys are kept, so the sample does not depend on ``chunk_size``."""
+    from tunnelclean.io import iter_chunks
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "no such cloud for the report's 3D view",
+                               "re-run the outputs stage, or point the report at a run folder")
+    if max_points < 1:
+        raise ValueError(f"max_points must be at least 1, not {max_points}")
+    rng = np.random.default_rng(seed)
+    pool: dict[str, np.ndarray] | None = None
+    thresh = np.inf
+    total = 0
+    origin = np.zeros(3)
+    for chunk in iter_chunks(path, chunk_size=chunk_size, dtype=np.float32):
+        n = len(chunk)
+        origin = np.asarray(chunk.origin, dtype=np.float64)
+        attrs = chunk.attributes
+        if "classification" not in attrs:
+            raise InputFileError(path, "has no classification; the report's class view needs "
+                                 "the labelled cloud of an inspection run")
+        keys = rng.random(n)
+        sel = np.flatnonzero(keys < thresh)
+        part = {"key": keys[sel], "index": total + sel, "xyz": np.asarray(chunk.xyz)[sel],
+                "code": np.asarray(attrs["classification"])[sel].astype(np.uint8)}
+        if all(c in attrs for c in ("red", "green", "blue")):
+            rgb = [np.asarray(attrs[c])[sel].astype(np.float32) for c in ("red", "green", "blue")]
+            part["colour"] = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]
+        if "intensity" in attrs:
+            part["intensity"] = np.asarray(attrs["intensity"])[sel].astype(np.float32)
+        total += n
+        pool = part if pool is None else {k: np.concatenate([pool[k], part[k]]) for k in part}
+        if len(pool["key"]) > max_points:
+            keep = np.argpartition(pool["key"], max_points - 1)[:max_points]
+            pool = {k: v[keep] for k, v in pool.items()}
+        if len(pool["key"]) == max_points:
+            thresh = float(pool["key"].max())
+    order = np.argsort(pool["index"], kind="stable")       # input order
+    pool = {k: v[order] for k, v in pool.items()}
+    shade_of, values = "height", pool["xyz"][:, 2]
+    for name in ("colour", "intensity"):
+        v = pool.get(name)
+        if v is not None and len(v) and np.ptp(v) > 0:
+            shade_of, values = name, v
+            break
+    return CloudSample(xyz=pool["xyz"].astype(np.float32), codes=pool["code"],
+                       shade=_grey(values.astype(np.float64)), shade_of=shade_of,
+                       origin=origin, total=total)
+
+
+def _scene(origin: np.ndarray) -> dict:
+    names = ("X", "Y", "Z")
+    return {"aspectmode": "data", "bgcolor": "#ffffff",
+            **{f"{a.lower()}axis": {"title": {"text": f"{a} - {o:.0f} (m)"}, "showspikes": False}
+               for a, o in zip(names, origin)}}
+
+
+def _cloud_figures(sample: CloudSample, class_names: dict[int, str], keep_codes: set[int]):
+    """The raw view (grey levels of what was scanned) and the cleaned view (one trace per class,
+    toggled from the legend) of one sample: the cleaned view is the sample's kept points, so
+    the two differ by exactly what the run removed."""
+    import plotly.graph_objects as go
+
+    xyz = sample.xyz
+    layout = dict(template="plotly_white", height=540, margin=dict(l=0, r=0, t=36, b=0),
+                  scene=_scene(sample.origin), uirevision="cloud",
+                  legend=dict(orientation="h", y=0.02, itemsizing="constant"))
+    raw = go.Figure(go.Scatter3d(
+        x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], mode="markers", name="raw", hoverinfo="skip",
+        marker=dict(size=1.5, color=sample.shade, cmin=0, cmax=255,
+                    colorscale=[[0, "#1a1a1a"], [1, "#c8c8c8"]])))
+    raw.update_layout(title=dict(text=f"raw: {len(xyz):,} of {sample.total:,} points "
+                                      f"(grey: {sample.shade_of})", font=dict(size=14)),
+                      **layout)
+    clean = go.Figure()
+    kept = np.isin(sample.codes, sorted(keep_codes))
+    for code in sorted(set(np.unique(sample.codes[kept]).tolist())):
+        m = sample.codes == code
+        name = class_names.get(code, f"class {code}")
+        clean.add_trace(go.Scatter3d(
+            x=xyz[m, 0], y=xyz[m, 1], z=xyz[m, 2], mode="markers", hoverinfo="skip",
+            name=f"{name} ({code}): {int(m.sum()):,}",
+            marker=dict(size=1.5, color=_class_colour(name))))
+    clean.update_layout(title=dict(text=f"cleaned, by class: {int(kept.sum()):,} of the same "
+                                        "points", font=dict(size=14)), showlegend=True, **layout)
+    return raw, clean
+
+
+def _figure_html(fig, div_id: str) -> str:
+    return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id, config=_CONFIG,
+                       post_script=_READY, default_height=fig.layout.height or 450)
+
+
+# -- tables and facts --------------------------------------------------------------------------
+
+
+def _e(value) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _href(target: Path, base: Path) -> str:
+    return quote(Path(os.path.relpath(target, base)).as_posix())
+
+
+def _read_parquet(path: Path):
+    import pyarrow.parquet as pq
+
+    if not path.is_file():
+        raise MissingFileError(path, "no such table for the report")
+    try:
+        return pq.read_table(path).to_pandas()
+    except Exception as exc:  # pyarrow raises several unrelated types for damaged files
+        raise InputFileError(path, f"cannot be read as Parquet ({exc})",
+                             "re-run the stage that wrote it") from exc
+
+
+def _mm(v, se=None) -> str:
+    if v is None or not np.isfinite(v):
+        return ""
+    text = f"{round(1000 * v, 1) + 0.0:+.1f}"          # + 0.0: no "-0.0"
+    return text + (f" ± {1000 * se:.1f}" if se is not None and np.isfinite(se) else "")
+
+
+def _stations_text(chainages: list) -> str:
+    if not chainages:
+        return "none"
+    shown = ", ".join(f"{c:.1f}" for c in chainages[:40])
+    more = f" ... ({len(chainages)} in all)" if len(chainages) > 40 else ""
+    return f"{shown} m{more}"
+
+
+def _facts(record: dict, sec, run: Path) -> str:
+    qa = record.get("qa") or {}
+    meth = record.get("method") or {}
+    rows = [("tunnel / epoch", f"{_e(record['tunnel'])} / {_e(record['epoch'])}"),
+            ("run", _e(record["run_id"])),
+            ("scan", f"<code>{_e(record['input'])}</code>"),
+            ("scan sha256", f"<code>{_e(record.get('input_sha256', ''))}</code>"),
+            ("points", f"{record.get('points', 0):,}"),
+            ("method / model", _e(" / ".join(str(v) for v in (meth.get("method"),
+                                                               meth.get("model")) if v))),
+            ("model details", _e(", ".join(f"{k} {v}" for k, v in meth.items()
+                                           if k not in ("method", "model")))) if len(meth) > 2
+            else None]
+    if qa:
+        status = qa.get("status", "?")
+        rows.append(("guard (QA)", f"<span class='status-{_e(status)}' id='qa-status'>"
+                                   f"{_e(status)}</span>"
+                     + (f": {_e('; '.join(qa['reasons']))}" if qa.get("reasons") else "")))
+        if "surface_removed" in qa:
+            rows.append(("surface removed", f"{100 * qa['surface_removed']:.1f} %, "
+                                            f"{qa.get('stations_flagged', 0)} of "
+                                            f"{qa.get('stations_judged', 0)} stations flagged"))
+        rows.append(("suspect stations", f"<span id='suspect-stations'>"
+                                         f"{_e(_stations_text(qa.get('suspect_stations') or []))}"
+                                         "</span>"))
+    else:
+        rows.append(("guard (QA)", "not run"))
+    head = sections_headline(sec, _primary_fit(record))
+    rows.append(("sections", f"{head['stations']:,} stations of the {_e(head['source'])} cloud, "
+                 f"{head['ok']:,} good {_e(head['fit'])} fits"
+                 + (f"; radius median {head['r_median_m']:.4f} m" if head["ok"] else "")))
+    cmp = record.get("comparison")
+    if cmp:
+        prev = Path(cmp.get("previous_run", ""))
+        link = (f" (<a href='{_href(prev / REPORT_NAME, run)}'>its report</a>)"
+                if (prev / REPORT_NAME).is_file() else "")
+        rows.append(("compared with", f"epoch {_e(cmp.get('previous_epoch'))}{link}: "
+                     f"<b>{int(cmp.get('alerts', 0))} alert(s)</b> over {cmp.get('stations')} "
+                     f"stations, max |dr| {cmp.get('max_abs_dr_mm', float('nan')):.1f} mm"))
+    else:
+        rows.append(("compared with", "no earlier epoch of this tunnel"))
+    p = record.get("params") or {}
+    rows.append(("parameters", _e(", ".join(f"{k} {p[k]}" for k in (
+        "section_spacing", "section_thickness", "fit", "n_arcs", "alert_threshold", "voxel",
+        "tile_length", "design", "design_radius") if p.get(k) is not None))))
+    if record.get("timings_s"):
+        rows.append(("stage times", _e(", ".join(f"{k} {v:.1f} s"
+                                                 for k, v in record["timings_s"].items()))))
+    rows.append(("code version", _e(record.get("code_version", ""))))
+    body = "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in filter(None, rows))
+    return f"<table class='facts' id='facts'>{body}</table>"
+
+
+def _class_table(record: dict, class_names: dict[int, str], keep_codes: set[int]) -> str:
+    counts = record.get("counts_by_class") or {}
+    total = sum(counts.values()) or 1
+    code_of = {v: k for k, v in class_names.items()}
+    rows = []
+    for name, n in counts.items():
+        code = code_of.get(name)
+        kept = "kept" if code in keep_codes else "removed"
+        rows.append(f"<tr data-class='{_e(name)}'><td><span class='swatch' style='background:"
+                    f"{_class_colour(name)}'></span>{_e(name)}</td><td class='num'>"
+                    f"{'' if code is None else code}</td><td class='num'>{n:,}</td><td "
+                    f"class='num'>{100 * n / total:.2f} %</td><td>{kept}</td></tr>")
+    return ("<table id='class-counts'><tr><th>class</th><th>LAS code</th><th>points</th>"
+            f"<th>share</th><th>in the cleaned cloud</th></tr>{''.join(rows)}</table>")
+
+
+def _change_table(change, threshold: float | None) -> str:
+    import pandas as pd
+
+    arcs = "d_span" in change and np.isfinite(change.d_span.to_numpy(dtype=float)).any()
+    head = ["station (m)", "ring", "dr (mm)", "centre shift (mm)"]
+    head += ["d span (mm)", "d crown (mm)"] if arcs else []
+    head += ["alert", "reason"]
+    rows = []
+    for r in change.sort_values("station").itertuples(index=False):
+        ring = "" if pd.isna(r.ring) else int(r.ring)
+        cells = [f"{r.station + 0.0:.2f}", ring, _mm(r.dr, r.se_dr),
+                 _mm(r.centre_shift, r.se_centre_shift).lstrip("+")]
+        if arcs:
+            cells += [_mm(r.d_span, r.se_d_span), _mm(r.d_crown, r.se_d_crown)]
+        alert = bool(r.alert)
+        cells += ["ALERT" if alert else "", _e(r.reason or "")]
+        tds = "".join(f"<td class='num'>{c}</td>" for c in cells[:-2]) + \
+            "".join(f"<td>{c}</td>" for c in cells[-2:])
+        cls = " class='alert'" if alert else ""
+        rows.append(f"<tr{cls} data-station='{r.station:.3f}'>{tds}</tr>")
+    thr = f" at threshold {1000 * threshold:.1f} mm" if threshold else ""
+    n_alert = int(change.alert.astype(bool).sum())
+    return (f"<p><b id='alert-count'>{n_alert}</b> alert(s) over {len(change)} stations{thr}; "
+            "alert rows are highlighted.</p><div class='scroll'><table id='epoch-change'><tr>"
+            + "".join(f"<th>{h}</th>" for h in head) + "</tr>" + "".join(rows)
+            + "</table></div>")
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
+
+
+def _outputs(run: Path, record: dict) -> str:
+    items = []
+    for kind, name in (record.get("outputs") or {}).items():
+        p = run / name
+        if p.exists():
+            items.append((f"{kind} cloud", p))
+    for p in sorted(run.glob("*.parquet")) + sorted((run / "comparison").glob("*.parquet")):
+        items.append(("table", p))
+    for name in ("run.json", "report.md", "table3.md", "centreline.json"):
+        if (run / name).exists():
+            items.append(("record", run / name))
+    lis = "".join(f"<li>{_e(kind)}: <a href='{_href(p, run)}'>{_e(p.relative_to(run).as_posix())}"
+                  f"</a> ({_size(p.stat().st_size)})</li>" for kind, p in items)
+    return f"<ul id='outputs'>{lis}</ul>"
+
+
+# -- chainage plots ----------------------------------------------------------------------------
+
+
+def sections_headline(sec, fit: str) -> dict:
+    """Stations, good fits and median radius (m) of one sections table's cleaned cloud (its
+    first source where it has no ``clean`` rows) and one fit (``both``: the circle)."""
+    fit = "circle" if fit == "both" else fit
+    sources = list(dict.fromkeys(sec.source)) if "source" in sec else []
+    source = "clean" if "clean" in sources else (sources[0] if sources else "")
+    g = sec[(sec.source == source) & (sec.fit == fit)] if sources else sec.iloc[:0]
+    ok = g[g.status == "ok"]
+    return {"source": source, "fit": fit, "stations": int(len(g)), "ok": int(len(ok)),
+            "r_median_m": float(ok.r.median()) if len(ok) else None}
+
+
+def _primary_fit(record: dict) -> str:
+    fit = (record.get("params") or {}).get("fit", "circle")
+    return "circle" if fit == "both" else fit
+
+
+def _along(sec, fit: str, source: str | None):
+    g = sec[(sec.fit == fit) & sec.status.isin(["ok", "poor_fit"])]
+    if source is not None:
+        g = g[g.source == source]
+    return g.sort_values("station")
+
+
+def _chainage_figure(sec, prev, change, record: dict):
+    """Radius (and span, crown for arcs fits) along the chainage: this epoch's cleaned and raw
+    fits, the previous epoch's cleaned fits, and the change with its alerts."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fit = _primary_fit(record)
+    cmp = record.get("comparison") or {}
+    src = cmp.get("source") or ("clean" if "clean" in set(sec.source) else None)
+    this = {s: _along(sec, fit, s) for s in dict.fromkeys(sec.source)}
+    before = _along(prev, fit, src if src in set(prev.source) else None) \
+        if prev is not None else None
+    panels = [("r", "se_r", "crown element radius (m)" if fit == "arcs" else "radius (m)")]
+    if fit == "arcs":
+        panels += [("span", "se_span", "span (m)"), ("crown", "se_crown", "crown height (m)")]
+    panels = [p for p in panels if any(p[0] in g and np.isfinite(g[p[0]].to_numpy(float)).any()
+                                       for g in this.values())]
+    n = len(panels) + (change is not None)
+    fig = make_subplots(rows=max(n, 1), cols=1, shared_xaxes=True, vertical_spacing=0.06)
+    epoch = record["epoch"]
+    styles = {"clean": dict(color="#1f77b4"), "raw": dict(color="#9a9a9a")}
+    for k, (col, se, label) in enumerate(panels, start=1):
+        for s, g in this.items():
+            fig.add_trace(go.Scatter(
+                x=g.station, y=g[col], error_y=dict(type="data", array=g[se], thickness=1),
+                mode="lines+markers", marker=dict(size=4), line=dict(width=1, **styles.get(s, {})),
+                name=f"{epoch} {s}", legendgroup=f"{epoch} {s}", showlegend=k == 1,
+                visible=True if s == src or src is None else "legendonly"), row=k, col=1)
+        if before is not None and len(before):
+            fig.add_trace(go.Scatter(
+                x=before.station, y=before[col], mode="lines+markers",
+                error_y=dict(type="data", array=before[se], thickness=1),
+                marker=dict(size=4, symbol="square"), line=dict(width=1, dash="dash",
+                                                                color="#ff7f0e"),
+                name=f"{cmp.get('previous_epoch', 'previous')} {src or ''}".strip(),
+                legendgroup="previous", showlegend=k == 1), row=k, col=1)
+        if col == "r" and "design_radius" in sec and sec.design_radius.notna().any():
+            fig.add_hline(y=float(sec.design_radius.dropna().iloc[0]), line_dash="dot",
+                          line_color="#333", row=k, col=1)
+        fig.update_yaxes(title_text=label, row=k, col=1)
+    if change is not None:
+        c = change.sort_values("station")
+        al = c.alert.astype(bool).to_numpy()
+        series = [("dr", "se_dr", "radius change")]
+        if fit == "arcs":
+            series = [("d_span", "se_d_span", "span change"),
+                      ("d_crown", "se_d_crown", "crown change")]
+        for col, se, label in series:
+            fig.add_trace(go.Scatter(x=c.station, y=1000 * c[col], mode="markers",
+                                     error_y=dict(type="data", array=1000 * c[se], thickness=1),
+                                     marker=dict(size=5), name=label), row=n, col=1)
+            if al.any():
+                fig.add_trace(go.Scatter(x=c.station[al], y=1000 * c[col][al], mode="markers",
+                                         marker=dict(size=9, color="#d62728", symbol="x"),
+                                         name=f"alert ({label})"), row=n, col=1)
+        thr = (record.get("params") or {}).get("alert_threshold")
+        if thr:
+            for sign in (1, -1):
+                fig.add_hline(y=sign * 1000 * thr, line_dash="dash", line_color="#d62728",
+                              row=n, col=1)
+        fig.update_yaxes(title_text=f"change since {cmp.get('previous_epoch', '')} (mm)",
+                         row=n, col=1)
+    fig.update_xaxes(title_text="chainage (m)", row=max(n, 1), col=1)
+    fig.update_layout(template="plotly_white", height=260 * max(n, 1) + 80,
+                      margin=dict(l=70, r=20, t=30, b=50), legend=dict(orientation="h", y=1.06))
+    return fig
+
+
+# -- the page ----------------------------------------------------------------------------------
+
+
+def _png_id(name: str) -> str:
+    return "png-" + name.removesuffix(".png").replace("/", "-")
+
+
+def _png_figures(run: Path) -> str:
+    parts = []
+    for name, caption in PNG_FIGURES:
+        p = run / name
+        if not p.is_file():
+            continue
+        data = base64.b64encode(p.read_bytes()).decode("ascii")
+        parts.append(f"<figure class='png' id='{_png_id(name)}'><img alt='{_e(name)}' "
+                     f"src='data:image/png;base64,{data}'><figcaption><a href='{_href(p, run)}'>"
+                     f"{_e(name)}</a>: {_e(caption)}</figcaption></figure>")
+    return "\n".join(parts) or "<p class='note'>no figures in this run folder</p>"
+
+
+def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
+                keep_codes: Iterable[int], max_points: int = DEFAULT_REPORT_POINTS,
+                seed: int = 0) -> str:
+    """The report page of one inspection run folder (its run record ``record``; LAS class code
+    -> name in ``class_names``; ``keep_codes``: the classes of the cleaned cloud)."""
+    import plotly.offline
+
+    run = Path(run_dir)
+    keep = {int(c) for c in keep_codes}
+    class_names = {int(k): v for k, v in class_names.items()}
+    sec = _read_parquet(run / record.get("sections", "sections.parquet"))
+    cmp = record.get("comparison")
+    prev = change = None
+    if cmp:
+        change = _read_parquet(run / "comparison" / "epoch_change.parquet")
+        prev_sec = Path(cmp.get("previous_run", "")) / "sections.parquet"
+        prev = _read_parquet(prev_sec) if prev_sec.is_file() else None
+    labelled = run / record["outputs"]["labelled"]
+    sample = sample_cloud(labelled, max_points, seed=seed)
+    raw_fig, clean_fig = _cloud_figures(sample, class_names, keep)
+    chain = _chainage_figure(sec, prev, change, record)
+    title = f"Inspection {record['tunnel']} / {record['epoch']}"
+    if change is not None:
+        change_html = _change_table(change, (record.get("params") or {}).get("alert_threshold"))
+    else:
+        change_html = ("<p class='note' id='no-change'>No earlier epoch of this tunnel to "
+                       "compare with.</p>")
+    qa = (record.get("qa") or {}).get("status")
+    generated = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    o = sample.origin
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{_e(title)}</title><style>{_CSS}</style>
+<script>{plotly.offline.get_plotlyjs()}</script>
+</head><body>
+<header><h1>{_e(title)}{f" <span class='status-{_e(qa)}'>({_e(qa)})</span>" if qa else ""}</h1>
+<nav><a href="../../{INDEX_NAME}">all epochs of {_e(record['tunnel'])}</a>
+<a href="#cloud">3D view</a>
+<a href="#chainage">along the chainage</a><a href="#change">change</a><a href="#plots">section
+plots</a><a href="#files">outputs</a></nav></header>
+<main>
+<section id="run"><h2>Run</h2>{_facts(record, sec, run)}</section>
+<section id="classes"><h2>Points per class</h2>{_class_table(record, class_names, keep)}</section>
+<section id="cloud"><h2>The tunnel in 3D</h2>
+<p class="note">The same uniform sample of the labelled cloud in both views (at most
+{max_points:,} points; coordinates in metres from E {o[0]:.0f}, N {o[1]:.0f}, H {o[2]:.0f}).
+Drag to turn, scroll to zoom; the views follow each other; click a class in the legend to hide
+it.</p>
+<div class="pair">
+<figure class="plot">{_figure_html(raw_fig, "fig-cloud-raw")}
+<figcaption>raw cloud as scanned</figcaption></figure>
+<figure class="plot">{_figure_html(clean_fig, "fig-cloud-clean")}
+<figcaption>cleaned cloud coloured by class</figcaption></figure>
+</div></section>
+<section id="chainage"><h2>Along the chainage</h2>
+<figure class="plot">{_figure_html(chain, "fig-chainage")}<figcaption>1-sigma bars; good and
+poor fits of the {_e(_primary_fit(record))} fit; the raw fits can be switched on from the
+legend.</figcaption></figure>
+</section>
+<section id="change"><h2>Change since the previous epoch</h2>{change_html}</section>
+<section id="plots"><h2>Section plots</h2>{_png_figures(run)}</section>
+<section id="files"><h2>Outputs</h2>{_outputs(run, record)}</section>
+<p class="note">Written {generated} by tunnelclean {_e(record.get('code_version', ''))}.</p>
+</main>
+<script>{_SYNC_CAMERAS}</script>
+</body></html>
+"""
+
+
+def write_report(run_dir: str | Path, record: dict, class_names: dict[int, str],
+                 keep_codes: Iterable[int], max_points: int = DEFAULT_REPORT_POINTS,
+                 seed: int = 0) -> Path:
+    """Write ``report.html`` into the run folder (temporary name, then renamed)."""
+    page = report_html(run_dir, record, class_names, keep_codes, max_points, seed)
+    path = Path(run_dir) / REPORT_NAME
+    with atomic_path(path) as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    log.info("report %s (%.1f MB)", path, path.stat().st_size / 1e6)
+    return path
+
+
+# -- the tunnel's index ------------------------------------------------------------------------
+
+
+def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
+    """The complete runs under ``runs/<tunnel>/`` (folder, record) and the unreadable records."""
+    runs, bad = [], []
+    for rj in sorted(tunnel_dir.glob("*/*/run.json")):
+        try:
+            rec = json.loads(rj.read_text())
+        except (OSError, ValueError):
+            log.warning("%s: unreadable run record, left out of the index", rj)
+            bad.append(rj)
+            continue
+        if isinstance(rec, dict) and rec.get("status") == "complete":
+            runs.append((rj.parent, rec))
+    runs.sort(key=lambda r: (str(r[1].get("epoch", "")), str(r[1].get("finished", ""))),
+              reverse=True)
+    return runs, bad
+
+
+def tunnel_index_html(tunnel_dir: str | Path) -> str:
+    """The index page of one tunnel: every complete run, newest epoch first, with its headline
+    numbers (points, guard, sections, change since the previous epoch) and links to its report."""
+    base = Path(tunnel_dir)
+    runs, bad = _runs_of(base)
+    rows = []
+    for run, rec in runs:
+        report = run / REPORT_NAME if (run / REPORT_NAME).is_file() else run / "report.md"
+        qa = (rec.get("qa") or {}).get("status", "")
+        cmp = rec.get("comparison") or {}
+        summ = rec.get("sections_summary") or {}
+        alerts = int(cmp.get("alerts", 0)) if cmp else None
+        change = "first epoch"
+        if cmp:
+            change = (f"vs {_e(cmp.get('previous_epoch'))}: <b>{alerts} alert(s)</b> over "
+                      f"{cmp.get('stations')} stations, max |dr| "
+                      f"{cmp.get('max_abs_dr_mm', float('nan')):.1f} mm")
+            change += "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
+                              for k in ("d_span", "d_crown") if f"max_abs_{k}_mm" in cmp)
+        secs = ""
+        if summ:
+            secs = f"{summ.get('ok', '')} of {summ.get('stations', '')}"
+            if summ.get("r_median_m") is not None:
+                secs += f", r {summ['r_median_m']:.4f} m"
+        finished = str(rec.get("finished", ""))[:19].replace("T", " ")
+        cells = [f"<td class='nowrap'>{_e(rec.get('epoch'))}</td>",
+                 f"<td class='nowrap'><a href='{_href(report, base)}'>"
+                 f"{_e(rec.get('run_id'))}</a></td>",
+                 f"<td class='nowrap'>{_e(finished)}</td>",
+                 f"<td class='num'>{rec.get('points', 0):,}</td>",
+                 f"<td class='status-{_e(qa)}'>{_e(qa)}</td>", f"<td>{secs}</td>",
+                 f"<td>{change}</td>"]
+        cls = " class='alert'" if alerts else ""
+        rows.append(f"<tr{cls} data-epoch='{_e(rec.get('epoch'))}'>{''.join(cells)}</tr>")
+    note = "".join(f"<li>left out: <code>{_e(p.relative_to(base))}</code> (unreadable)</li>"
+                   for p in bad)
+    name = base.name
+    table = ("<table id='epochs'><tr><th>epoch</th><th>run (report)</th><th>finished (UTC)</th>"
+             "<th>points</th><th>guard</th><th>good fits of stations, median radius</th>"
+             "<th>headline change</th></tr>" + "".join(rows) + "</table>") if rows else \
+        "<p class='note'>No complete inspection run yet.</p>"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>Inspections of {_e(name)}</title>
+<style>{_CSS}</style></head><body>
+<header><h1>Inspections of {_e(name)}</h1></header>
+<main><section><h2>Epochs, newest first</h2>{table}{f"<ul class='note'>{note}</ul>" if note else ""}
+<p class="note">Rows with alerts are highlighted. Written
+{dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}.</p></section></main>
+</body></html>
+"""
+
+
+def write_tunnel_index(tunnel_dir: str | Path) -> Path:
+    """Write ``index.html`` into ``runs/<tunnel>/`` (temporary name, then renamed); rebuilt from
+    the run records each time, so the last writer's page lists every run complete by then."""
+    path = Path(tunnel_dir) / INDEX_NAME
+    page = tunnel_index_html(tunnel_dir)
+    with atomic_path(path) as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    return path
