@@ -1,5 +1,6 @@
 # Set-up and entry points. `make demo` and `make test` work on a bare machine: they create the
-# virtual environment, install the CPU build of torch and libusb (for open3d) when missing.
+# virtual environment, install the CPU build of torch, libusb (for open3d) and chromium (for the
+# browser test of the HTML report) when missing.
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV ?= .venv
@@ -22,6 +23,13 @@ system-deps:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get install -y -q libusb-1.0-0 >/dev/null 2>&1 || \
 	  { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q libusb-1.0-0 >/dev/null; }; \
+	fi
+	@if [ ! -x /usr/bin/chromium ]; then \
+	  echo "installing chromium (the browser test of report.html)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get install -y -q chromium >/dev/null 2>&1 || \
+	  { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q chromium >/dev/null; } || \
+	  echo "chromium could not be installed: tests/test_report_browser.py will be skipped"; \
 	fi
 
 $(STAMP): pyproject.toml
