@@ -1,14 +1,15 @@
 """Our RandLA-Net against Open3D-ML's RandLANet at the method's configuration, same machine,
 same batch, same weights (copied) and float32: training step time and inference throughput.
 
-    .venv/bin/python benchmarks/bench_model.py [--points 40960 16384] [--repeats 3]
+    .venv/bin/python benchmarks/bench_model.py [--points 16384 40960] [--repeats 5] [--threads 1 2]
 
-Prints a Markdown table and the largest output difference between the two networks.
+The two networks run alternately within each round (so load changes hit both alike); prints a
+Markdown table with min / median / max of the per-round speed ratio, and the largest output
+difference between the two networks. Run it on a quiet machine.
 """
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -50,82 +51,94 @@ def o3d_inputs(batch, b):
     return out
 
 
-def timeit(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def alternate(fns: dict, repeats: int) -> dict[str, list[float]]:
+    """Each function once as warm-up, then ``repeats`` rounds that run every function in turn
+    (so a change of load hits both networks alike); per function, its time in every round."""
+    for fn in fns.values():
         fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
+    ts = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+    return ts
+
+
+def spread(a, b) -> str:
+    """min / median / max of the per-round ratio a / b."""
+    r = np.asarray(a) / np.asarray(b)
+    return f"{r.min():.2f} / {np.median(r):.2f} / {r.max():.2f}"
+
+
+def bench(n: int, b: int, threads: int, repeats: int, O3D) -> dict:
+    torch.set_num_threads(threads)
+    cfg = model_preset("paper", num_classes=3, num_points=n)
+    torch.manual_seed(0)
+    theirs = O3D(num_layers=5, dim_output=[16, 64, 128, 256, 512], sub_sampling_ratio=[4, 4, 4, 4, 2],
+                 num_classes=3, in_channels=3, num_neighbors=16, num_points=n)
+    ours = RandLANet(cfg)
+    copy_weights(theirs, ours)
+    batch = batch_for(n, b, cfg)
+    inp = o3d_inputs(batch, b)
+    labels = torch.randint(0, 3, (b, n))
+    theirs.eval()
+    ours.eval()
+    with torch.no_grad():
+        diff = (theirs(inp) - ours(batch)).abs().max().item()
+    fused = RandLANet(cfg)
+    fused.load_state_dict(ours.state_dict())
+    fused.eval().fuse_for_inference()
+
+    def stepper(model, x):
+        opt = torch.optim.Adam(model.parameters(), lr=0.01)
+
+        def step():
+            model.train()
+            loss = F.cross_entropy(model(x).reshape(-1, 3), labels.reshape(-1))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return step
+
+    def inferer(model, x):
+        def infer():
+            model.eval()
+            with torch.inference_mode():
+                model(x)
+        return infer
+
+    train = alternate({"o3d": stepper(theirs, inp), "ours": stepper(ours, batch)}, repeats)
+    infer = alternate({"o3d": inferer(theirs, inp), "ours": inferer(ours, batch),
+                       "fused": inferer(fused, batch)}, repeats)
+    return {"n": n, "threads": threads, "params_o3d": count_parameters(theirs),
+            "params_ours": count_parameters(ours), "diff": diff, "train": train, "infer": infer}
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--points", nargs="+", type=int, default=[16384, 40960])
+    ap.add_argument("--points", nargs="+", type=int, default=[16384])
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    if args.repeats < 5:
+        print(f"note: {args.repeats} repeats; figures for the README need at least 5")
     O3D, src = load_open3d_randlanet()
-    rows = []
-    for n in args.points:
-        cfg = model_preset("paper", num_classes=3, num_points=n)
-        torch.manual_seed(0)
-        theirs = O3D(num_layers=5, dim_output=[16, 64, 128, 256, 512], sub_sampling_ratio=[4, 4, 4, 4, 2],
-                     num_classes=3, in_channels=3, num_neighbors=16, num_points=n)
-        ours = RandLANet(cfg)
-        copy_weights(theirs, ours)
-        batch = batch_for(n, args.batch, cfg)
-        inp = o3d_inputs(batch, args.batch)
-        labels = torch.randint(0, 3, (args.batch, n))
-        theirs.eval()
-        ours.eval()
-        with torch.no_grad():
-            diff = (theirs(inp) - ours(batch)).abs().max().item()
-        res = {"n": n, "params_o3d": count_parameters(theirs), "params_ours": count_parameters(ours),
-               "diff": diff}
-        for name, model, x in (("o3d", theirs, inp), ("ours", ours, batch)):
-            opt = torch.optim.Adam(model.parameters(), lr=0.01)
-
-            def step():
-                model.train()
-                out = model(x)
-                loss = F.cross_entropy(out.reshape(-1, 3), labels.reshape(-1))
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-
-            def infer():
-                model.eval()
-                with torch.inference_mode():
-                    model(x)
-
-            res[f"train_{name}"] = timeit(step, args.repeats)
-            res[f"infer_{name}"] = timeit(infer, args.repeats)
-        fused = RandLANet(cfg)
-        fused.load_state_dict(ours.state_dict())
-        fused.eval().fuse_for_inference()
-
-        def infer_fused():
-            with torch.inference_mode():
-                fused(batch)
-
-        res["infer_fused"] = timeit(infer_fused, args.repeats)
-        rows.append(res)
-    print(f"Open3D-ML RandLANet source: {src}; torch {torch.__version__}, {args.threads} threads, "
-          f"batch {args.batch}, float32, paper configuration (5 layers 16-64-128-256-512, 4-4-4-4-2, K=16)")
-    print("| points / sample | parameters (O3D / ours) | max output diff | train step O3D (s) | "
-          "train step ours (s) | speed-up | inference O3D (s) | inference ours (s) | ours fused (s) | "
-          "speed-up (fused) | ours (k pts/s) |")
-    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rows = [bench(n, args.batch, t, args.repeats, O3D) for t in args.threads for n in args.points]
+    print(f"Open3D-ML RandLANet source: {src}; torch {torch.__version__}, batch {args.batch}, float32, "
+          f"paper configuration (5 layers 16-64-128-256-512, 4-4-4-4-2, K=16); {args.repeats} "
+          "rounds, the networks alternating within each round; ratios are O3D time / ours per round")
+    print("| points / sample | threads | parameters (O3D / ours) | max output diff | train step O3D, "
+          "median (s) | ours, median (s) | train speed-up min / median / max | inference O3D, "
+          "median (s) | ours fused, median (s) | inference speed-up (fused) min / median / max |")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        pts = args.batch * r["n"]
-        print(f"| {r['n']:,} | {r['params_o3d']:,} / {r['params_ours']:,} | {r['diff']:.1e} | "
-              f"{r['train_o3d']:.2f} | {r['train_ours']:.2f} | {r['train_o3d'] / r['train_ours']:.2f}x | "
-              f"{r['infer_o3d']:.2f} | {r['infer_ours']:.2f} | {r['infer_fused']:.2f} | "
-              f"{r['infer_o3d'] / r['infer_fused']:.2f}x | {pts / r['infer_fused'] / 1e3:.0f} |")
+        tr, inf = r["train"], r["infer"]
+        print(f"| {r['n']:,} | {r['threads']} | {r['params_o3d']:,} / {r['params_ours']:,} | "
+              f"{r['diff']:.1e} | {np.median(tr['o3d']):.2f} | {np.median(tr['ours']):.2f} | "
+              f"{spread(tr['o3d'], tr['ours'])} | {np.median(inf['o3d']):.2f} | "
+              f"{np.median(inf['fused']):.2f} | {spread(inf['o3d'], inf['fused'])} |")
 
 
 if __name__ == "__main__":
