@@ -199,9 +199,8 @@ def ingest_task(input_path: str, cache_root: str) -> dict:
 @task(name="method")
 def method_info_task(spec: MethodSpec) -> dict:
     m = get_method(spec)
-    return {"voxel": getattr(m, "voxel", None), "scheme": m.scheme.name,
-            "features": list(getattr(getattr(m, "cfg", None), "features", ["xyz"])),
-            "describe": m.describe}
+    return {"voxel": m.voxel, "scheme": m.scheme.name, "features": list(m.features),
+            "describe": m.describe()}
 
 
 @_cached("axis")

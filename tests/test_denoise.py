@@ -227,7 +227,8 @@ def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, pref
 
 
 def test_shipped_models_load_for_their_methods():
-    from tunnelclean.denoise.methods import MethodSpec, NetworkMethod
+    from tunnelclean.denoise.methods import MethodSpec
+    from tunnelclean.model.method import NetworkMethod
 
     pt = NetworkMethod(MethodSpec(method="point-transformer", model="wuxi", device="cpu"))
     assert pt.model_dir.name == "wuxi-pt" and pt.cfg.aggregator == "point_transformer"

@@ -230,7 +230,8 @@ def test_shipped_models_record_their_weights_hash(name):
 
 
 def test_non_finite_network_outputs_are_refused(tmp_path, rng):
-    from tunnelclean.denoise.methods import MethodSpec, NetworkMethod
+    from tunnelclean.denoise.methods import MethodSpec
+    from tunnelclean.model.method import NetworkMethod
     from tunnelclean.errors import ModelOutputError
     from tunnelclean.model.predict import predict_tile
 

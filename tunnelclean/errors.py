@@ -19,6 +19,7 @@ __all__ = [
     "InvalidCoordinatesError",
     "ColumnCountError",
     "ConfigError",
+    "MethodContractError",
     "ModelFileError",
     "ModelOutputError",
     "NotATunnelError",
@@ -71,6 +72,11 @@ class ColumnCountError(InputFileError):
 
 class ConfigError(TunnelcleanError):
     """A parameter set or preset is invalid."""
+
+
+class MethodContractError(TunnelcleanError):
+    """A segmentation method lacks what the pipeline needs of it (its scheme, voxel size,
+    features, describe() or predict()): refused when it is loaded, before any tile is read."""
 
 
 class ModelFileError(InputFileError):

@@ -125,6 +125,11 @@ def train_ensemble(data: list[Path], val: list[Path], out: Path, scheme: str | N
 
 
 class EnsembleMethod:
+    """The trained stack as a segmentation method: it reads tunnel-frame coordinates only (its
+    normals come from them) at the voxel size it was trained at."""
+
+    features = ("xyz",)
+
     def __init__(self, model_dir: Path):
         import joblib
 
@@ -143,9 +148,12 @@ class EnsembleMethod:
         self.record = rec
         self.scheme = get_scheme(rec["scheme"])
         self.voxel = float(rec["voxel"])
+        self.model_dir = d
         self.name = "stacked ensemble"
-        self.describe = {"method": "ensemble", "model_dir": str(d), "scheme": self.scheme.name,
-                         "voxel": self.voxel, "val_miou": rec.get("val_miou")}
+
+    def describe(self) -> dict:
+        return {"method": "ensemble", "model_dir": str(self.model_dir), "scheme": self.scheme.name,
+                "voxel": self.voxel, "val_miou": self.record.get("val_miou")}
 
     def predict(self, local, world, extra, seed=0) -> np.ndarray:
         f = features(local)

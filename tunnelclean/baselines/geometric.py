@@ -13,13 +13,20 @@ __all__ = ["GeometricFilter"]
 
 
 class GeometricFilter:
+    """Per ``slab`` (m) along the axis: points within ``threshold`` (m) of the robust profile are
+    lining, of the floor plane pavement, the rest noise; on the raw points, from coordinates."""
+
+    voxel = None
+    features = ("xyz",)
+
     def __init__(self, threshold: float = 0.05, slab: float = 0.5, scheme: str = "wuxi"):
         self.threshold, self.slab = float(threshold), float(slab)
         self.scheme = get_scheme(scheme)
-        self.voxel = None
         self.name = f"geometric (robust profile, {1000 * self.threshold:.0f} mm)"
-        self.describe = {"method": "geometric", "threshold": self.threshold, "slab": self.slab,
-                         "scheme": scheme}
+
+    def describe(self) -> dict:
+        return {"method": "geometric", "threshold": self.threshold, "slab": self.slab,
+                "scheme": self.scheme.name}
 
     def _profile_residual(self, xy: np.ndarray) -> np.ndarray:
         # the lining is the outer shell: start from the outer 40 % of the points (by distance

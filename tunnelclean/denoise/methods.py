@@ -1,24 +1,33 @@
-"""Segmentation methods behind one interface, so the denoise pipeline runs any of them.
+"""Segmentation methods behind one contract, so the denoise pipeline runs any of them.
 
-``method.predict(local, world, extra)`` returns class probabilities (n, C) under the method's
-class scheme for the voxels of one tile; ``local`` are tunnel-frame coordinates (s, x, z).
-Methods are built once per process and cached (:func:`get_method`): a Dask worker loads the
-model once, not once per tile.
+A method (:class:`SegmentationMethod`) scores the voxels of one tile: ``predict(local, world,
+extra)`` returns class probabilities (n, C) under its class scheme; ``local`` are tunnel-frame
+coordinates (s, x, z), ``world`` the same points' coordinates in the file's frame, ``extra`` the
+input features it asked for. The network (:mod:`tunnelclean.model.method`), the stacked ensemble
+and the filters (:mod:`tunnelclean.baselines`) implement it. Methods are built once per process
+and cached (:func:`get_method`): a Dask worker loads the model once, not once per tile; a method
+that does not keep the contract is refused there, before any tile is read.
 """
 from __future__ import annotations
 
 import functools
+import inspect
 import json
+import math
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from tunnelclean.defaults import DEFAULT_MODEL
-from tunnelclean.labels import ClassScheme, get_scheme
-from tunnelclean_schemas.model import ModelConfig
+from tunnelclean.errors import MethodContractError
+from tunnelclean.labels import ClassScheme
+from tunnelclean_schemas.model import FEATURES
 
-__all__ = ["MethodSpec", "get_method", "NetworkMethod"]
+__all__ = ["MethodSpec", "SegmentationMethod", "check_method", "get_method"]
+
+#: Methods backed by a trained network (:class:`tunnelclean.model.method.NetworkMethod`).
+NETWORK_METHODS = ("randla", "point-transformer")
 
 
 @dataclass(frozen=True)
@@ -36,84 +45,80 @@ class MethodSpec:
         return json.loads(self.options)
 
 
-class NetworkMethod:
-    """RandLA-Net or its Point Transformer variant, from a model folder."""
+@runtime_checkable
+class SegmentationMethod(Protocol):
+    """What the denoise pipeline needs of a method."""
 
-    def __init__(self, spec: MethodSpec):
-        import torch
+    #: The classes ``predict`` scores (its columns, in order) and the LAS code of each.
+    scheme: ClassScheme
+    #: Voxel size (m) the method works at (a network: the size it was trained at); None: it
+    #: sees every point.
+    voxel: float | None
+    #: Input features ``predict`` reads (names of :data:`tunnelclean_schemas.model.FEATURES`,
+    #: ``xyz`` first); ``extra`` holds those beyond ``xyz``.
+    features: tuple[str, ...]
 
-        from tunnelclean.model.store import (MODELS_DIR, WEIGHTS, load_model, resolve_model_dir,
-                                             weights_sha256)
-        from tunnelclean.model.train import resolve_device
+    def describe(self) -> dict:
+        """What ran, as summary.json records it (method, parameters, model and weights hash)."""
+        ...
 
-        self.device = resolve_device(spec.device)
-        _match_dask_threads()
-        name = str(spec.model)
-        if spec.method == "point-transformer" and not Path(name).exists() \
-                and (MODELS_DIR / f"{name}-pt").is_dir():  # --model wuxi: the shipped wuxi-pt
-            name = f"{name}-pt"
-        self.model_dir = resolve_model_dir(name)
-        self.model, self.record = load_model(self.model_dir, device=self.device)
-        self.model.fuse_for_inference()
-        self.cfg = ModelConfig.model_validate(self.record["model"])
-        want = {"randla": "lfa", "point-transformer": "point_transformer"}[spec.method]
-        if self.cfg.aggregator != want:
-            from tunnelclean.errors import ModelFileError
+    def predict(self, local: np.ndarray, world: np.ndarray, extra: dict,
+                seed: int = 0) -> np.ndarray:
+        """Class probabilities (n, C) of ``n`` points, C = ``scheme.num_classes``."""
+        ...
 
-            raise ModelFileError(self.model_dir, f"is a {self.cfg.aggregator} network, "
-                                 f"not what --method {spec.method} needs")
-        self.scheme: ClassScheme = get_scheme(self.record["scheme"])
-        self.voxel = float(self.record["voxel"])
-        self.stride = spec.stride
-        self.name = spec.method
-        self.weights = self.model_dir / WEIGHTS
-        h = self.record.get("weights_sha256") or weights_sha256(self.weights)  # checked on load
-        self.describe = {"method": spec.method, "model": self.record.get("name", str(spec.model)),
-                         "model_dir": str(self.model_dir), "weights_sha256": h,
-                         "scheme": self.scheme.name, "voxel": self.voxel,
-                         "val_miou": self.record.get("val_miou")}
-        self._torch = torch
 
-    def predict(self, local: np.ndarray, world: np.ndarray, extra: dict, seed: int = 0) -> np.ndarray:
-        from tunnelclean.errors import ModelFileError, ModelOutputError
-        from tunnelclean.model.data import make_tile
-        from tunnelclean.model.predict import predict_tile
-
-        tile = make_tile(local, extra=extra)
+def check_method(method, name: str):
+    """``method`` if it keeps the :class:`SegmentationMethod` contract, else
+    :class:`MethodContractError` naming the method and every member that is missing or wrong."""
+    problems = []
+    if not isinstance(method, SegmentationMethod):
+        missing = [m for m in ("scheme", "voxel", "features", "describe", "predict")
+                   if not hasattr(method, m)]
+        problems.append(f"it has no {', '.join(missing)}")
+    else:
+        if not isinstance(method.scheme, ClassScheme):
+            problems.append(f"scheme is a {type(method.scheme).__name__}, not a ClassScheme")
+        v = method.voxel
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            problems.append(f"voxel is {v!r}, not a size in metres or None")
+        f = method.features
+        if not (isinstance(f, tuple) and f and f[0] == "xyz" and set(f) <= set(FEATURES)):
+            problems.append(f"features is {f!r}, not a tuple of {', '.join(FEATURES)} "
+                            "starting with 'xyz'")
+        if not callable(method.describe):
+            problems.append("describe is not a method")
+        else:
+            try:
+                rec = method.describe()
+                if not isinstance(rec, dict):
+                    raise TypeError(f"it returned a {type(rec).__name__}")
+                json.dumps(rec)
+            except Exception as exc:    # reported with the other problems, named
+                problems.append(f"describe() gives no JSON record ({type(exc).__name__}: {exc})")
         try:
-            p = predict_tile(self.model, tile, self.cfg, device=self.device, stride=self.stride,
-                             seed=seed)
-        except ModelOutputError as exc:
-            raise ModelFileError(self.weights, str(exc), "re-install the shipped model or train "
-                                 "it again") from None
-        out = np.empty_like(p)
-        out[tile.order] = p
-        return out
-
-
-def _match_dask_threads() -> None:
-    """Inside a Dask worker, use as many torch threads as the worker has task threads: worker
-    processes share the machine's cores, and oversubscribed thread pools run far slower."""
-    import sys
-
-    if "distributed" not in sys.modules:      # not in a worker; importing it costs about 1 s
-        return
-    try:
-        from distributed import get_worker
-
-        w = get_worker()
-    except (ImportError, ValueError):
-        return
-    import torch
-
-    torch.set_num_threads(max(1, int(getattr(w.state, "nthreads", 1))))
+            inspect.signature(method.predict).bind(None, None, {}, seed=0)
+        except TypeError as exc:
+            problems.append(f"predict does not take (local, world, extra, seed=...) ({exc})")
+        except ValueError:      # a builtin without a signature: trust it
+            pass
+    if problems:
+        raise MethodContractError(
+            f"method {name!r} ({type(method).__name__}) does not keep the segmentation-method "
+            f"contract (scheme, voxel, features, describe(), predict()): {'; '.join(problems)}")
+    return method
 
 
 @functools.lru_cache(maxsize=4)
-def get_method(spec: MethodSpec):
-    """The method for ``spec``, built once per process."""
-    if spec.method in ("randla", "point-transformer"):
-        return NetworkMethod(spec)
-    from tunnelclean.baselines import build_baseline
+def get_method(spec: MethodSpec) -> SegmentationMethod:
+    """The method for ``spec``, built once per process and checked against the contract."""
+    if spec.method in NETWORK_METHODS:
+        # torch and the network load only for the methods that need them
+        from tunnelclean.model.method import NetworkMethod
 
-    return build_baseline(spec)
+        method = NetworkMethod(spec)
+    else:
+        from tunnelclean.baselines import build_baseline
+
+        method = build_baseline(spec)
+    return check_method(method, spec.method)

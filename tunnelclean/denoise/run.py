@@ -51,7 +51,7 @@ def resolve_voxel(p: DenoiseParams, method) -> float | None:
         return p.voxel
     if p.method in ("sor", "radius", "geometric"):
         return None
-    return getattr(method, "voxel", None) or SENSOR_VOXEL[p.sensor]
+    return method.voxel or SENSOR_VOXEL[p.sensor]
 
 
 def should_stream(p: DenoiseParams) -> bool:
@@ -86,7 +86,7 @@ def build_summary(p: DenoiseParams, describe: dict, scheme, voxel, axis: dict, t
 
 
 def _summary(p, method, voxel, cl, tiles, counts, n, timer, n_voxels, streamed, warnings) -> dict:
-    return build_summary(p, method.describe, method.scheme, voxel,
+    return build_summary(p, method.describe(), method.scheme, voxel,
                          {"curved": cl.curved, "length": cl.length}, [t.to_dict() for t in tiles],
                          counts, n, timer.stages, n_voxels, streamed, warnings)
 
@@ -130,7 +130,7 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
     with timer.stage("ingest"):
         cloud = read(p.input)
         xyz = cloud.world
-        extra = extra_features(cloud, getattr(getattr(method, "cfg", None), "features", ["xyz"]))
+        extra = extra_features(cloud, method.features)
     n = len(xyz)
     with timer.stage("axis"):
         sample = xyz[:: axis_sample_step(n)]
@@ -175,7 +175,7 @@ def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
     with timer.stage("load_method"):
         method = get_method(method_spec(p))
     voxel = resolve_voxel(p, method)
-    feats = getattr(getattr(method, "cfg", None), "features", ["xyz"])
+    feats = method.features
     work = Path(tempfile.mkdtemp(prefix=".tiles-", dir=stage))
     try:
         with timer.stage("axis"):
