@@ -1,25 +1,93 @@
-"""End-to-end denoise throughput against open3d's SOR filter, on the same cloud, in one run.
+"""End-to-end denoise against open3d's SOR filter with its own I/O, on the same clouds, in one run.
 
-    .venv/bin/python benchmarks/bench_denoise.py [--points 10e6] [--model dpt]
+    .venv/bin/python benchmarks/bench_denoise.py [--clouds tls,photo] [--points 9e6]
+        [--model tunnel] [--repeats 5] [--stride 0.5] [--slabs vote|centre] [--outputs ...]
 
-The cloud is photogrammetry-like: a synthetic road tunnel sampled at 1 cm with colour (LAZ,
-point format 7). "End to end" is read to write: ingest, voxel, axis, tiles, inference, merge,
-labelled + clean + noise LAZ outputs. SOR (K=10, sigma=1) is timed on the filter alone (after
-reading) and with reading and writing its kept points, so both columns are comparable.
+Clouds: ``tls`` is the real metro TLS station ../shared/data/real/moshnet-1-1.laz (1.6 M points;
+skipped with a note when absent), ``photo`` a photogrammetry-like synthetic road tunnel at 1 cm
+with colour (LAZ, point format 7, about 9 M points, made once into --work).
+
+"End to end" is read to write: ingest, axis, tiles, voxels, inference, merge, the LAZ outputs and
+summary.json, with the default model. SOR (K=10, sigma=1) is timed as its users run it: laspy
+reads the LAZ, open3d filters, laspy writes the kept points. Each run is its own process (so its
+peak RSS is its own); the two alternate, ``--repeats`` rounds, and the ratio SOR time / ours is
+taken per round (min / median / max; above 1 means ours is faster). Printed as well: each stage's
+median time, the physical floors measured on the same cloud in the same run (decoding the LAZ,
+encoding the records we write, the network's forward pass over every voxel once), and the
+accuracy of our labels (tls: lining = classification 1..6 against the rest; photo: the
+generator's own labels in the model's scheme).
 """
 from __future__ import annotations
 
 import argparse
 import json
-import resource
+import subprocess
+import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+TLS = ROOT.parent / "shared" / "data" / "real" / "moshnet-1-1.laz"
 
-def make_cloud(path: Path, points: float) -> int:
+OURS = r"""
+import json, resource, sys, time
+t0 = time.perf_counter()
+from tunnelclean.denoise import denoise
+from tunnelclean_schemas.denoise import DenoiseParams
+kw = json.loads(sys.argv[3])
+s = denoise(DenoiseParams(input=sys.argv[1], out=sys.argv[2], overwrite=True, **kw))
+print(json.dumps({"wall": time.perf_counter() - t0, "timings": s["timings_s"], "voxels": s["voxels"],
+                  "tiles": len(s["tiles"]), "voxel": s["voxel"], "labelled": s["outputs"]["labelled"],
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+SOR = r"""
+import json, resource, sys, time
+t0 = time.perf_counter()
+import laspy, numpy as np, open3d as o3d
+las = laspy.read(sys.argv[1])
+t_read = time.perf_counter() - t0
+xyz = np.c_[las.x, las.y, las.z]
+pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz - xyz.mean(axis=0)))
+t1 = time.perf_counter()
+_, idx = pcd.remove_statistical_outlier(nb_neighbors=10, std_ratio=1.0)
+t_sor = time.perf_counter() - t1
+t2 = time.perf_counter()
+kept = laspy.LasData(header=las.header, points=las.points[np.asarray(idx)])
+kept.write(sys.argv[2])
+t_write = time.perf_counter() - t2
+print(json.dumps({"wall": time.perf_counter() - t0, "read": t_read, "filter": t_sor, "write": t_write,
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+FLOORS = r"""
+import json, sys, time
+import laspy, numpy as np, torch
+from tunnelclean.io import read
+from tunnelclean.denoise.stages import axis_sample_step, fit_centreline, voxelize_tile, grid_origin_of
+from tunnelclean.denoise.methods import MethodSpec, get_method
+path, out = sys.argv[1], sys.argv[2]
+t0 = time.perf_counter(); las = laspy.read(path); decode = time.perf_counter() - t0
+t0 = time.perf_counter(); las.write(out); encode = time.perf_counter() - t0
+m = get_method(MethodSpec(method="randla", model=sys.argv[3], device="auto", stride=1.0, options="{}"))
+c = read(path); xyz = c.world
+cl = fit_centreline(xyz[::axis_sample_step(len(xyz))], "auto")
+g = voxelize_tile(xyz, m.voxel, grid_origin_of(path, xyz.min(axis=0)))
+sel = g.index[: 20 * m.cfg.num_points]          # a sample of voxels, each predicted once
+loc = cl.to_local(xyz[sel])
+from tunnelclean.model.data import make_tile
+from tunnelclean.model.predict import predict_tile
+tile = make_tile(loc)
+predict_tile(m.model, make_tile(loc[: m.cfg.num_points]), m.cfg, stride=1.0)   # warm-up
+t0 = time.perf_counter(); predict_tile(m.model, tile, m.cfg, stride=1.0); t = time.perf_counter() - t0
+print(json.dumps({"decode": decode, "encode": encode, "records": len(las.points),
+                  "voxels": len(g), "forward_per_voxel": t / len(sel)}))
+"""
+
+
+def make_photo(path: Path, points: float) -> None:
     from tunnelclean_schemas.synth import apply_overrides, load_preset
     from tunnelclean.io import PointCloud, write
     from tunnelclean.synth import generate
@@ -34,57 +102,115 @@ def make_cloud(path: Path, points: float) -> int:
     attrs = {"red": rgb[:, 0].astype(np.uint16), "green": rgb[:, 1].astype(np.uint16),
              "blue": rgb[:, 2].astype(np.uint16), "classification": t.classification}
     write(path, PointCloud(xyz=t.xyz, attributes=attrs), scale=0.001)
-    return len(t)
+
+
+def child(code: str, *args) -> dict:
+    r = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
+                       text=True, cwd=ROOT)
+    if r.returncode:
+        raise SystemExit(f"benchmark child failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def accuracy(kind: str, cloud: Path, labelled: Path, model: str) -> str:
+    from tunnelclean.io import read
+    from tunnelclean.labels import get_scheme
+    from tunnelclean.metrics import confusion, scores
+    from tunnelclean.model.store import read_record, resolve_model_dir
+
+    pred = np.asarray(read(labelled).attributes["classification"])
+    truth = np.asarray(read(cloud).attributes["classification"])
+    if kind == "tls":
+        sc = scores(confusion((truth > 0).astype(int), (pred == 64).astype(int), 2))
+        return f"OA {100 * sc['oa']:.2f} %, mIoU {100 * sc['miou']:.2f} % (lining vs other)"
+    scheme = get_scheme(read_record(resolve_model_dir(model))["scheme"])
+    sc = scores(confusion(scheme.codes_to_index(truth), scheme.codes_to_index(pred),
+                          scheme.num_classes))
+    return f"OA {100 * sc['oa']:.2f} %, mIoU {100 * sc['miou']:.2f} % ({scheme.name} scheme)"
+
+
+def spread(a) -> str:
+    a = np.asarray(a, float)
+    return f"{a.min():.2f} / {np.median(a):.2f} / {a.max():.2f}"
 
 
 def main():
+    from tunnelclean.defaults import DEFAULT_MODEL
+
     ap = argparse.ArgumentParser()
-    ap.add_argument("--points", type=float, default=10e6)
-    ap.add_argument("--model", default="dpt")
+    ap.add_argument("--clouds", default="tls,photo")
+    ap.add_argument("--points", type=float, default=9e6)
+    ap.add_argument("--model", default=DEFAULT_MODEL)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--stride", type=float, default=None)
+    ap.add_argument("--slabs", default=None, help="vote (default) or centre")
+    ap.add_argument("--outputs", default=None, help="e.g. labelled,clean (default: all three)")
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "tunnelclean-bench")
-    ap.add_argument("--stride", type=float, default=0.5)
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
-    cloud = args.work / f"photo_{int(args.points / 1e6)}M.laz"
-    if not cloud.exists():
-        make_cloud(cloud, args.points)
+    kw = {"model": args.model}
+    for k in ("stride", "slabs", "outputs"):
+        if getattr(args, k) is not None:
+            kw[k] = getattr(args, k)
+    clouds = {}
+    for kind in args.clouds.split(","):
+        if kind == "tls":
+            if TLS.exists():
+                clouds["tls"] = TLS
+            else:
+                print(f"note: {TLS} not found, the TLS station is skipped")
+        elif kind == "photo":
+            photo = args.work / f"photo_{args.points / 1e6:g}M.laz"
+            if not photo.exists():
+                make_photo(photo, args.points)
+            clouds["photo"] = photo
+        else:
+            raise SystemExit(f"unknown cloud {kind!r}: tls or photo")
+    if args.repeats < 5:
+        print(f"note: {args.repeats} rounds; figures for the README need at least 5")
     import laspy
 
-    n = laspy.open(cloud).header.point_count
-    from tunnelclean_schemas.denoise import DenoiseParams
-    from tunnelclean.denoise import denoise
-
-    t0 = time.perf_counter()
-    s = denoise(DenoiseParams(input=cloud, out=args.work / "out", model=args.model, overwrite=True,
-                              stride=args.stride))
-    ours = time.perf_counter() - t0
-    import open3d as o3d
-
-    from tunnelclean.io import read, write
-
-    t0 = time.perf_counter()
-    c = read(cloud)
-    t_read = time.perf_counter() - t0
-    pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(c.xyz - c.xyz.mean(axis=0))
-    t0 = time.perf_counter()
-    _, idx = pcd.remove_statistical_outlier(nb_neighbors=10, std_ratio=1.0)
-    t_sor = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    write(args.work / "sor_kept.laz", c.subset(np.asarray(idx)))
-    t_write = time.perf_counter() - t0
-    sor_e2e = t_read + t_sor + t_write
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"cloud: {cloud.name}, {n:,} points, model {args.model}, voxel {s['voxel']} m, "
-          f"{s['voxels']:,} voxels, {len(s['tiles'])} tiles, slab stride {args.stride}")
-    print("stage times (s): " + json.dumps({k: round(v, 2) for k, v in s["timings_s"].items()}))
-    print("| method | time (s) | M points/s | vs SOR filter alone | vs SOR read+filter+write |")
-    print("|---|---:|---:|---:|---:|")
-    print(f"| tunnelclean denoise, end to end (read to 3 LAZ outputs) | {ours:.1f} | {n / ours / 1e6:.2f} "
-          f"| {t_sor / ours:.2f}x | {sor_e2e / ours:.2f}x |")
-    print(f"| open3d SOR K=10 sigma=1, filter only | {t_sor:.1f} | {n / t_sor / 1e6:.2f} | 1.00x | |")
-    print(f"| open3d SOR, read + filter + write kept | {sor_e2e:.1f} | {n / sor_e2e / 1e6:.2f} | | 1.00x |")
-    print(f"peak RSS of this process: {peak:.0f} MB (denoise alone: {s['peak_rss_mb']:.0f} MB)")
+    rows, stages, notes = [], [], []
+    for kind, cloud in clouds.items():
+        n = laspy.open(cloud).header.point_count
+        ours, sor = [], []
+        for _ in range(args.repeats):
+            ours.append(child(OURS, cloud, args.work / f"out-{kind}", json.dumps(kw)))
+            sor.append(child(SOR, cloud, args.work / f"sor-{kind}.laz"))
+        fl = child(FLOORS, cloud, args.work / f"floor-{kind}.laz", args.model)
+        ratio = [s["wall"] / o["wall"] for o, s in zip(ours, sor)]
+        t_ours = np.median([o["wall"] for o in ours])
+        t_sor = np.median([s["wall"] for s in sor])
+        rows.append(f"| {kind} ({cloud.name}) | {n:,} | {t_ours:.1f} | {n / t_ours / 1e6:.2f} | "
+                    f"{t_sor:.1f} | {n / t_sor / 1e6:.2f} | {spread(ratio)} | "
+                    f"{max(o['peak_mb'] for o in ours):.0f} / {max(s['peak_mb'] for s in sor):.0f} |")
+        med = {k: float(np.median([o["timings"].get(k, 0.0) for o in ours])) for k in ours[0]["timings"]}
+        o0 = ours[0]
+        stages.append((kind, med, t_ours))
+        notes.append(
+            f"- {kind}: {o0['voxels']:,} voxels of {o0['voxel']} m in {o0['tiles']} tile(s); floors on this "
+            f"cloud: decoding the LAZ {fl['decode']:.2f} s, encoding its {fl['records']:,} records once "
+            f"{fl['encode']:.2f} s, the network over every voxel once "
+            f"{fl['forward_per_voxel'] * o0['voxels']:.2f} s ({1 / fl['forward_per_voxel'] / 1e3:.0f} k "
+            f"voxels/s); SOR's filter alone {np.median([s['filter'] for s in sor]):.2f} s, its reading "
+            f"{np.median([s['read'] for s in sor]):.2f} s and writing {np.median([s['write'] for s in sor]):.2f} s; "
+            f"accuracy of our labels: {accuracy(kind, cloud, args.work / f'out-{kind}' / o0['labelled'], args.model)}")
+    print(f"model {args.model}, options {json.dumps(kw)}, {args.repeats} rounds alternating ours and SOR, "
+          f"each run its own process")
+    print("| cloud | points | ours, median (s) | ours (M points/s) | SOR read+filter+write, median (s) | "
+          "SOR (M points/s) | SOR time / ours min / median / max | peak RSS ours / SOR (MB) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("\n".join(rows))
+    names = list(dict.fromkeys(k for _, med, _ in stages for k in med))
+    print("\nStage times of our run (median of the rounds, s; the process also starts Python and "
+          "imports torch):\n")
+    print("| cloud | " + " | ".join(names) + " | stages | process |")
+    print("|---|" + "---:|" * (len(names) + 2))
+    for kind, med, t in stages:
+        print(f"| {kind} | " + " | ".join(f"{med.get(k, 0.0):.2f}" for k in names) +
+              f" | {sum(med.values()):.2f} | {t:.2f} |")
+    print()
+    print("\n".join(notes))
 
 
 if __name__ == "__main__":

@@ -226,6 +226,11 @@ def denoise(
     stream: str = typer.Option("auto", help="auto, yes or no: bounded-memory streaming for LAS/LAZ"),
     chunk_size: int = typer.Option(2_000_000, help="points per streamed chunk"),
     stride: float = typer.Option(0.5, help="slab stride as a fraction of a patch (1 = no overlap)"),
+    slabs: str = typer.Option("vote", help="vote (average the slabs holding a voxel) or centre "
+                              "(each voxel from the slab it is central in: with --stride 0.75, "
+                              "a third less inference)"),
+    outputs: str = typer.Option("labelled,clean,noise", help="which clouds to write, comma list "
+                                "of labelled, clean, noise"),
     workers: Optional[int] = typer.Option(None, help="Dask workers (prefect engine)"),
     dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler, tcp://host:8786"),
     device: str = typer.Option("auto", help="auto, cpu or cuda"),
@@ -250,7 +255,8 @@ def denoise(
     _setup_logging(verbose)
     params = DenoiseParams(input=input, out=out, method=method, model=model, voxel=voxel,
                            sensor=sensor, tile_length=tile_length, margin=margin, curved=curved,
-                           stream=stream, chunk_size=chunk_size, stride=stride, workers=workers,
+                           stream=stream, chunk_size=chunk_size, stride=stride, slabs=slabs,
+                           outputs=_comma_list(outputs, "--outputs"), workers=workers,
                            dask_address=dask_address, device=device, overwrite=overwrite,
                            sor_k=sor_k, sor_sigma=sor_sigma, radius_nb=radius_nb, radius_r=radius_r,
                            geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
@@ -322,6 +328,14 @@ def _numbers(text: str | None, option: str, kind=float, example: str = "10,12.5,
 
 def _floats(text: str | None, option: str = "--chainages") -> list[float] | None:
     return _numbers(text, option)
+
+
+def _comma_list(text: str, option: str) -> list[str]:
+    """``"labelled,clean"`` -> ["labelled", "clean"]; the parameter model checks the names."""
+    items = [v.strip() for v in text.split(",") if v.strip()]
+    if not items:
+        raise TunnelcleanError(f"{option} {text!r}: expected a comma list, e.g. labelled,clean")
+    return items
 
 
 def _windows(text: str | None, option: str = "--exclude-angles") -> list[tuple[float, float]] | None:

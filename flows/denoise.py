@@ -31,7 +31,7 @@ def denoise_flow(params: DenoiseParams) -> dict:
         res = denoise_stages(str(params.input), method_spec(params), params.voxel,
                              SENSOR_VOXEL[params.sensor], params.tile_length, params.margin,
                              params.curved, params.chunk_size, params.seed,
-                             flow_cache_dir(params.out), [])
+                             flow_cache_dir(params.out), [], outputs=tuple(params.outputs))
         outs = res["outputs"]
         for kind, path in outs["paths"].items():
             os.replace(path, stage / outs["names"][kind])

@@ -41,7 +41,8 @@ def _dir(root: Path, key: str) -> str:
 
 def denoise_stages(input_path: str, spec, voxel_override, sensor_voxel: float, tile_length: float,
                    margin: float, curved: str, chunk_size: int, seed: int, cache_root: Path,
-                   refresh: list[str], progress=None) -> dict:
+                   refresh: list[str], progress=None,
+                   outputs: tuple = ("labelled", "clean", "noise")) -> dict:
     """Run the denoise stages; returns every stage's small result record."""
     from tunnelclean.denoise.stages import grid_origin_of
 
@@ -73,7 +74,7 @@ def denoise_stages(input_path: str, spec, voxel_override, sensor_voxel: float, t
         kv = key_of("voxel", k_tile, t["index"], voxel, origin)
         vf = stage("voxel", refresh, _dir(cache_root, kv)).submit(kv, _dir(cache_root, kv), t["path"], voxel, origin,
                                             t["index"])
-        ki = key_of("inference", kv, weights, spec.method, spec.stride, spec.options,
+        ki = key_of("inference", kv, weights, spec.method, spec.stride, spec.slabs, spec.options,
                     seed + t["index"])
         inf_f.append(stage("inference", refresh, _dir(cache_root, ki)).submit(ki, _dir(cache_root, ki), vf, spec,
                                                         seed + t["index"], t["index"]))
@@ -91,8 +92,9 @@ def denoise_stages(input_path: str, spec, voxel_override, sensor_voxel: float, t
     k_merge = key_of("merge", inf_keys, info["scheme"])
     merged = stage("merge", refresh, _dir(cache_root, k_merge))(k_merge, _dir(cache_root, k_merge), tiles, vox, probs,
                                      binned["n"], info["scheme"])
-    k_out = key_of("outputs", k_merge, chunk_size)
-    outs = stage("outputs", refresh, _dir(cache_root, k_out))(k_out, _dir(cache_root, k_out), input_path, merged, chunk_size)
+    k_out = key_of("outputs", k_merge, chunk_size, list(outputs))
+    outs = stage("outputs", refresh, _dir(cache_root, k_out))(k_out, _dir(cache_root, k_out), input_path, merged,
+                                                              chunk_size, tuple(outputs))
     return {"ingest": ing, "method": info, "voxel": voxel, "axis": ax, "tile": binned,
             "voxels": vox, "merge": merged, "outputs": outs, "qa": check, "keys": {
                 "axis": k_axis, "tile": k_tile, "merge": k_merge, "outputs": k_out}}

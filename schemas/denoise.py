@@ -33,6 +33,10 @@ class DenoiseParams(Strict):
     dask_address: str | None = None
     device: Literal["auto", "cpu", "cuda"] = "auto"
     stride: SlabStride = 0.5                          # slab stride (fraction of a patch)
+    # vote: average every slab holding a voxel; centre: each voxel from the slab it is central in
+    slabs: Literal["vote", "centre"] = "vote"
+    outputs: list[Literal["labelled", "clean", "noise"]] = Field(
+        default_factory=lambda: ["labelled", "clean", "noise"], min_length=1)
     overwrite: bool = False
     seed: int = Field(0, ge=0)
     # baseline parameters (issue: baselines)

@@ -252,10 +252,11 @@ def merge_stage(key: str, cache_dir: str, tiles: list[dict], voxels: list[dict],
 
 
 @_cached("outputs")
-def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk_size: int) -> dict:
+def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk_size: int,
+                  outputs: tuple = ("labelled", "clean", "noise")) -> dict:
     b = _Building(cache_dir)
     with b as d:
-        outs, counts = tf.write_outputs(Path(input_path), merged, d, chunk_size)
+        outs, counts = tf.write_outputs(Path(input_path), merged, d, chunk_size, tuple(outputs))
         res = {"dir": str(d), "names": outs.names, "counts": {str(k): v for k, v in counts.items()},
                "paths": {k: str(d / v) for k, v in outs.names.items()}}
     return b.rebase(res)

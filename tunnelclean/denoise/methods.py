@@ -38,6 +38,7 @@ class MethodSpec:
     model: str = DEFAULT_MODEL
     device: str = "auto"
     stride: float = 0.5
+    slabs: str = "vote"          # vote or centre (tunnelclean.model.predict.predict_tile)
     options: str = "{}"          # JSON of method-specific parameters
 
     @property

@@ -17,22 +17,24 @@ from tunnelclean.io import PointCloud, atomic_path, format_of, write
 from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
 from tunnelclean.io.staging import open_stage, publish_stage
 
-__all__ = ["OutputSet", "output_names", "prepare_out_dir", "publish", "previous_outputs",
+__all__ = ["OutputSet", "OUTPUTS", "output_names", "prepare_out_dir", "publish", "previous_outputs",
            "PARTIAL", "add_copc"]
 
 NOISE_DIM = "noise_prob"
+#: The denoise outputs, in the order they are written; ``--outputs`` picks any of them.
+OUTPUTS = ("labelled", "clean", "noise")
 #: The noise_prob extra-bytes description (LAS allows 32 characters).
 NOISE_DESCRIPTION = "P(removed: noise/ancillary)"
 #: Suffix of an output file still being written: no reader takes it for a point cloud.
 PARTIAL = ".partial"
 
 
-def output_names(input_path: Path) -> dict[str, str]:
-    """``<stem>.labelled.<ext>``, ``<stem>.clean.<ext>``, ``<stem>.noise.<ext>``: LAS and E57
-    input give LAZ, other formats keep theirs."""
+def output_names(input_path: Path, which=OUTPUTS) -> dict[str, str]:
+    """``<stem>.labelled.<ext>``, ``<stem>.clean.<ext>``, ``<stem>.noise.<ext>`` (those in
+    ``which``): LAS and E57 input give LAZ, other formats keep theirs."""
     p = Path(input_path)
     ext = ".laz" if format_of(p) in ("las", "e57") else p.suffix.lower()
-    return {k: f"{p.stem}.{k}{ext}" for k in ("labelled", "clean", "noise")}
+    return {k: f"{p.stem}.{k}{ext}" for k in OUTPUTS if k in which}
 
 
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
@@ -97,11 +99,12 @@ class _LasStreams:
                                    laz_backend=_laz_backend())
                 for k, p in self.paths.items()}
         pts = las.points
-        self.writers["labelled"].write_points(pts)
-        if keep.any():
-            self.writers["clean"].write_points(pts[np.flatnonzero(keep)])
-        if (~keep).any():
-            self.writers["noise"].write_points(pts[np.flatnonzero(~keep)])
+        for k, w in self.writers.items():
+            sel = _selection(k, keep)
+            if sel is None:
+                w.write_points(pts)
+            elif len(sel):
+                w.write_points(pts[sel])
 
     def close(self) -> None:
         for w in (self.writers or {}).values():
@@ -168,14 +171,12 @@ class _StagedChunks:
             else:
                 return
             self.pending = None
-            write(self.stage / self.names["labelled"], cloud, classification=codes,
-                  extra={NOISE_DIM: prob}, **_described(self.names["labelled"]))
-            write(self.stage / self.names["clean"], cloud.subset(keep), classification=codes[keep],
-                  extra={NOISE_DIM: prob[keep]},
-                  **_described(self.names["clean"]))
-            write(self.stage / self.names["noise"], cloud.subset(~keep),
-                  classification=codes[~keep], extra={NOISE_DIM: prob[~keep]},
-                  **_described(self.names["noise"]))
+            for k, name in self.names.items():
+                sel = _selection(k, keep)
+                part = cloud if sel is None else cloud.subset(sel)
+                c, pr = (codes, prob) if sel is None else (codes[sel], prob[sel])
+                write(self.stage / name, part, classification=c, extra={NOISE_DIM: pr},
+                      **_described(name))
         finally:
             if self.dir is not None:
                 shutil.rmtree(self.dir, ignore_errors=True)
@@ -208,6 +209,13 @@ def add_copc(out: Path, summary: dict) -> Path:
     return out / name
 
 
+def _selection(output: str, keep: np.ndarray):
+    """The rows of a chunk that go to an output: all (None), the kept or the removed ones."""
+    if output == "labelled":
+        return None
+    return np.flatnonzero(keep if output == "clean" else ~keep)
+
+
 def _described(name: str) -> dict:
     """write()'s keyword giving noise_prob its description, for the formats that carry one."""
     return {"descriptions": {NOISE_DIM: NOISE_DESCRIPTION}} if format_of(name) == "las" else {}
@@ -217,12 +225,12 @@ class OutputSet:
     """Collects outputs chunk by chunk (the streamed run and the flow write one chunk at a time)
     or at once (the in-memory run); every format holds all chunks once :meth:`close` returns."""
 
-    def __init__(self, stage: Path, input_path: Path, las_header=None):
+    def __init__(self, stage: Path, input_path: Path, las_header=None, which=OUTPUTS):
         self.stage = Path(stage)
-        self.names = output_names(input_path)
+        self.names = output_names(input_path, which)
         self.las = _LasStreams(self.stage, self.names, las_header) if las_header is not None else None
         self.staged = _StagedChunks(self.stage, self.names)
-        self.counts = {"labelled": 0, "clean": 0, "noise": 0}
+        self.counts = {"labelled": 0, "clean": 0, "noise": 0}     # points, written or not
 
     def write_chunk(self, cloud: PointCloud, codes, keep, prob) -> None:
         keep = np.asarray(keep, bool)

@@ -41,7 +41,7 @@ def method_spec(p: DenoiseParams) -> MethodSpec:
             "ensemble_model": p.ensemble_model}
     # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
     return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
-                      options=json.dumps(opts, sort_keys=True))
+                      slabs=p.slabs, options=json.dumps(opts, sort_keys=True))
 
 
 def resolve_voxel(p: DenoiseParams, method) -> float | None:
@@ -154,7 +154,8 @@ def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
                 progress(t, len(tiles))
     codes, keep, remove_p = decide(probs, method.scheme)
     with timer.stage("write"):
-        outs = OutputSet(stage, p.input, cloud.las.header if cloud.las is not None else None)
+        outs = OutputSet(stage, p.input, cloud.las.header if cloud.las is not None else None,
+                         p.outputs)
         outs.write_chunk(cloud, codes, keep, remove_p)
         outs.close()
     counts = dict(zip(*np.unique(codes, return_counts=True)))
@@ -196,7 +197,7 @@ def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
         with timer.stage("merge"):
             merged = tf.merge_files(binned["tiles"], vox, probs, binned["n"], method.scheme, work)
         with timer.stage("write"):
-            outs, counts = tf.write_outputs(p.input, merged, stage, p.chunk_size)
+            outs, counts = tf.write_outputs(p.input, merged, stage, p.chunk_size, p.outputs)
         cl = tf.load_centreline(cl_path)
     finally:
         shutil.rmtree(work, ignore_errors=True)

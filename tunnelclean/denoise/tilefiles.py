@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.denoise.outputs import OutputSet
+from tunnelclean.denoise.outputs import OUTPUTS, OutputSet
 from tunnelclean.denoise.stages import (axis_sample_step, decide, fit_centreline, plan,
                                         predict_voxels, sample_range, tiles_for, voxelize_tile)
 from tunnelclean.geometry.axis import Centreline
@@ -142,8 +142,9 @@ def merge_files(tiles: list[dict], voxels: list[dict], probs: list[dict], n: int
             "prob": str(work / "prob.npy")}
 
 
-def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int) -> tuple[OutputSet, dict]:
-    """Stream the input again and write labelled, clean and noise outputs with the labels."""
+def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int,
+                  which=OUTPUTS) -> tuple[OutputSet, dict]:
+    """Stream the input again and write the outputs in ``which`` (labelled, clean, noise)."""
     from tunnelclean.io import format_of
     from tunnelclean.io.las import read_header
 
@@ -151,7 +152,7 @@ def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int) 
     codes = np.load(merged["codes"], mmap_mode="r")
     keep = np.load(merged["keep"], mmap_mode="r")
     prob = np.load(merged["prob"], mmap_mode="r")
-    outs = OutputSet(stage, input_path, header)
+    outs = OutputSet(stage, input_path, header, which)
     counts: dict = {}
     start = 0
     for ch in iter_chunks(input_path, chunk_size):

@@ -46,6 +46,7 @@ class NetworkMethod:
         self.voxel = float(self.record["voxel"])
         self.features = tuple(self.cfg.features)
         self.stride = spec.stride
+        self.slabs = spec.slabs
         self.name = spec.method
         self.weights = self.model_dir / WEIGHTS
         self._method, self._model_name = spec.method, self.record.get("name", str(spec.model))
@@ -61,7 +62,7 @@ class NetworkMethod:
         tile = make_tile(local, extra=extra)
         try:
             p = predict_tile(self.model, tile, self.cfg, device=self.device, stride=self.stride,
-                             seed=seed)
+                             assign=self.slabs, seed=seed)
         except ModelOutputError as exc:
             raise ModelFileError(self.weights, str(exc), "re-install the shipped model or train "
                                  "it again") from None

@@ -18,12 +18,17 @@ __all__ = ["predict_tile"]
 @torch.inference_mode()
 def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="cpu",
                  batch_size: int = 4, stride: float = 0.5, seed: int = 0,
-                 stats: dict | None = None) -> np.ndarray:
-    """Class probabilities ``(len(tile), C)`` in tile order (float32)."""
+                 stats: dict | None = None, assign: str = "vote") -> np.ndarray:
+    """Class probabilities ``(len(tile), C)`` in tile order (float32).
+
+    ``assign="vote"`` averages every slab that holds a point; ``"centre"`` takes each point from
+    the one slab in whose middle it lies (the rest of that slab is context), so each point is
+    predicted once and the stride sets only how much context its slab gives it."""
     n = len(tile)
     probs = np.zeros((n, cfg.num_classes), dtype=np.float32)
     votes = np.zeros(n, dtype=np.float32)
     starts = slab_starts(n, cfg.num_points, stride)
+    owner = _owners(n, starts, cfg.num_points) if assign == "centre" else None
     groups = [starts[a:a + batch_size] for a in range(0, len(starts), batch_size)]
     # one generator per slab: results do not depend on batching or threading
     seeds = np.random.SeedSequence([seed, n]).spawn(len(starts))
@@ -43,9 +48,22 @@ def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="c
             _check_finite(p)
             for b, patch in enumerate(patches):
                 idx = patch["index"]
+                if owner is not None:
+                    mine = owner[idx] == g * batch_size + b
+                    probs[idx[mine]] = p[b][mine]
+                    continue
                 np.add.at(probs, idx, p[b])
                 np.add.at(votes, idx, 1.0)
+    if owner is not None:
+        return probs
     return probs / np.maximum(votes, 1)[:, None]
+
+
+def _owners(n: int, starts: np.ndarray, num_points: int) -> np.ndarray:
+    """Per sorted point, the slab whose centre is nearest (a slab always holds its owned points)."""
+    centres = starts + 0.5 * min(n, num_points)
+    cut = 0.5 * (centres[1:] + centres[:-1])
+    return np.searchsorted(cut, np.arange(n), side="right")
 
 
 def _check_finite(p: np.ndarray) -> None:
