@@ -173,6 +173,17 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     blue = {fig: (np.abs(px - LINING_BLUE).sum(axis=2) < 40).mean() for fig, px in shots.items()}
     assert blue["fig-cloud-clean"] > 0.01 and blue["fig-cloud-raw"] < 0.001, blue
 
+    # a drag turns the raw view, and the cleaned view follows its camera
+    box = page.locator("#fig-cloud-raw canvas").first.bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 120, y + 30, steps=2)
+    page.mouse.up()
+    eye = "id => JSON.stringify((document.getElementById(id).layout.scene.camera || {}).eye)"
+    page.wait_for_function(f"({eye})('fig-cloud-clean') === ({eye})('fig-cloud-raw') && "
+                           f"({eye})('fig-cloud-raw') !== undefined", polling=200, timeout=20_000)
+
     # the run's facts, with a link to the previous epoch's report
     facts = page.locator("#facts").inner_text()
     assert record["input_sha256"] in facts and record["input"] in facts

@@ -87,9 +87,12 @@ window.addEventListener('load', function () {
   views.forEach(function (src, i) {
     var dst = views[1 - i];
     src.on('plotly_relayout', function (ev) {
-      if (busy || !ev || !ev['scene.camera']) return;
+      var moved = Object.keys(ev || {}).some(function (k) {
+        return k.indexOf('scene.camera') === 0; });
+      var cam = moved && (ev['scene.camera'] || (src.layout.scene || {}).camera);
+      if (busy || !cam) return;
       busy = true;
-      Plotly.relayout(dst, {'scene.camera': ev['scene.camera']}).then(
+      Plotly.relayout(dst, {'scene.camera': JSON.parse(JSON.stringify(cam))}).then(
         function () { busy = false; }, function () { busy = false; });
     });
   });
@@ -272,7 +275,8 @@ def _facts(record: dict, sec, run: Path) -> str:
             ("points", f"{record.get('points', 0):,}"),
             ("method / model", _e(" / ".join(str(v) for v in (meth.get("method"),
                                                                meth.get("model")) if v))),
-            ("model details", _e(", ".join(f"{k} {v}" for k, v in meth.items()
+            ("model details", _e(", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                           for k, v in meth.items()
                                            if k not in ("method", "model")))) if len(meth) > 2
             else None]
     if qa:
