@@ -301,4 +301,17 @@ def test_report_names_the_bad_file(tmp_path):
         write_report(tmp_path, record, {64: "lining"}, [64])
     with pytest.raises(MissingFileError, match="x.labelled.laz: no such cloud"):
         sample_cloud(tmp_path / "x.labelled.laz")
+    import pandas as pd
+
+    from tunnelclean.sectioning import write_table
+    from tunnelclean_schemas.tables import SECTIONS
+
+    write_table(pd.DataFrame({"station": [0.0], "fit": ["circle"], "source": ["clean"],
+                              "status": ["ok"], "r": [2.75]}), SECTIONS,
+                tmp_path / "sections.parquet")
+    with pytest.raises(MissingFileError, match="x.labelled.laz: no such cloud"):
+        write_report(tmp_path, record, {64: "lining"}, [64])
+    with pytest.raises(InputFileError, match="run.json: lists no labelled output"):
+        write_report(tmp_path, {**record, "outputs": {"clean": "x.clean.laz"}}, {64: "lining"},
+                     [64])
     assert not (tmp_path / "report.html").exists()

@@ -515,7 +515,11 @@ def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
         change = _read_parquet(run / "comparison" / "epoch_change.parquet")
         prev_sec = Path(cmp.get("previous_run", "")) / "sections.parquet"
         prev = _read_parquet(prev_sec) if prev_sec.is_file() else None
-    labelled = run / record["outputs"]["labelled"]
+    name = (record.get("outputs") or {}).get("labelled")
+    if name is None:
+        raise InputFileError(run / "run.json", "lists no labelled output; the report's 3D views "
+                             "draw the labelled cloud", "run the outputs stage with it")
+    labelled = run / name
     sample = sample_cloud(labelled, max_points, seed=seed)
     raw_fig, clean_fig = _cloud_figures(sample, class_names, keep)
     chain = _chainage_figure(sec, prev, change, record)
