@@ -231,6 +231,8 @@ def test_tunnel_index_lists_the_epochs_newest_first(epochs, browser):
     index = Path(b["index"])
     assert index == Path(b["run_dir"]).parent.parent / "index.html"
     summary = "\n".join(inspect_summary(b))       # the console's summary names both pages
+    first = Path(a["report"]).read_text()           # the first epoch has nothing to compare
+    assert "id='no-change'" in first and "id='epoch-change'" not in first
     assert f"report     {b['report']}" in summary and f"index      {index}" in summary
     page, problems = _open(browser, index)
     rows = page.locator("#epochs tr[data-epoch]")
