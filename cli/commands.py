@@ -1,6 +1,7 @@
 """The ``tunnelclean`` command line. Each command builds the same pydantic parameter model the
 Prefect flow takes, then runs the core directly (``--engine local``, no server needed) or the flow
-(``--engine prefect``)."""
+(``--engine prefect``). denoise, train and inspect generate their options from the model's fields
+(:func:`tunnelclean_cli.options.from_model`): a default or a help text is declared once, there."""
 from __future__ import annotations
 
 import functools
@@ -14,6 +15,11 @@ import typer
 
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.errors import TunnelcleanError
+from tunnelclean_cli.options import default_of, from_model, help_of
+from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.model import ModelConfig
+from tunnelclean_schemas.train import TrainParams
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Clean tunnel point clouds and measure lining deformation.")
@@ -146,52 +152,39 @@ def synthesize(
                           indent=1))
 
 
+_FIELD_DEFAULT = object()
+
+
+def _model_option(field: str, default=_FIELD_DEFAULT):
+    """An option of train for a network-shape field: ModelConfig's default and help (``default``
+    replaces the default, e.g. None where the preset decides)."""
+    return typer.Option(default_of(ModelConfig, field) if default is _FIELD_DEFAULT else default,
+                        help=help_of(ModelConfig, field), rich_help_panel="Network")
+
+
 @app.command()
 @friendly
+@from_model(TrainParams, exclude=["model", "loader_workers", "name"],
+            options={"steps_per_epoch": {"decls": ("--steps",)},
+                     "resume": {"decls": ("--resume/--no-resume",)}},
+            panels={"Schedule": ("epochs", "steps_per_epoch", "batch_size", "lr", "lr_decay",
+                                 "patience", "max_val_tiles", "max_minutes")})
 def train(
-    data: list[Path] = typer.Option(..., help="synthetic training folder(s)"),
-    val: list[Path] = typer.Option(..., help="separate synthetic validation folder(s)"),
-    out: Path = typer.Option(..., help="model folder, e.g. data/models/NAME"),
-    preset: str = typer.Option("cpu", help="cpu (fast, shipped default) or paper (the method's)"),
-    aggregator: str = typer.Option("lfa", help="lfa (RandLA-Net) or point_transformer"),
-    features: str = typer.Option("xyz", help="comma list: xyz[,normals,rgb,intensity,height,"
-                                 "envelope,scale]"),
-    frame: str = typer.Option("metric", help="metric (patches in metres) or section (each patch "
-                              "scaled to one cross-section size)"),
-    epochs: int = typer.Option(40),
-    steps: int = typer.Option(100, help="training steps per epoch"),
-    batch_size: int = typer.Option(4),
-    lr: float = typer.Option(0.01),
-    lr_decay: float = typer.Option(0.95, help="exponential decay per epoch"),
-    patience: int = typer.Option(8, help="early stopping: epochs without val mIoU gain"),
-    voxel: Optional[float] = typer.Option(None, help="voxel size (m); default per scheme"),
-    max_val_tiles: Optional[int] = typer.Option(None),
-    max_minutes: Optional[float] = typer.Option(None, help="stop at an epoch end after this"),
-    seed: int = typer.Option(0),
-    device: str = typer.Option("auto", help="auto, cpu or cuda"),
-    threads: Optional[int] = typer.Option(None, help="torch threads"),
-    num_points: Optional[int] = typer.Option(None, help="points per patch"),
-    no_resume: bool = typer.Option(False, help="start over even if a checkpoint exists"),
-    init_from: Optional[str] = typer.Option(None, help="fine-tune: start from this model "
-                                            "(e.g. wuxi) on your own labelled clouds"),
-    labels: str = typer.Option("codes", help="label mapping of the data, e.g. '0:other,1-6:lining'"),
-    scheme: Optional[str] = typer.Option(None, help="class scheme (default: the data's)"),
+    params: TrainParams,
+    aggregator: str = _model_option("aggregator"),
+    features: str = _model_option("features", ",".join(default_of(ModelConfig, "features"))),
+    frame: str = _model_option("frame"),
+    num_points: Optional[int] = _model_option("num_points", None),
     engine: str = typer.Option("local", help="local or prefect (the train flow)"),
     verbose: bool = typer.Option(True, "-v/-q", "--verbose/--quiet"),
 ):
     """Train a segmentation model on synthetic data (resumes from its last checkpoint)."""
-    from tunnelclean_schemas.train import TrainParams
-
     _setup_logging(verbose)
     model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
              "frame": frame}
     if num_points:
         model["num_points"] = num_points
-    params = TrainParams(data=data, val=val, out=out, preset=preset, model=model, epochs=epochs,
-                         steps_per_epoch=steps, batch_size=batch_size, lr=lr, lr_decay=lr_decay,
-                         patience=patience, voxel=voxel, max_val_tiles=max_val_tiles,
-                         max_minutes=max_minutes, seed=seed, device=device, threads=threads,
-                         resume=not no_resume, init_from=init_from, labels=labels, scheme=scheme)
+    params.model = model
     if engine == "prefect":
         from tunnelclean_flows.server import api_server
         from tunnelclean_flows.train import train_flow
@@ -208,40 +201,24 @@ def train(
     typer.echo(json.dumps(summary, indent=1, default=str))
 
 
+#: Help panels of ``denoise --help`` (the rest: input, output and the run's own options).
+DENOISE_PANELS = {
+    "Method": ("method", "model", "voxel", "sensor", "device", "stride", "slabs"),
+    "Tiles and streaming": ("tile_length", "margin", "curved", "stream", "chunk_size", "workers",
+                            "dask_address"),
+    "Baselines": ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold",
+                  "ensemble_model"),
+}
+
+
 @app.command()
 @friendly
+@from_model(DenoiseParams, arguments=["input"], exclude=["memory_points", "seed"],
+            convert={"outputs": lambda text: _comma_list(text, "--outputs")},
+            panels=DENOISE_PANELS)
 def denoise(
-    input: Path = typer.Argument(..., help="point cloud (LAS/LAZ, E57, PLY, PCD, XYZ/TXT/CSV, NPZ, "
-                                 "Parquet)"),
-    out: Path = typer.Option(..., help="output folder"),
-    method: str = typer.Option("randla", help="randla, point-transformer, ensemble, geometric, sor, radius"),
-    model: str = typer.Option(DEFAULT_MODEL, help="shipped model (tunnel: any tunnel, 4 classes; "
-                              "wuxi: metro lining/other; dpt: road pavement/lining/noise, the "
-                              "paper's) or a model folder"),
-    voxel: Optional[float] = typer.Option(None, help="voxel size (m); default from the model"),
-    sensor: str = typer.Option("tls", help="tls or photogrammetry (voxel default without a model)"),
-    tile_length: float = typer.Option(40.0, help="tile length along the axis (m)"),
-    margin: float = typer.Option(2.0, help="context margin each side of a tile (m)"),
-    curved: str = typer.Option("auto", help="axis: auto, yes (curved) or no (straight)"),
-    stream: str = typer.Option("auto", help="auto, yes or no: bounded-memory streaming for LAS/LAZ"),
-    chunk_size: int = typer.Option(2_000_000, help="points per streamed chunk"),
-    stride: float = typer.Option(0.5, help="slab stride as a fraction of a patch (1 = no overlap)"),
-    slabs: str = typer.Option("vote", help="vote (average the slabs holding a voxel) or centre "
-                              "(each voxel from the slab it is central in: with --stride 0.75, "
-                              "a third less inference)"),
-    outputs: str = typer.Option("labelled,clean,noise", help="which clouds to write, comma list "
-                                "of labelled, clean, noise"),
-    workers: Optional[int] = typer.Option(None, help="Dask workers (prefect engine)"),
-    dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler, tcp://host:8786"),
-    device: str = typer.Option("auto", help="auto, cpu or cuda"),
+    params: DenoiseParams,
     engine: str = typer.Option("local", help="local (no server) or prefect (the denoise flow)"),
-    overwrite: bool = typer.Option(False, help="replace an existing output folder's files"),
-    sor_k: int = typer.Option(10, help="SOR: neighbours"),
-    sor_sigma: float = typer.Option(1.0, help="SOR: standard-deviation ratio"),
-    radius_nb: int = typer.Option(8, help="radius filter: minimum neighbours"),
-    radius_r: float = typer.Option(0.1, help="radius filter: radius (m)"),
-    geometric_threshold: float = typer.Option(0.05, help="geometric: residual threshold (m)"),
-    ensemble_model: Optional[str] = typer.Option(None, help="ensemble: model file"),
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (outputs are still written)"),
     copc: bool = typer.Option(False, "--copc", help="also write <stem>.labelled.copc.laz (COPC, "
@@ -250,16 +227,8 @@ def denoise(
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
-    from tunnelclean_schemas.denoise import DenoiseParams
-
     _setup_logging(verbose)
-    params = DenoiseParams(input=input, out=out, method=method, model=model, voxel=voxel,
-                           sensor=sensor, tile_length=tile_length, margin=margin, curved=curved,
-                           stream=stream, chunk_size=chunk_size, stride=stride, slabs=slabs,
-                           outputs=_comma_list(outputs, "--outputs"), workers=workers,
-                           dask_address=dask_address, device=device, overwrite=overwrite,
-                           sor_k=sor_k, sor_sigma=sor_sigma, radius_nb=radius_nb, radius_r=radius_r,
-                           geometric_threshold=geometric_threshold, ensemble_model=ensemble_model)
+    out = params.out
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
             from tunnelclean_flows.denoise import run_denoise
@@ -495,24 +464,12 @@ def train_ensemble_cmd(
 
 @app.command()
 @friendly
+@from_model(InspectParams, arguments=["input"],
+            exclude=["margin", "curved", "section_thickness", "n_arcs", "report_points",
+                     "chunk_size", "device", "seed"],
+            options={"by_ring": {"decls": ("--by-ring",)}})
 def inspect(
-    input: Path = typer.Argument(..., help="the scan (or a folder holding one)"),
-    tunnel: str = typer.Option("tunnel", help="tunnel id (runs/<tunnel>/<epoch>/<run id>)"),
-    epoch: Optional[str] = typer.Option(None, help="inspection epoch label (default: scan date)"),
-    runs: Path = typer.Option(Path("runs"), help="root of the run folders and the stage cache"),
-    model: str = typer.Option(DEFAULT_MODEL),
-    method: str = typer.Option("randla"),
-    voxel: Optional[float] = typer.Option(None),
-    tile_length: float = typer.Option(40.0),
-    section_spacing: float = typer.Option(1.0),
-    by_ring: bool = typer.Option(False, "--by-ring"),
-    fit: str = typer.Option("circle", help="circle, ellipse, both or arcs"),
-    design_radius: Optional[float] = typer.Option(None),
-    design: Optional[Path] = typer.Option(None, help="design profile YAML"),
-    alert_threshold: float = typer.Option(0.005, help="epoch change alert threshold (m)"),
-    refresh: Optional[list[str]] = typer.Option(None, help="stage(s) to recompute, e.g. inference"),
-    workers: Optional[int] = typer.Option(None),
-    dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler"),
+    params: InspectParams,
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (the run folder is still complete)"),
     json_: bool = typer.Option(False, "--json", help="print the run record as JSON instead of "
@@ -525,17 +482,10 @@ def inspect(
     (outputs, points per class, guard, sections, time); --json prints the record instead."""
     import time
 
-    from tunnelclean_schemas.inspect import InspectParams
     from tunnelclean.console import inspect_summary
 
     _setup_logging(verbose)
     t0 = time.perf_counter()
-
-    params = InspectParams(
-        input=input, tunnel=tunnel, epoch=epoch, runs=runs, model=model, method=method,
-        voxel=voxel, tile_length=tile_length, section_spacing=section_spacing, by_ring=by_ring,
-        fit=fit, design_radius=design_radius, design=design, alert_threshold=alert_threshold,
-        refresh=refresh or [], workers=workers, dask_address=dask_address)
     with _orchestrator(verbose, log_level):
         from tunnelclean_flows.inspection import run_inspect
         from tunnelclean_flows.server import api_server
@@ -565,7 +515,7 @@ def run_stage(
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
     from tunnelclean_flows.inspection import run_inspect
     from tunnelclean_flows.server import api_server
-    from tunnelclean_schemas.inspect import STAGES, InspectParams
+    from tunnelclean_schemas.inspect import STAGES
     from tunnelclean.errors import InputFileError
 
     if stage not in STAGES:
@@ -599,7 +549,6 @@ def demo(
     import numpy as np
 
     from tunnelclean.labels import get_scheme
-    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean_schemas.synth import SynthesizeParams
     from tunnelclean.denoise import denoise as run
     from tunnelclean.io import read

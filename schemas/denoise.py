@@ -1,51 +1,67 @@
 """Parameters of the denoise flow and the ``tunnelclean denoise`` command."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field, model_validator
 
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean_schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
 
-__all__ = ["DenoiseParams", "METHODS", "SENSOR_VOXEL"]
+__all__ = ["DenoiseParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS"]
 
-METHODS = ("randla", "point-transformer", "ensemble", "geometric", "sor", "radius")
+#: The segmentation methods a run can use.
+MethodName = Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"]
+METHODS: tuple[str, ...] = get_args(MethodName)
 
 #: Default voxel size (m) by sensor when the method has no training record to say.
 SENSOR_VOXEL = {"photogrammetry": 0.01, "tls": 0.04}
 
 
 class DenoiseParams(Strict):
-    input: InputFile
-    out: OutputDir
-    method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
-    model: str = DEFAULT_MODEL          # shipped model name (tunnel, wuxi, dpt) or a model folder
-    voxel: VoxelSize | None = None   # default: the model's record, else by sensor
-    sensor: Literal["tls", "photogrammetry"] = "tls"
-    tile_length: float = Field(40.0, gt=0)
-    margin: float = Field(2.0, ge=0)
-    curved: Literal["auto", "yes", "no"] = "auto"
-    stream: Literal["auto", "yes", "no"] = "auto"
-    chunk_size: int = Field(2_000_000, ge=10_000)
-    memory_points: int = Field(60_000_000, ge=1000)   # above this, auto mode streams LAS/LAZ
-    workers: int | None = Field(None, ge=1)
-    dask_address: str | None = None
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    stride: SlabStride = 0.5                          # slab stride (fraction of a patch)
-    # vote: average every slab holding a voxel; centre: each voxel from the slab it is central in
-    slabs: Literal["vote", "centre"] = "vote"
+    """One denoise run. Each field's description is its ``--help`` text on the command line."""
+
+    input: InputFile = Field(description="point cloud (LAS/LAZ, E57, PLY, PCD, XYZ/TXT/CSV, NPZ, "
+                             "Parquet)")
+    out: OutputDir = Field(description="output folder")
+    method: MethodName = Field("randla", description=", ".join(METHODS))
+    model: str = Field(DEFAULT_MODEL, description="shipped model (tunnel: any tunnel, 4 classes; "
+                       "wuxi: metro lining/other; dpt: road pavement/lining/noise, the paper's) "
+                       "or a model folder")
+    voxel: VoxelSize | None = Field(None, description="voxel size (m); default from the model "
+                                    "(its training record), else by sensor")
+    sensor: Literal["tls", "photogrammetry"] = Field(
+        "tls", description="tls or photogrammetry (voxel default without a model)")
+    tile_length: float = Field(40.0, gt=0, description="tile length along the axis (m)")
+    margin: float = Field(2.0, ge=0, description="context margin each side of a tile (m)")
+    curved: Literal["auto", "yes", "no"] = Field(
+        "auto", description="axis: auto, yes (curved) or no (straight)")
+    stream: Literal["auto", "yes", "no"] = Field(
+        "auto", description="auto, yes or no: bounded-memory streaming for LAS/LAZ")
+    chunk_size: int = Field(2_000_000, ge=10_000, description="points per streamed chunk")
+    memory_points: int = Field(60_000_000, ge=1000,
+                               description="above this many points, auto mode streams LAS/LAZ")
+    workers: int | None = Field(None, ge=1, description="Dask workers (prefect engine)")
+    dask_address: str | None = Field(None, description="existing Dask scheduler, tcp://host:8786")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto, cpu or cuda")
+    stride: SlabStride = Field(0.5, description="slab stride as a fraction of a patch "
+                               "(1 = no overlap)")
+    slabs: Literal["vote", "centre"] = Field(
+        "vote", description="vote (average the slabs holding a voxel) or centre (each voxel from "
+        "the slab it is central in: with --stride 0.75, a third less inference)")
     outputs: list[Literal["labelled", "clean", "noise"]] = Field(
-        default_factory=lambda: ["labelled", "clean", "noise"], min_length=1)
-    overwrite: bool = False
-    seed: int = Field(0, ge=0)
-    # baseline parameters (issue: baselines)
-    sor_k: int = Field(10, ge=1)
-    sor_sigma: float = Field(1.0, gt=0)
-    radius_nb: int = Field(8, ge=1)
-    radius_r: float = Field(0.1, gt=0)
-    geometric_threshold: float = Field(0.05, gt=0)
-    ensemble_model: str | None = None
+        default_factory=lambda: ["labelled", "clean", "noise"], min_length=1,
+        description="which clouds to write, comma list of labelled, clean, noise")
+    overwrite: bool = Field(False, description="replace an existing output folder's files")
+    seed: int = Field(0, ge=0, description="seed of the slab sampling (tile i uses seed + i)")
+    # baseline parameters
+    sor_k: int = Field(10, ge=1, description="SOR: neighbours")
+    sor_sigma: float = Field(1.0, gt=0, description="SOR: standard-deviation ratio")
+    radius_nb: int = Field(8, ge=1, description="radius filter: minimum neighbours")
+    radius_r: float = Field(0.1, gt=0, description="radius filter: radius (m)")
+    geometric_threshold: float = Field(0.05, gt=0,
+                                       description="geometric: residual threshold (m)")
+    ensemble_model: str | None = Field(None, description="ensemble: model file")
 
     @model_validator(mode="after")
     def _tiles(self):
@@ -60,3 +76,8 @@ class DenoiseParams(Strict):
 
         check_room(self.out, space_needed(self.input, work_files=self.stream == "yes"))
         return self
+
+
+#: The baselines' parameters when a method spec or an evaluation token leaves them out.
+BASELINE_DEFAULTS = {k: DenoiseParams.model_fields[k].default
+                     for k in ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold")}

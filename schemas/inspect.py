@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize, check_tiling
+from tunnelclean_schemas.denoise import METHODS, MethodName
 from tunnelclean.defaults import DEFAULT_MODEL, DEFAULT_REPORT_POINTS
 
 __all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
@@ -34,31 +35,36 @@ STAGES = ("axis", "tile", "voxel", "inference", "merge", "outputs", "sections", 
 
 
 class InspectParams(Strict):
-    input: Path                               # a scan, or a folder holding one scan
-    tunnel: SafeName = "tunnel"
-    epoch: SafeName | None = None             # default: the scan's date (UTC)
-    runs: OutputDir = Path("runs")            # run folders: runs/<tunnel>/<epoch>/<run id>/
-    model: str = DEFAULT_MODEL
-    method: Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"] = "randla"
-    voxel: VoxelSize | None = None
-    tile_length: float = Field(40.0, gt=0)
+    input: Path = Field(description="the scan (or a folder holding one)")
+    tunnel: SafeName = Field("tunnel", description="tunnel id (runs/<tunnel>/<epoch>/<run id>)")
+    epoch: SafeName | None = Field(None, description="inspection epoch label (default: the "
+                                   "scan's date, UTC)")
+    runs: OutputDir = Field(Path("runs"), description="root of the run folders and the stage "
+                            "cache")
+    model: str = Field(DEFAULT_MODEL, description="shipped model or a model folder")
+    method: MethodName = Field("randla", description=", ".join(METHODS))
+    voxel: VoxelSize | None = Field(None, description="voxel size (m); default from the model")
+    tile_length: float = Field(40.0, gt=0, description="tile length along the axis (m)")
     margin: float = Field(2.0, ge=0)
     curved: Literal["auto", "yes", "no"] = "auto"
-    section_spacing: float = Field(1.0, gt=0)
+    section_spacing: float = Field(1.0, gt=0, description="station spacing along the axis (m)")
     section_thickness: float = Field(0.1, gt=0)
-    by_ring: bool = False
-    fit: Literal["circle", "ellipse", "both", "arcs"] = "circle"
+    by_ring: bool = Field(False, description="one section per ring (point_source_id)")
+    fit: Literal["circle", "ellipse", "both", "arcs"] = Field(
+        "circle", description="circle, ellipse, both or arcs")
     n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: by BIC)
-    design_radius: float | None = Field(None, gt=0)
-    design: Path | None = None                # design profile YAML (tunnelclean_schemas.design)
-    alert_threshold: float = Field(0.005, gt=0)   # m
+    design_radius: float | None = Field(None, gt=0, description="design radius (m)")
+    design: Path | None = Field(None, description="design profile YAML "
+                                "(tunnelclean_schemas.design)")
+    alert_threshold: float = Field(0.005, gt=0, description="epoch change alert threshold (m)")
     # points drawn at most in each 3D view of report.html (raw and cleaned; about 17 bytes each)
     report_points: int = Field(DEFAULT_REPORT_POINTS, ge=1_000, le=2_000_000)
     chunk_size: int = Field(2_000_000, ge=10_000)
-    workers: int | None = Field(None, ge=1)
-    dask_address: str | None = None
+    workers: int | None = Field(None, ge=1, description="Dask workers")
+    dask_address: str | None = Field(None, description="existing Dask scheduler")
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    refresh: list[str] = Field(default_factory=list)   # stages to recompute despite the cache
+    refresh: list[str] = Field(default_factory=list, description="stage(s) to recompute "
+                               "despite the cache, e.g. inference")
     seed: int = Field(0, ge=0)
 
     @field_validator("refresh")

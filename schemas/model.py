@@ -21,17 +21,21 @@ def feature_channels(features: list[str]) -> int:
 class ModelConfig(Strict):
     """RandLA-Net shape. ``dims[i]`` is layer i's d_out (its output has 2*d_out channels)."""
 
-    aggregator: Literal["lfa", "point_transformer"] = "lfa"
+    aggregator: Literal["lfa", "point_transformer"] = Field(
+        "lfa", description="lfa (RandLA-Net) or point_transformer")
     dims: list[int] = Field(default_factory=lambda: [16, 64, 128, 256, 512])
     ratios: list[int] = Field(default_factory=lambda: [4, 4, 4, 4, 2])
     dim_features: int = Field(8, ge=1)
     k: int = Field(16, ge=2, le=64)
-    num_points: int = Field(40960, ge=64)
+    num_points: int = Field(40960, ge=64, description="points per patch")
     features: list[Literal["xyz", "normals", "rgb", "intensity", "height", "envelope", "scale"]] = \
-        Field(default_factory=lambda: ["xyz"])
+        Field(default_factory=lambda: ["xyz"],
+              description="comma list: xyz[,normals,rgb,intensity,height,envelope,scale]")
     #: "metric": patches in metres; "section": each patch scaled so its cross-section has the
     #: size of a 2.75 m metro ring (the network then sees every tunnel at one size)
-    frame: Literal["metric", "section"] = "metric"
+    frame: Literal["metric", "section"] = Field(
+        "metric", description="metric (patches in metres) or section (each patch scaled to one "
+        "cross-section size)")
     num_classes: int = Field(3, ge=2)
     dropout: float = Field(0.5, ge=0, lt=1)
     bn_momentum: float = Field(0.1, gt=0, le=1)   # torch convention; Open3D-ML uses 0.01

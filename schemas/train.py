@@ -17,26 +17,35 @@ DEFAULT_VOXEL = {"dpt": 0.05, "wuxi": 0.04, "full": 0.04}
 
 
 class TrainParams(Strict):
-    data: list[Path]                       # folders of synthetic samples (LAZ + manifest)
-    val: list[Path]                        # separate synthetic validation folders
-    out: OutputDir
-    preset: Literal["cpu", "paper"] = "cpu"
-    model: dict = Field(default_factory=dict)   # ModelConfig overrides (aggregator, features, ...)
-    scheme: SchemeName | None = None   # default: the data's scheme
-    voxel: VoxelSize | None = None
-    epochs: int = Field(40, ge=1)
-    steps_per_epoch: int = Field(100, ge=1)
-    batch_size: int = Field(4, ge=1)
-    lr: float = Field(0.01, gt=0)
-    lr_decay: float = Field(0.95, gt=0, le=1)   # per epoch (exponential)
-    patience: int = Field(8, ge=1)              # early stopping on validation mIoU
-    max_val_tiles: int | None = Field(None, ge=1)
-    seed: int = Field(0, ge=0)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    loader_workers: int = Field(1, ge=0)
-    threads: int | None = Field(None, ge=1)
-    max_minutes: float | None = Field(None, gt=0)   # stop after this wall time, at an epoch end
-    resume: bool = True
-    name: str | None = None
-    init_from: str | None = None          # fine-tune: start from this model's weights
-    labels: str = "codes"                 # how the data's classification maps to the scheme
+    """One training run. Each field's description is its ``--help`` text on the command line."""
+
+    data: list[Path] = Field(description="synthetic training folder(s) (LAZ samples + manifest)")
+    val: list[Path] = Field(description="separate synthetic validation folder(s)")
+    out: OutputDir = Field(description="model folder, e.g. data/models/NAME")
+    preset: Literal["cpu", "paper"] = Field(
+        "cpu", description="cpu (fast, shipped default) or paper (the method's)")
+    model: dict = Field(default_factory=dict,
+                        description="ModelConfig overrides (aggregator, features, frame, ...)")
+    scheme: SchemeName | None = Field(None, description="class scheme (default: the data's)")
+    voxel: VoxelSize | None = Field(None, description="voxel size (m); default per scheme")
+    epochs: int = Field(40, ge=1, description="most epochs")
+    steps_per_epoch: int = Field(100, ge=1, description="training steps per epoch")
+    batch_size: int = Field(4, ge=1, description="patches per step")
+    lr: float = Field(0.01, gt=0, description="learning rate")
+    lr_decay: float = Field(0.95, gt=0, le=1, description="exponential decay per epoch")
+    patience: int = Field(8, ge=1, description="early stopping: epochs without val mIoU gain")
+    max_val_tiles: int | None = Field(None, ge=1, description="validate on at most this many "
+                                      "samples")
+    seed: int = Field(0, ge=0, description="seed of the patch draws and the initial weights")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto, cpu or cuda")
+    loader_workers: int = Field(1, ge=0, description="data-loader processes")
+    threads: int | None = Field(None, ge=1, description="torch threads")
+    max_minutes: float | None = Field(None, gt=0, description="stop at an epoch end after this "
+                                      "wall time (minutes)")
+    resume: bool = Field(True, description="resume from the folder's last checkpoint (--no-resume: "
+                         "start over even if one exists)")
+    name: str | None = Field(None, description="the model's name (default: the folder's)")
+    init_from: str | None = Field(None, description="fine-tune: start from this model (e.g. "
+                                  "wuxi) on your own labelled clouds")
+    labels: str = Field("codes", description="label mapping of the data, e.g. "
+                        "'0:other,1-6:lining'")

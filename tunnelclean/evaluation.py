@@ -16,6 +16,7 @@ from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
+from tunnelclean_schemas.denoise import BASELINE_DEFAULTS
 from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.tables import EVALUATION
 
@@ -35,14 +36,16 @@ def method_params(method: str, scheme: str, models: dict) -> dict:
     parts = method.split(":")
     name = parts[0]
     kw = {"method": name}
+    d = BASELINE_DEFAULTS
     if name == "sor":
-        kw.update(sor_k=int(parts[1]) if len(parts) > 1 else 10,
-                  sor_sigma=float(parts[2]) if len(parts) > 2 else 1.0)
+        kw.update(sor_k=int(parts[1]) if len(parts) > 1 else d["sor_k"],
+                  sor_sigma=float(parts[2]) if len(parts) > 2 else d["sor_sigma"])
     elif name == "radius":
-        kw.update(radius_nb=int(parts[1]) if len(parts) > 1 else 8,
-                  radius_r=float(parts[2]) if len(parts) > 2 else 0.1)
+        kw.update(radius_nb=int(parts[1]) if len(parts) > 1 else d["radius_nb"],
+                  radius_r=float(parts[2]) if len(parts) > 2 else d["radius_r"])
     elif name == "geometric":
-        kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1 else 0.05, model=scheme)
+        kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1
+                  else d["geometric_threshold"], model=scheme)
     # point-transformer: the shipped <scheme>-pt; randla: the default model
     kw["model"] = model or models.get(name, DEFAULT_MODEL if name == "randla" else scheme)
     if name == "ensemble":
@@ -59,7 +62,9 @@ def label(method: str, models: dict | None = None) -> str:
         return f"RandLA-Net (default model {DEFAULT_MODEL})"
     parts = method.split(":")
     if parts[0] == "sor":
-        return f"SOR (K={parts[1] if len(parts) > 1 else 10}, sigma={parts[2] if len(parts) > 2 else 1})"
+        k = parts[1] if len(parts) > 1 else BASELINE_DEFAULTS["sor_k"]
+        sigma = parts[2] if len(parts) > 2 else f"{BASELINE_DEFAULTS['sor_sigma']:g}"
+        return f"SOR (K={k}, sigma={sigma})"
     return LABELS.get(parts[0], parts[0])
 
 

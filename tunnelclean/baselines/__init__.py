@@ -6,23 +6,25 @@ __all__ = ["build_baseline"]
 
 
 def build_baseline(spec):
-    """The baseline named by a :class:`tunnelclean.denoise.methods.MethodSpec`."""
+    """The baseline named by a :class:`tunnelclean.denoise.methods.MethodSpec` (parameters it
+    leaves out take the denoise parameters' defaults)."""
     from tunnelclean.errors import ConfigError
+    from tunnelclean_schemas.denoise import BASELINE_DEFAULTS
 
-    o = spec.opts
+    o = {**BASELINE_DEFAULTS, **spec.opts}
     if spec.method == "sor":
         from tunnelclean.baselines.filters import SORFilter
 
-        return SORFilter(o.get("sor_k", 10), o.get("sor_sigma", 1.0))
+        return SORFilter(o["sor_k"], o["sor_sigma"])
     if spec.method == "radius":
         from tunnelclean.baselines.filters import RadiusFilter
 
-        return RadiusFilter(o.get("radius_nb", 8), o.get("radius_r", 0.1))
+        return RadiusFilter(o["radius_nb"], o["radius_r"])
     if spec.method == "geometric":
         from tunnelclean.baselines.geometric import GeometricFilter
 
         scheme = o.get("scheme") or ("dpt" if spec.model == "dpt" else "wuxi")
-        return GeometricFilter(o.get("geometric_threshold", 0.05), scheme=scheme)
+        return GeometricFilter(o["geometric_threshold"], scheme=scheme)
     if spec.method == "ensemble":
         from tunnelclean.baselines.ensemble import EnsembleMethod
         from tunnelclean.model.store import resolve_model_dir

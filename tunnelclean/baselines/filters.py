@@ -47,7 +47,7 @@ class SORFilter(OutlierFilter):
 
     method = "sor"
 
-    def __init__(self, k: int = 10, sigma: float = 1.0):
+    def __init__(self, k: int, sigma: float):
         self.k, self.sigma = int(k), float(sigma)
         super().__init__(k=self.k, sigma=self.sigma)
         self.name = f"SOR (K={self.k}, sigma={self.sigma:g})"
@@ -61,7 +61,7 @@ class RadiusFilter(OutlierFilter):
 
     method = "radius"
 
-    def __init__(self, nb_points: int = 8, radius: float = 0.1):
+    def __init__(self, nb_points: int, radius: float):
         self.nb, self.r = int(nb_points), float(radius)
         super().__init__(nb_points=self.nb, radius=self.r)
         self.name = f"radius (n={self.nb}, r={self.r:g} m)"

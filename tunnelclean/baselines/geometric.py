@@ -19,7 +19,7 @@ class GeometricFilter:
     voxel = None
     features = ("xyz",)
 
-    def __init__(self, threshold: float = 0.05, slab: float = 0.5, scheme: str = "wuxi"):
+    def __init__(self, threshold: float, slab: float = 0.5, scheme: str = "wuxi"):
         self.threshold, self.slab = float(threshold), float(slab)
         self.scheme = get_scheme(scheme)
         self.name = f"geometric (robust profile, {1000 * self.threshold:.0f} mm)"
