@@ -27,7 +27,7 @@ from pathlib import Path
 from prefect import task
 
 from tunnelclean._version import code_version
-from tunnelclean.denoise import tilefiles as tf
+from tunnelclean.denoise import tilefiles
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.errors import naming
 
@@ -207,7 +207,7 @@ def method_info_task(spec: MethodSpec) -> dict:
 def axis_stage(key: str, cache_dir: str, input_path: str, curved: str, chunk_size: int) -> dict:
     b = _Building(cache_dir)
     with b as d, naming(input_path):
-        path = tf.axis_file(Path(input_path), curved, chunk_size, d)
+        path = tilefiles.axis_file(Path(input_path), curved, chunk_size, d)
     return b.rebase({"centreline": str(path)})
 
 
@@ -216,8 +216,8 @@ def tile_stage(key: str, cache_dir: str, input_path: str, centreline: str, tile_
                margin: float, chunk_size: int, features: list[str]) -> dict:
     b = _Building(cache_dir)
     with b as d:
-        res = tf.bin_tiles(Path(input_path), Path(centreline), tile_length, margin, chunk_size, d,
-                           features)
+        res = tilefiles.bin_tiles(Path(input_path), Path(centreline), tile_length, margin,
+                                  chunk_size, d, features)
     return b.rebase(res)
 
 
@@ -226,7 +226,7 @@ def voxel_stage(key: str, cache_dir: str, tile_path: str, voxel, grid_origin: li
                 index: int) -> dict:
     b = _Building(cache_dir)
     with b as d:
-        res = tf.voxel_file(Path(tile_path), voxel, grid_origin, out=d / "voxels.npz")
+        res = tilefiles.voxel_file(Path(tile_path), voxel, grid_origin, out=d / "voxels.npz")
     return b.rebase(res)
 
 
@@ -236,7 +236,7 @@ def inference_stage(key: str, cache_dir: str, voxel_path, spec: MethodSpec, seed
     # get_method caches per worker process: the model is loaded once per worker, not per tile
     b = _Building(cache_dir)
     with b as d:
-        res = tf.infer_file(voxel_path, get_method(spec), seed, out=d / "probs.npy")
+        res = tilefiles.infer_file(voxel_path, get_method(spec), seed, out=d / "probs.npy")
     return b.rebase(res)
 
 
@@ -247,7 +247,7 @@ def merge_stage(key: str, cache_dir: str, tiles: list[dict], voxels: list[dict],
 
     b = _Building(cache_dir)
     with b as d:
-        res = tf.merge_files(tiles, voxels, probs, n, get_scheme(scheme), d)
+        res = tilefiles.merge_files(tiles, voxels, probs, n, get_scheme(scheme), d)
     return b.rebase(res)
 
 
@@ -256,7 +256,8 @@ def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk
                   outputs: tuple = ("labelled", "clean", "noise")) -> dict:
     b = _Building(cache_dir)
     with b as d:
-        outs, counts = tf.write_outputs(Path(input_path), merged, d, chunk_size, tuple(outputs))
+        outs, counts = tilefiles.write_outputs(Path(input_path), merged, d, chunk_size,
+                                               tuple(outputs))
         res = {"dir": str(d), "names": outs.names, "counts": {str(k): v for k, v in counts.items()},
                "paths": {k: str(d / v) for k, v in outs.names.items()}}
     return b.rebase(res)

@@ -188,7 +188,8 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
     """The tunnel centreline of a cloud (world coordinates, metres).
 
     ``curved``: False fits a straight line through the slice centres, True a smoothed polyline,
-    "auto" chooses curved when the centres stray from the straight line by more than 5 cm.
+    "auto" chooses curved when the slice centres bend with a sagitta above 0.1 m over the
+    tunnel (:func:`_looks_curved`).
     Raises :class:`NotATunnelError` for clouds that are not tunnel-shaped.
     """
     xyz = np.asarray(xyz)
