@@ -62,6 +62,17 @@ def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
     return best[2] if best else None
 
 
+def _lining_codes(scheme_name: str) -> list[int] | None:
+    """The lining's class codes when the scheme keeps more than the lining (the clean cloud of
+    the full and dpt schemes holds the pavement too, which no section fit may take for lining)."""
+    from tunnelclean.labels import get_scheme
+
+    scheme = get_scheme(scheme_name)
+    if set(scheme.keep) == {"lining"}:
+        return None
+    return [int(c) for n, c in zip(scheme.classes, scheme.codes) if n == "lining"]
+
+
 def _link(src: Path, dst: Path) -> None:
     """Hard-link a cached file into a run folder (a copy across file systems). The cached file
     is made read-only first: every run that links it shares it, so an edit in place fails
@@ -222,6 +233,9 @@ def inspect_flow(params: InspectParams) -> dict:
                   "by_ring": params.by_ring, "fit": params.fit,
                   "design_radius": params.design_radius,
                   "centreline": res["axis"]["centreline"]}
+    lining = _lining_codes(res["method"]["scheme"])
+    if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
+        sec_params.update(lining_only=True, lining_codes=lining)
     if params.n_arcs is not None:
         sec_params["n_arcs"] = params.n_arcs
     if params.design is not None:       # the key holds the design file's content
