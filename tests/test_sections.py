@@ -144,3 +144,28 @@ def test_ovalisation_uncertainty_matches_monte_carlo(rng):
     draws_b = rng.normal(b, se_b, 200_000)
     mc = np.std(2 * (draws_a - draws_b) / (draws_a + draws_b))
     assert _se_ovalisation(m, "_x").iloc[0] == pytest.approx(mc, rel=0.02)
+
+
+@pytest.mark.parametrize("clean_first", [True, False])
+def test_section_plot_draws_the_cleaned_cloud_on_top_whichever_is_the_input(epochs, tmp_path,
+                                                                           monkeypatch, clean_first):
+    """The section figure puts the cleaned cloud (the subset) on top and the other grey under
+    it, whether the cleaned cloud is the input (the inspect flow) or --compare-with (the CLI)."""
+    import tunnelclean.report.plots as plots
+
+    raw = read(epochs[0])
+    clean = tmp_path / "clean.laz"
+    write(clean, raw.subset(np.asarray(raw.attributes["classification"]) == 64))
+    seen = {}
+
+    def capture(section, row, path, under=None, under_row=None, labels=None, design=None):
+        seen.update(top=labels[0], under=labels[1], n_top=len(section.xy), n_under=len(under.xy))
+        return path
+
+    monkeypatch.setattr(plots, "plot_section_fit", capture)
+    a, b = (clean, epochs[0]) if clean_first else (epochs[0], clean)
+    run_sections(SectionsParams(input=a, out=tmp_path / "o", spacing=3.0, compare_with=b,
+                                source="clean" if clean_first else "raw",
+                                compare_source="raw" if clean_first else "clean"))
+    assert seen["top"] == "clean" and seen["under"] == "raw"
+    assert seen["n_top"] < seen["n_under"]

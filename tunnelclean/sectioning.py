@@ -203,11 +203,13 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
                 i for i, sec in enumerate(other_secs)
                 if (sec.ring is not None and sec.ring == secs[pick].ring)
                 or (sec.ring is None and abs(sec.station - secs[pick].station) < 1e-6)]
-            if match:  # the cleaned cloud on top, the raw one grey underneath
+            if match:  # the cleaned cloud (the subset: fewer points) on top, the other grey under
                 rows2 = allrows[(allrows.source == src2) & (allrows.fit == first_fit)].reset_index(drop=True)
-                plot_section_fit(other_secs[match[0]], rows2.iloc[match[0]], out / "section_fit.png",
-                                 under=secs[pick], under_row=rows_src.iloc[pick], labels=(src2, src),
-                                 design=design)
+                a = (secs[pick], rows_src.iloc[pick], src)
+                b = (other_secs[match[0]], rows2.iloc[match[0]], src2)
+                top, under = (a, b) if len(a[0].xy) <= len(b[0].xy) else (b, a)
+                plot_section_fit(top[0], top[1], out / "section_fit.png", under=under[0],
+                                 under_row=under[1], labels=(top[2], under[2]), design=design)
             else:
                 plot_section_fit(secs[pick], rows_src.iloc[pick], out / "section_fit.png",
                                  labels=(src, None), design=design)
