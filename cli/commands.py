@@ -229,6 +229,9 @@ def denoise(
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""
     _setup_logging(verbose)
     out = params.out
+    if copc and "labelled" not in params.outputs:
+        raise TunnelcleanError("--copc is written from the labelled cloud: add labelled to "
+                               f"--outputs (given: {','.join(params.outputs)})")
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
             from tunnelclean_flows.denoise import run_denoise

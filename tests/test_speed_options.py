@@ -100,3 +100,14 @@ def test_outputs_option_rejects_unknown_names(tmp_path):
         DenoiseParams(input=tmp_path / "x.laz", out=tmp_path / "o", outputs=["labelled", "pretty"])
     with pytest.raises(ValidationError):
         DenoiseParams(input=tmp_path / "x.laz", out=tmp_path / "o", outputs=[])
+
+
+def test_copc_needs_the_labelled_output(small_tunnel, tmp_path):
+    from typer.testing import CliRunner
+
+    from tunnelclean_cli import app
+
+    r = CliRunner().invoke(app, ["denoise", str(small_tunnel), "--out", str(tmp_path / "o"),
+                                 "--method", "sor", "--outputs", "clean", "--copc"])
+    assert r.exit_code == 2 and "labelled" in r.output
+    assert not (tmp_path / "o").exists()                      # refused before any work
