@@ -149,9 +149,11 @@ def main():
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     kw = {"model": args.model}
-    for k in ("stride", "slabs", "outputs"):
+    for k in ("stride", "slabs"):
         if getattr(args, k) is not None:
             kw[k] = getattr(args, k)
+    if args.outputs:
+        kw["outputs"] = [o.strip() for o in args.outputs.split(",")]
     clouds = {}
     for kind in args.clouds.split(","):
         if kind == "tls":
