@@ -245,7 +245,7 @@ def denoise(
 
         with progress("tiles", "tiles", fallback=lambda i, n, text: typer.echo(
                 f"  tile {i}/{n}", err=True)) as step:
-            summary = run(params, progress=lambda t, n: step(n))
+            summary = run(params, progress=lambda event: step(event.total))
     if copc:
         from tunnelclean.denoise.outputs import add_copc
 

@@ -1,7 +1,8 @@
 """Flow: one inspection campaign of one tunnel, end to end.
 
-ingest -> voxel -> axis -> tiles -> inference (Dask) -> merge -> outputs -> sections ->
-comparison with the previous epoch of the same tunnel (when there is one) -> report.
+the denoise stages (:mod:`tunnelclean.denoise.sequence`: ingest -> axis -> tile -> voxel and
+inference per tile (Dask) -> merge -> outputs) -> sections -> comparison with the previous epoch
+of the same tunnel (when there is one) -> report.
 
 Every run writes to its own folder ``<runs>/<tunnel>/<epoch>/<run id>/`` (outputs are hard links
 into the content-addressed cache ``<runs>/.cache``), so two runs at once never touch each other's
@@ -23,12 +24,14 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
 
 from tunnelclean_flows.pipeline import denoise_stages, stage
 from tunnelclean_flows.runners import dask_runner, deployment_runner
-from tunnelclean_schemas.denoise import SENSOR_VOXEL
 from tunnelclean_schemas.inspect import InspectParams
 from tunnelclean_tasks.stages import key_of
+from tunnelclean.denoise.sequence import RunRequest
 from tunnelclean.io import file_hash
 from tunnelclean.io.common import check_room
 from tunnelclean.io.staging import space_needed
+from tunnelclean.report.html import sections_headline, write_report, write_tunnel_index
+from tunnelclean.report.markdown import inspection_markdown, read_sections, section_rows
 
 __all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan"]
 
@@ -96,52 +99,15 @@ def compare_stage(old_sections: str, new_sections: str, out: str, threshold: flo
                                         threshold=threshold, fit=fit if fit != "both" else "circle"))
 
 
-def _qa_line(qa: dict | None) -> str:
-    if not qa:
-        return "- guard: not run"
-    line = (f"- guard: **{qa['status']}** (surface removed {100 * qa['surface_removed']:.1f} %, "
-            f"{qa['stations_flagged']} of {qa['stations_judged']} stations flagged)")
-    if qa["status"] == "suspect":
-        line += ": " + "; ".join(qa["reasons"])
-    return line
-
-
 @task(name="report")
 def report_stage(run_dir: str, record: dict, class_names: dict, keep_codes: list,
                  max_points: int) -> dict:
     """The run's reports (``report.html``, ``report.md``), and Prefect artifacts: summary,
     section table, links to the HTML report and the outputs. ``class_names``: LAS code -> class
     of the run's scheme; ``keep_codes``: the classes of the cleaned cloud."""
-    import pyarrow.parquet as pq
-
-    from tunnelclean.report.html import sections_headline, write_report
-
     run = Path(run_dir)
-    sec = pq.read_table(run / "sections.parquet").to_pandas()
-    ok = sec[sec.status == "ok"]
-    counts = record["counts_by_class"]
-    lines = [f"# Inspection {record['tunnel']} / {record['epoch']} (run {record['run_id']})", "",
-             f"- scan: `{record['input']}` ({record['points']:,} points, sha256 "
-             f"`{record['input_sha256'][7:19]}`)",
-             f"- method: {record['method']['method']} / model `{record['method'].get('model', '')}`",
-             "- points per class: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()),
-             _qa_line(record.get("qa")),
-             f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
-             f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
-             "- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
-    arcs = ok[ok.fit == "arcs"] if "span" in ok else ok.iloc[:0]
-    if len(arcs):
-        lines.insert(-1, f"- arcs: span median {arcs.span.median():.4f} m, crown median "
-                         f"{arcs.crown.median():.4f} m (deviation.parquet: per degree)")
-    cmp = record.get("comparison")
-    if cmp:
-        lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
-                     f"{cmp['stations']} stations, max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
-                     + (f", max |d_span| {cmp['max_abs_d_span_mm']:.1f} mm, max |d_crown| "
-                        f"{cmp['max_abs_d_crown_mm']:.1f} mm" if "max_abs_d_span_mm" in cmp else ""))
-    else:
-        lines.append("- no earlier epoch of this tunnel to compare with")
-    md = "\n".join(lines) + "\n"
+    sec = read_sections(run)
+    md = inspection_markdown(record, sec)
     (run / "report.md").write_text(md)
     page = write_report(run, record, class_names, keep_codes, max_points=max_points,
                         seed=(record.get("params") or {}).get("seed", 0))
@@ -150,10 +116,8 @@ def report_stage(run_dir: str, record: dict, class_names: dict, keep_codes: list
         create_link_artifact(page.resolve().as_uri(), link_text=page.name, key=f"report-{key}",
                              description="the inspection report: open it in a browser")
         create_markdown_artifact(md, key=f"inspection-{key}", description="inspection summary")
-        cols = ["station", "ring", "fit", "status", "r", "se_r", "x_c", "y_c", "rmse", "n_points"]
-        create_table_artifact(sec[cols].head(500).round(5).astype(object)
-                              .where(sec[cols].head(500).notna(), None).to_dict("records"),
-                              key=f"sections-{key}", description="cross-section fits")
+        create_table_artifact(section_rows(sec), key=f"sections-{key}",
+                              description="cross-section fits")
         for kind, name in record["outputs"].items():
             create_link_artifact(f"file://{(run / name).resolve()}", link_text=name,
                                  key=f"{kind}-{key}")
@@ -166,8 +130,6 @@ def report_stage(run_dir: str, record: dict, class_names: dict, keep_codes: list
 @task(name="tunnel-index")
 def index_stage(tunnel_dir: str) -> str:
     """The tunnel's ``index.html``: every complete run, newest epoch first; a link artifact."""
-    from tunnelclean.report.html import write_tunnel_index
-
     page = write_tunnel_index(tunnel_dir)
     try:
         name = Path(tunnel_dir).name.lower().replace("_", "-").replace(".", "-")
@@ -183,7 +145,6 @@ def index_stage(tunnel_dir: str) -> str:
 def inspect_flow(params: InspectParams) -> dict:
     """Run one inspection; returns the run record (also ``run.json`` in the run folder)."""
     from tunnelclean._version import code_version
-    from tunnelclean.denoise.methods import MethodSpec
     from tunnelclean.denoise.stages import peak_rss_mb
 
     log = get_run_logger()
@@ -210,37 +171,35 @@ def inspect_flow(params: InspectParams) -> dict:
     except Exception:
         progress_id = None
 
-    def progress(done, total):
+    def progress(event):
         if progress_id is not None:
             try:
-                update_progress_artifact(progress_id, 100.0 * done / total)
+                update_progress_artifact(progress_id, 100.0 * event.done / event.total)
             except Exception:
                 pass
 
     ts = time.perf_counter()
-    spec = MethodSpec(method=params.method, model=params.model, device=params.device)
-    res = denoise_stages(str(scan), spec, params.voxel, SENSOR_VOXEL["tls"], params.tile_length,
-                         params.margin, params.curved, params.chunk_size, params.seed, cache,
-                         params.refresh, progress=progress)
+    res = denoise_stages(RunRequest.of_inspection(params, scan), cache, params.refresh,
+                         progress=progress)
     timings["denoise"] = time.perf_counter() - ts
-    outs = res["outputs"]
-    for kind, path in outs["paths"].items():
-        _link(Path(path), run / outs["names"][kind])
+    outs = res.outputs
+    for kind, path in outs.paths.items():
+        _link(Path(path), run / outs.names[kind])
     ts = time.perf_counter()
-    sec_params = {"input": str(run / outs["names"]["clean"]), "source": "clean",
+    sec_params = {"input": str(run / outs.names["clean"]), "source": "clean",
                   "compare_with": str(scan), "compare_source": "raw",
                   "spacing": params.section_spacing, "thickness": params.section_thickness,
                   "by_ring": params.by_ring, "fit": params.fit,
                   "design_radius": params.design_radius,
-                  "centreline": res["axis"]["centreline"]}
-    lining = _lining_codes(res["method"]["scheme"])
+                  "centreline": res.axis.centreline}
+    lining = _lining_codes(res.method.scheme)
     if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
         sec_params.update(lining_only=True, lining_codes=lining)
     if params.n_arcs is not None:
         sec_params["n_arcs"] = params.n_arcs
     if params.design is not None:       # the key holds the design file's content
         sec_params["design"] = str(params.design)
-    k_sec = key_of("sections", res["keys"]["outputs"], res["ingest"]["sha256"],
+    k_sec = key_of("sections", res.keys["outputs"], res.ingest.sha256,
                    {k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
                     if k not in ("input", "compare_with", "centreline")})
     secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
@@ -254,12 +213,12 @@ def inspect_flow(params: InspectParams) -> dict:
     from tunnelclean.denoise.run import class_counts
 
     record.update(
-        points=res["tile"]["n"], input_sha256=res["ingest"]["sha256"], method=res["method"]["describe"],
-        **class_counts(get_scheme(res["method"]["scheme"]), outs["counts"]),
-        outputs=outs["names"], sections="sections.parquet", qa=res["qa"],
-        stage_keys={**res["keys"], "sections": k_sec})
-    if res["qa"]["status"] == "suspect":
-        log.warning("the result is suspect: %s", "; ".join(res["qa"]["reasons"]))
+        points=res.tiles.n, input_sha256=res.ingest.sha256, method=res.method.describe,
+        **class_counts(get_scheme(res.method.scheme), outs.counts),
+        outputs=dict(outs.names), sections="sections.parquet", qa=res.qa,
+        stage_keys={**res.keys, "sections": k_sec})
+    if res.qa["status"] == "suspect":
+        log.warning("the result is suspect: %s", "; ".join(res.qa["reasons"]))
     prev = find_previous(runs, params.tunnel, epoch)
     if prev is not None and (prev / "sections.parquet").exists():
         ts = time.perf_counter()
@@ -270,7 +229,7 @@ def inspect_flow(params: InspectParams) -> dict:
                                 "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}
     record["timings_s"] = timings
     ts = time.perf_counter()
-    scheme = get_scheme(res["method"]["scheme"])
+    scheme = get_scheme(res.method.scheme)
     rep = report_stage(str(run), record, dict(zip(scheme.codes, scheme.classes)),
                        [scheme.codes[scheme.index(c)] for c in scheme.keep], params.report_points)
     timings["report"] = time.perf_counter() - ts

@@ -1,14 +1,16 @@
-"""The stage graph shared by the denoise and inspect flows: ingest -> axis -> tile -> voxel and
-inference per tile (in parallel on the flow's Dask runner) -> merge -> outputs. Keys chain, so a
-change upstream invalidates everything downstream and nothing else."""
+"""The denoise stage sequence (:func:`tunnelclean.denoise.sequence.run_sequence`) executed as
+Prefect tasks, for the denoise and inspect flows: each stage in its cached task (its files in
+``<cache root>/<stage>/<key>``), the tiles' voxel and inference tasks submitted together (in
+parallel on the flow's Dask runner)."""
 from __future__ import annotations
 
 from pathlib import Path
 
+from tunnelclean.denoise.sequence import DenoiseRun, ProgressFn, RunRequest, run_sequence
 from tunnelclean_tasks.qa import qa_task
-from tunnelclean_tasks.stages import STAGE_TASKS, damage, ingest_task, key_of, method_info_task
+from tunnelclean_tasks.stages import STAGE_TASKS, damage, ingest_task, method_info_task
 
-__all__ = ["denoise_stages", "stage"]
+__all__ = ["denoise_stages", "stage", "PrefectStageRunner"]
 
 
 def stage(name: str, refresh: list[str], cache_dir: str | None = None):
@@ -35,66 +37,42 @@ def _log():
         return logging.getLogger(__name__)
 
 
-def _dir(root: Path, key: str) -> str:
-    return str(Path(root) / key.split("-")[0] / key)
+class PrefectStageRunner:
+    """Executes each stage of the sequence in its task (the core's StageRunner)."""
+
+    streamed = True          # the file-based stages
+
+    def __init__(self, cache_root: Path, refresh: list[str]):
+        self.root, self.refresh = Path(cache_root), list(refresh)
+
+    def _dir(self, key: str) -> str:
+        return str(self.root / key.split("-")[0] / key)
+
+    def _task(self, st):
+        return stage(st.name, self.refresh, self._dir(st.key))
+
+    def method(self, spec):
+        return method_info_task(spec)
+
+    def run(self, st, *upstream):
+        if st.name == "ingest":
+            return ingest_task(st, str(self.root))
+        if st.name == "qa":
+            return qa_task(st, *upstream)
+        return self._task(st)(st.key, self._dir(st.key), st, *upstream)
+
+    def run_tiles(self, jobs):
+        futures = []
+        for j in jobs:
+            vf = self._task(j.voxel).submit(j.voxel.key, self._dir(j.voxel.key), j.voxel, j.tile,
+                                            j.index)
+            futures.append((vf, self._task(j.inference).submit(
+                j.inference.key, self._dir(j.inference.key), j.inference, vf, j.index)))
+        for vf, inf in futures:
+            yield vf.result(), inf.result()
 
 
-def denoise_stages(input_path: str, spec, voxel_override, sensor_voxel: float, tile_length: float,
-                   margin: float, curved: str, chunk_size: int, seed: int, cache_root: Path,
-                   refresh: list[str], progress=None,
-                   outputs: tuple = ("labelled", "clean", "noise")) -> dict:
-    """Run the denoise stages; returns every stage's small result record."""
-    from tunnelclean.denoise.stages import grid_origin_of
-
-    ing = ingest_task(input_path, str(cache_root))
-    info = method_info_task(spec)
-    if voxel_override:
-        voxel = voxel_override
-    elif spec.method in ("sor", "radius", "geometric"):
-        voxel = None
-    else:
-        voxel = info["voxel"] or sensor_voxel
-    k_axis = key_of("axis", ing["sha256"], curved)
-    ax = stage("axis", refresh, _dir(cache_root, k_axis))(k_axis, _dir(cache_root, k_axis), input_path, curved, chunk_size)
-    k_tile = key_of("tile", k_axis, tile_length, margin, info["features"])
-    binned = stage("tile", refresh, _dir(cache_root, k_tile))(k_tile, _dir(cache_root, k_tile), input_path, ax["centreline"],
-                                    tile_length, margin, chunk_size, info["features"])
-    if ing["format"] == "las":
-        origin = [float(v) for v in grid_origin_of(input_path)]
-    else:
-        import numpy as np
-
-        from tunnelclean.io import read
-
-        origin = [float(v) for v in np.floor(read(input_path).world.min(axis=0))]
-    weights = info["describe"].get("weights_sha256") or info["describe"]
-    vox_f, inf_f, inf_keys = [], [], []
-    tiles = binned["tiles"]
-    for t in tiles:
-        kv = key_of("voxel", k_tile, t["index"], voxel, origin)
-        vf = stage("voxel", refresh, _dir(cache_root, kv)).submit(kv, _dir(cache_root, kv), t["path"], voxel, origin,
-                                            t["index"])
-        ki = key_of("inference", kv, weights, spec.method, spec.stride, spec.slabs, spec.options,
-                    seed + t["index"])
-        inf_f.append(stage("inference", refresh, _dir(cache_root, ki)).submit(ki, _dir(cache_root, ki), vf, spec,
-                                                        seed + t["index"], t["index"]))
-        vox_f.append(vf)
-        inf_keys.append(ki)
-    vox = [f.result() for f in vox_f]
-    probs = []
-    for i, f in enumerate(inf_f):
-        probs.append(f.result())
-        if progress:
-            progress(i + 1, len(inf_f))
-    # the inference futures carry the voxel record (a future input); keep the plain paths
-    probs = [{"path": p["path"]} for p in probs]
-    check = qa_task(spec, binned["plan"], tiles, vox, probs)
-    k_merge = key_of("merge", inf_keys, info["scheme"])
-    merged = stage("merge", refresh, _dir(cache_root, k_merge))(k_merge, _dir(cache_root, k_merge), tiles, vox, probs,
-                                     binned["n"], info["scheme"])
-    k_out = key_of("outputs", k_merge, chunk_size, list(outputs))
-    outs = stage("outputs", refresh, _dir(cache_root, k_out))(k_out, _dir(cache_root, k_out), input_path, merged,
-                                                              chunk_size, tuple(outputs))
-    return {"ingest": ing, "method": info, "voxel": voxel, "axis": ax, "tile": binned,
-            "voxels": vox, "merge": merged, "outputs": outs, "qa": check, "keys": {
-                "axis": k_axis, "tile": k_tile, "merge": k_merge, "outputs": k_out}}
+def denoise_stages(request: RunRequest, cache_root: Path, refresh: list[str],
+                   progress: ProgressFn | None = None) -> DenoiseRun:
+    """Run the denoise stages as tasks; returns the sequence's record."""
+    return run_sequence(request, PrefectStageRunner(cache_root, refresh), progress)

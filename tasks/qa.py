@@ -3,15 +3,15 @@ from __future__ import annotations
 
 from prefect import task
 
-from tunnelclean.denoise.methods import MethodSpec, get_method
-from tunnelclean.denoise.qa import qa_from_files
+from tunnelclean.denoise.methods import get_method
+from tunnelclean.denoise.sequence import InferenceResult, QAStage, TilesResult, VoxelResult
 
 __all__ = ["qa_task"]
 
 
 @task(name="qa")
-def qa_task(spec: MethodSpec, plan: list[dict], tiles: list[dict], voxels: list[dict],
-            probs: list[dict]) -> dict:
+def qa_task(stage: QAStage, tiles: TilesResult, voxels: list[VoxelResult],
+            probs: list[InferenceResult]) -> dict:
     """The label-free surface check (:mod:`tunnelclean.denoise.qa`); small inputs, no caching:
     it runs in seconds from files the cached stages already hold."""
-    return qa_from_files(get_method(spec), plan, tiles, voxels, probs)
+    return stage.run(get_method(stage.spec), tiles, voxels, probs)

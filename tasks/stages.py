@@ -1,11 +1,14 @@
-"""The pipeline stages as cached Prefect tasks, shared by the denoise and inspect flows.
+"""The pipeline stages as cached Prefect tasks, shared by the denoise and inspect flows: each
+task executes one stage record of :mod:`tunnelclean.denoise.sequence`, which defines the order of
+the stages and what each stage's key is made of.
 
-Caching is explicit and content-addressed: the flow computes each stage's key from the input
-file's SHA-256, the stage's own parameters, the keys of the stages it depends on, the model's
-weights hash and the code version (never Prefect's default hashing of the inputs). A stage writes
-its files into ``<cache root>/<stage>/<key>/`` (built under a temporary name, renamed when
-complete) and returns only paths. A cached record whose folder has gone is treated as a miss, so
-the cache can be deleted at any time (the flows refresh a stage whose folder is missing).
+Caching is explicit and content-addressed: each stage's key (its record's ``key``) is made from
+the input file's SHA-256, the stage's own parameters, the keys of the stages it depends on, the
+model's weights hash and the code version (never Prefect's default hashing of the inputs). A
+stage writes its files into ``<cache root>/<stage>/<key>/`` (built under a temporary name,
+renamed when complete) and returns only paths. A cached record whose folder has gone is treated
+as a miss, so the cache can be deleted at any time (the flows refresh a stage whose folder is
+missing).
 
 A complete folder holds ``.complete``: the size, modification time and SHA-256 of each of its
 files. An entry is reused only while every file is intact (same size, and the same time or,
@@ -15,7 +18,7 @@ the next build of the same key.
 """
 from __future__ import annotations
 
-import hashlib
+import dataclasses
 import json
 import os
 import re
@@ -26,9 +29,12 @@ from pathlib import Path
 
 from prefect import task
 
-from tunnelclean._version import code_version
-from tunnelclean.denoise import tilefiles
 from tunnelclean.denoise.methods import MethodSpec, get_method
+from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, Ingested,
+                                          InferenceResult, InferenceStage, MergeResult,
+                                          MergeStage, MethodRecord, OutputsResult, OutputsStage,
+                                          TileFile, TilesResult, TileStage, VoxelResult,
+                                          VoxelStage, key_of, relocated)
 from tunnelclean.errors import naming
 
 __all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
@@ -36,12 +42,6 @@ __all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stag
            "ingest_task", "hash_file_cached"]
 
 COMPLETE = ".complete"
-
-
-def key_of(stage: str, *parts) -> str:
-    """A stage's cache key: its name, parameters and upstream keys, and the code version."""
-    blob = json.dumps([stage, code_version(), *parts], sort_keys=True, default=str)
-    return f"{stage}-{hashlib.sha256(blob.encode()).hexdigest()[:24]}"
 
 
 def stage_key(context, parameters: dict) -> str:
@@ -142,7 +142,10 @@ class _Building:
         return False
 
     def rebase(self, obj):
-        """Replace the temporary folder by the final one in every path of a result."""
+        """Replace the temporary folder by the final one in every path of a result (a stage
+        record of :mod:`tunnelclean.denoise.sequence`, or a JSON dict)."""
+        if dataclasses.is_dataclass(obj):
+            return relocated(obj, self.tmp, self.final)
         s = json.dumps(obj)
         return json.loads(s.replace(str(self.tmp), str(self.final)))
 
@@ -181,85 +184,66 @@ def hash_file_cached(path: Path, cache_root: Path) -> str:
 
 
 @task(name="ingest")
-def ingest_task(input_path: str, cache_root: str) -> dict:
-    from tunnelclean.io import format_of, read
-
-    fmt = format_of(input_path)
-    if fmt != "las":
-        read(input_path)      # validate now: a clear error before any work
-    else:
-        from tunnelclean.io.las import read_header, read_las
-
-        if read_header(Path(input_path)).point_count == 0:
-            read_las(Path(input_path))       # raises the package's EmptyCloudError
-    return {"input": input_path, "sha256": hash_file_cached(Path(input_path), Path(cache_root)),
-            "format": fmt}
+def ingest_task(stage: IngestStage, cache_root: str) -> Ingested:
+    """The input's format and hash (remembered under ``cache_root``), validated before any work."""
+    return stage.run(hasher=lambda p: hash_file_cached(p, Path(cache_root)), validate=True)
 
 
 @task(name="method")
-def method_info_task(spec: MethodSpec) -> dict:
-    m = get_method(spec)
-    return {"voxel": m.voxel, "scheme": m.scheme.name, "features": list(m.features),
-            "describe": m.describe()}
+def method_info_task(spec: MethodSpec) -> MethodRecord:
+    return MethodRecord.of(get_method(spec))
 
 
 @_cached("axis")
-def axis_stage(key: str, cache_dir: str, input_path: str, curved: str, chunk_size: int) -> dict:
+def axis_stage(key: str, cache_dir: str, stage: AxisStage) -> AxisResult:
     b = _Building(cache_dir)
-    with b as d, naming(input_path):
-        path = tilefiles.axis_file(Path(input_path), curved, chunk_size, d)
-    return b.rebase({"centreline": str(path)})
+    with b as d, naming(stage.input):
+        res = stage.run(d)
+    return b.rebase(res)
 
 
 @_cached("tile")
-def tile_stage(key: str, cache_dir: str, input_path: str, centreline: str, tile_length: float,
-               margin: float, chunk_size: int, features: list[str]) -> dict:
+def tile_stage(key: str, cache_dir: str, stage: TileStage, axis: AxisResult) -> TilesResult:
     b = _Building(cache_dir)
     with b as d:
-        res = tilefiles.bin_tiles(Path(input_path), Path(centreline), tile_length, margin,
-                                  chunk_size, d, features)
+        res = stage.run(d, axis)
     return b.rebase(res)
 
 
 @_cached("voxel", task_run_name="voxel-tile-{index}")
-def voxel_stage(key: str, cache_dir: str, tile_path: str, voxel, grid_origin: list[float],
-                index: int) -> dict:
+def voxel_stage(key: str, cache_dir: str, stage: VoxelStage, tile: TileFile,
+                index: int) -> VoxelResult:
     b = _Building(cache_dir)
     with b as d:
-        res = tilefiles.voxel_file(Path(tile_path), voxel, grid_origin, out=d / "voxels.npz")
+        res = stage.run(d, tile)
     return b.rebase(res)
 
 
 @_cached("inference", task_run_name="inference-tile-{index}")
-def inference_stage(key: str, cache_dir: str, voxel_path, spec: MethodSpec, seed: int,
-                    index: int) -> dict:
+def inference_stage(key: str, cache_dir: str, stage: InferenceStage, voxels: VoxelResult,
+                    index: int) -> InferenceResult:
     # get_method caches per worker process: the model is loaded once per worker, not per tile
     b = _Building(cache_dir)
     with b as d:
-        res = tilefiles.infer_file(voxel_path, get_method(spec), seed, out=d / "probs.npy")
+        res = stage.run(d, voxels, get_method(stage.spec))
     return b.rebase(res)
 
 
 @_cached("merge")
-def merge_stage(key: str, cache_dir: str, tiles: list[dict], voxels: list[dict],
-                probs: list[dict], n: int, scheme: str) -> dict:
-    from tunnelclean.labels import get_scheme
-
+def merge_stage(key: str, cache_dir: str, stage: MergeStage, tiles: TilesResult,
+                voxels: list[VoxelResult], probs: list[InferenceResult]) -> MergeResult:
     b = _Building(cache_dir)
     with b as d:
-        res = tilefiles.merge_files(tiles, voxels, probs, n, get_scheme(scheme), d)
+        res = stage.run(d, tiles, voxels, probs)
     return b.rebase(res)
 
 
 @_cached("outputs")
-def outputs_stage(key: str, cache_dir: str, input_path: str, merged: dict, chunk_size: int,
-                  outputs: tuple = ("labelled", "clean", "noise")) -> dict:
+def outputs_stage(key: str, cache_dir: str, stage: OutputsStage,
+                  merged: MergeResult) -> OutputsResult:
     b = _Building(cache_dir)
     with b as d:
-        outs, counts = tilefiles.write_outputs(Path(input_path), merged, d, chunk_size,
-                                               tuple(outputs))
-        res = {"dir": str(d), "names": outs.names, "counts": {str(k): v for k, v in counts.items()},
-               "paths": {k: str(d / v) for k, v in outs.names.items()}}
+        res = stage.run(d, merged)
     return b.rebase(res)
 
 

@@ -62,6 +62,30 @@ def test_streamed_equals_in_memory(small_tunnel, tiny_model, tmp_path):
     assert a["qa"] == b["qa"] and a["qa"]["stations_judged"] >= 5
 
 
+def test_streamed_equals_in_memory_without_a_header_and_both_report_progress(
+        small_tunnel, tiny_model, tmp_path):
+    """A PLY has no header minimum: the streamed route takes the voxel grid's origin from the
+    axis stage's coordinate minimum, the in-memory route from the cloud's; the same grid, the
+    same labels. Both routes report one Progress per tile."""
+    from tunnelclean.denoise.sequence import Progress
+
+    cloud = read(small_tunnel)
+    ply = write(tmp_path / "t.ply", PointCloud(xyz=cloud.world[::3]))
+    seen = {"no": [], "yes": []}
+    runs = {s: denoise(DenoiseParams(input=ply, out=tmp_path / s, model=str(tiny_model),
+                                     stream=s, tile_length=12.0, chunk_size=20_000),
+                       progress=seen[s].append) for s in ("no", "yes")}
+    assert runs["no"]["voxel"] is not None and runs["no"]["voxels"] == runs["yes"]["voxels"]
+    a = read(tmp_path / "no" / runs["no"]["outputs"]["labelled"])
+    b = read(tmp_path / "yes" / runs["yes"]["outputs"]["labelled"])
+    assert np.array_equal(np.asarray(a.attributes["classification"]),
+                          np.asarray(b.attributes["classification"]))
+    assert runs["no"]["counts_by_code"] == runs["yes"]["counts_by_code"]
+    n = len(runs["no"]["tiles"])
+    for s in ("no", "yes"):
+        assert seen[s] == [Progress("inference", i, n) for i in range(1, n + 1)], s
+
+
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
     from tunnelclean.denoise.stages import fit_centreline, grid_origin_of, segment_points
 
@@ -240,3 +264,27 @@ def test_shipped_models_load_for_their_methods():
     assert default.record["trained_on"] == "synthetic data only"
     with pytest.raises(ModelFileError, match="not what --method randla needs"):
         NetworkMethod(MethodSpec(method="randla", model="wuxi-pt", device="cpu"))
+
+
+def test_one_voxel_decision_and_keys_that_chain():
+    """Every route decides the voxel size with one function; a stage's key holds its own
+    parameters and its upstream keys, so a change reaches downstream only."""
+    from tunnelclean.denoise.sequence import (AxisStage, TileFile, TileStage, VoxelResult,
+                                              VoxelStage, decide_voxel, relocated)
+    from tunnelclean_schemas.denoise import SENSOR_VOXEL
+
+    assert decide_voxel(0.05, "randla", 0.04, "tls") == 0.05          # as asked
+    assert decide_voxel(None, "sor", None, "tls") is None              # filters: every point
+    assert decide_voxel(None, "randla", 0.03, "tls") == 0.03           # the model's
+    assert decide_voxel(None, "randla", None, "photogrammetry") == SENSOR_VOXEL["photogrammetry"]
+    ax = AxisStage("t.laz", "sha256:ab", "auto", 100_000)
+    assert ax.key == AxisStage("t.laz", "sha256:ab", "auto", 50_000).key   # chunks: same axis
+    assert ax.key != AxisStage("t.laz", "sha256:cd", "auto", 100_000).key
+    t40 = TileStage("t.laz", ax.key, 40.0, 2.0, 100_000, ("xyz",))
+    t20 = TileStage("t.laz", ax.key, 20.0, 2.0, 100_000, ("xyz",))
+    assert t40.key != t20.key and t40.key.startswith("tile-")
+    v = [VoxelStage(t.key, 0, 0.04, [0.0, 0.0, 0.0]) for t in (t40, t20)]
+    assert v[0].key != v[1].key
+    moved = relocated(VoxelResult("/a/.tmp-1/voxels_00000.npz", 7), "/a/.tmp-1", "/a/final")
+    assert moved == VoxelResult("/a/final/voxels_00000.npz", 7)
+    assert relocated(TileFile(0, "/a/.tmp-1/t.npz", 3, {"index": 0}), "/a/.tmp-1", "/b").path == "/b/t.npz"

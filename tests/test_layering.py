@@ -31,9 +31,6 @@ SCHEMA_FOUNDATION = {"tunnelclean", "tunnelclean.errors", "tunnelclean.defaults"
 
 #: Numerical libraries: a flow that imports one holds logic beyond wiring.
 ARRAY_LIBS = ("numpy", "scipy", "pandas", "pyarrow", "torch", "open3d", "laspy", "sklearn")
-#: Flows that still do (issue 13 item 1 moves that work into the core's stage records).
-ARRAY_LIBS_KNOWN = {"tunnelclean_flows.pipeline": {"numpy"},
-                    "tunnelclean_flows.inspection": {"pyarrow"}}
 
 
 def _modules() -> dict[str, Path]:
@@ -162,7 +159,7 @@ def test_flows_never_import_the_cli_nor_array_libraries():
         if _within(m, ["tunnelclean_flows"]):
             libs = {i.split(".")[0] for i in IMPORTS[m] if _within(i, ARRAY_LIBS)}
             cli = {i for i in IMPORTS[m] if _within(i, ["tunnelclean_cli"])}
-            wrong = (libs - ARRAY_LIBS_KNOWN.get(m, set())) | cli
+            wrong = libs | cli
             if wrong:
                 bad[m] = sorted(wrong)
     assert not bad

@@ -18,7 +18,7 @@ from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
 from tunnelclean.io.staging import open_stage, publish_stage
 
 __all__ = ["OutputSet", "OUTPUTS", "output_names", "prepare_out_dir", "publish", "previous_outputs",
-           "PARTIAL", "add_copc"]
+           "PARTIAL", "add_copc", "write_summary"]
 
 NOISE_DIM = "noise_prob"
 #: The denoise outputs, in the order they are written; ``--outputs`` picks any of them.
@@ -249,5 +249,10 @@ class OutputSet:
         self.staged.close()
 
     def write_summary(self, summary: dict) -> None:
-        with atomic_path(self.stage / "summary.json") as tmp:
-            tmp.write_text(json.dumps(summary, indent=1, default=str))
+        write_summary(self.stage, summary)
+
+
+def write_summary(folder: Path, summary: dict) -> None:
+    """``summary.json`` of a run into ``folder`` (every route)."""
+    with atomic_path(Path(folder) / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, default=str))

@@ -1,9 +1,10 @@
 """The denoise pipeline without an orchestrator: in memory, or streamed for LAS/LAZ larger than
-memory (bounded by one tile plus one chunk). ``flows/denoise.py`` wires the same stages as tasks.
+memory (bounded by one tile plus one chunk). Both execute the one stage sequence of
+:mod:`tunnelclean.denoise.sequence`, as the Prefect flows do (``tunnelclean_flows.pipeline``).
 
-Stages: ingest -> axis (from every k-th point) -> chainage -> tiles (40 m cores + margins) ->
-per tile: voxelise, segment, map back -> merge (each point from the tile whose core holds it) ->
-outputs (labelled, clean, noise, summary.json).
+Stages: method -> ingest -> axis (from every k-th point) -> tiles (40 m cores + margins) ->
+per tile: voxelise, segment -> guard -> merge (each point from the tile whose core holds it) ->
+outputs (labelled, clean, noise), then summary.json.
 """
 from __future__ import annotations
 
@@ -14,44 +15,28 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean_schemas.denoise import SENSOR_VOXEL, DenoiseParams
 from tunnelclean._version import code_version
-from tunnelclean.denoise.methods import MethodSpec, get_method
-from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish
-from tunnelclean.denoise.qa import check_file, surface_check
+from tunnelclean.denoise.methods import get_method
+from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish, write_summary
+from tunnelclean.denoise.qa import surface_check
+from tunnelclean.denoise.sequence import (AxisResult, DenoiseRun, Ingested, InferenceResult,
+                                          MergeResult, MethodRecord, OutputsResult, ProgressFn,
+                                          RunRequest, TileFile, TilesResult, VoxelResult,
+                                          method_spec, run_sequence)
 from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_centreline,
-                                        grid_origin_of, peak_rss_mb, plan, sample_range,
-                                        segment_points, tiles_for)
+                                        peak_rss_mb, plan, sample_range, segment_points,
+                                        tiles_for)
 from tunnelclean.errors import MissingFileError, naming
-from tunnelclean.io.staging import abandon_stage
 from tunnelclean.io import file_hash, format_of, read
+from tunnelclean.io.staging import abandon_stage
+from tunnelclean.labels import get_scheme
 from tunnelclean.model.dataset import extra_features
+from tunnelclean_schemas.denoise import DenoiseParams
 
-__all__ = ["denoise", "method_spec", "resolve_voxel", "should_stream", "build_summary", "class_counts",
-           "flow_cache_dir", "tile_warning"]
+__all__ = ["denoise", "method_spec", "should_stream", "build_summary", "class_counts",
+           "flow_cache_dir", "tile_warning", "MemoryRunner", "StreamedRunner"]
 
 log = logging.getLogger(__name__)
-
-
-def method_spec(p: DenoiseParams) -> MethodSpec:
-    import json
-
-    opts = {"sor_k": p.sor_k, "sor_sigma": p.sor_sigma, "radius_nb": p.radius_nb,
-            "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
-            "ensemble_model": p.ensemble_model}
-    # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
-    return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
-                      slabs=p.slabs, options=json.dumps(opts, sort_keys=True))
-
-
-def resolve_voxel(p: DenoiseParams, method) -> float | None:
-    """The voxel size: as asked, else the model's (it was trained at it); filters without a
-    model work on the raw points (None), as their users run them."""
-    if p.voxel:
-        return p.voxel
-    if p.method in ("sor", "radius", "geometric"):
-        return None
-    return method.voxel or SENSOR_VOXEL[p.sensor]
 
 
 def should_stream(p: DenoiseParams) -> bool:
@@ -64,43 +49,46 @@ def should_stream(p: DenoiseParams) -> bool:
     return read_header(p.input).point_count > p.memory_points
 
 
-def class_counts(scheme, counts: dict) -> dict:
+def class_counts(scheme, counts: dict[int, int]) -> dict:
     """Points per class name and per LAS code, from a {code: count} mapping."""
-    by_code = {str(c): int(counts.get(c, counts.get(str(c), 0))) for c in scheme.codes}
+    by_code = {str(c): int(counts.get(c, 0)) for c in scheme.codes}
     return {"counts_by_class": {n: by_code[str(c)] for n, c in zip(scheme.classes, scheme.codes)},
             "counts_by_code": by_code}
 
 
-def build_summary(p: DenoiseParams, describe: dict, scheme, voxel, axis: dict, tiles: list[dict],
-                  counts: dict, n: int, timings: dict, n_voxels: int, streamed: bool,
-                  warnings: list[str], input_sha256: str | None = None) -> dict:
-    """The run's summary.json (the same fields from the CLI run and the flow)."""
+def build_summary(p: DenoiseParams, run: DenoiseRun, timings: dict) -> dict:
+    """The run's summary.json (the same fields from every route): ``run`` is the sequence's
+    record, ``timings`` the seconds per stage."""
+    scheme = get_scheme(run.method.scheme)
     return {
-        "input": str(p.input), "input_sha256": input_sha256 or file_hash(p.input), "points": int(n),
-        **class_counts(scheme, counts), "method": describe, "scheme": scheme.name,
-        "kept_classes": list(scheme.keep), "voxel": voxel, "voxels": int(n_voxels),
-        "params": p.model_dump(mode="json"), "axis": axis, "tiles": tiles, "streamed": streamed,
-        "timings_s": timings, "total_s": float(sum(timings.values())),
-        "peak_rss_mb": peak_rss_mb(), "code_version": code_version(), "warnings": warnings,
+        "input": str(p.input), "input_sha256": run.ingest.sha256, "points": int(run.tiles.n),
+        **class_counts(scheme, run.outputs.counts), "method": run.method.describe,
+        "scheme": scheme.name, "kept_classes": list(scheme.keep), "voxel": run.voxel,
+        "voxels": int(run.n_voxels), "params": p.model_dump(mode="json"),
+        "axis": {"curved": run.axis.curved, "length": run.axis.length},
+        "tiles": list(run.tiles.plan), "streamed": run.streamed, "timings_s": timings,
+        "total_s": float(sum(timings.values())), "peak_rss_mb": peak_rss_mb(),
+        "code_version": code_version(), "warnings": tile_warning(run.axis.length, p),
+        "qa": run.qa, "outputs": dict(run.outputs.names),
     }
 
 
-def _summary(p, method, voxel, cl, tiles, counts, n, timer, n_voxels, streamed, warnings) -> dict:
-    return build_summary(p, method.describe(), method.scheme, voxel,
-                         {"curved": cl.curved, "length": cl.length}, [t.to_dict() for t in tiles],
-                         counts, n, timer.stages, n_voxels, streamed, warnings)
-
-
-def denoise(p: DenoiseParams, progress=None) -> dict:
-    """Run the pipeline; returns the summary (also written to ``out/summary.json``)."""
+def denoise(p: DenoiseParams, progress: ProgressFn | None = None) -> dict:
+    """Run the pipeline; returns the summary (also written to ``out/summary.json``).
+    ``progress`` receives a :class:`tunnelclean.denoise.sequence.Progress` per tile."""
     if not Path(p.input).is_file():
         raise MissingFileError(p.input, "no such file", "check the path")
     format_of(p.input)
     stage_dir = prepare_out_dir(p.out, p.overwrite)
     try:
         with naming(p.input):
-            summary = (_denoise_streamed if should_stream(p) else _denoise_memory)(p, stage_dir,
-                                                                                 progress)
+            runner = (StreamedRunner if should_stream(p) else MemoryRunner)(stage_dir)
+            try:
+                run = run_sequence(RunRequest.of(p), runner, progress)
+            finally:
+                runner.close()
+            summary = build_summary(p, run, runner.timer.stages)
+        write_summary(stage_dir, summary)
         publish(stage_dir, p.out)
         return summary
     finally:
@@ -122,89 +110,117 @@ def tile_warning(length: float, p) -> list[str]:
     return []
 
 
-def _denoise_memory(p: DenoiseParams, stage: Path, progress) -> dict:
-    timer = Timer()
-    with timer.stage("load_method"):
-        method = get_method(method_spec(p))
-    voxel = resolve_voxel(p, method)
-    with timer.stage("ingest"):
-        cloud = read(p.input)
-        xyz = cloud.world
-        extra = extra_features(cloud, method.features)
-    n = len(xyz)
-    with timer.stage("axis"):
-        sample = xyz[:: axis_sample_step(n)]
-        cl = fit_centreline(sample, p.curved)
-        local = cl.to_local(xyz)
-        tiles = plan(*sample_range(cl, sample), p.tile_length, p.margin)
-    grid_origin = grid_origin_of(p.input, xyz.min(axis=0))
-    probs = None
-    n_vox = 0
-    check = surface_check(method, tiles)
-    with timer.stage("segment"):
-        for t, mem, owned in tiles_for(local[:, 0], tiles):
-            pr, nv = segment_points(method, xyz[mem], local[mem],
-                                    {k: v[mem] for k, v in extra.items()}, voxel, grid_origin,
-                                    seed=p.seed + t.index, check=check, tile_index=t.index)
-            if probs is None:
-                probs = np.zeros((n, pr.shape[1]), dtype=np.float32)
-            probs[mem[owned]] = pr[owned]
-            n_vox += nv
-            if progress:
-                progress(t, len(tiles))
-    codes, keep, remove_p = decide(probs, method.scheme)
-    with timer.stage("write"):
-        outs = OutputSet(stage, p.input, cloud.las.header if cloud.las is not None else None,
-                         p.outputs)
-        outs.write_chunk(cloud, codes, keep, remove_p)
-        outs.close()
-    counts = dict(zip(*np.unique(codes, return_counts=True)))
-    summary = _summary(p, method, voxel, cl, tiles, counts, n, timer, n_vox, False,
-                       tile_warning(cl.length, p))
-    summary["qa"] = check.result()
-    summary["outputs"] = outs.names
-    outs.write_summary(summary)
-    return summary
+class _LocalRunner:
+    """Executes the stages in this process, timing them (summary.json's ``timings_s``);
+    outputs go into ``out`` (the run's staging folder)."""
+
+    streamed = False
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.timer = Timer()
+        self.m = None
+
+    def method(self, spec) -> MethodRecord:
+        with self.timer.stage("load_method"):
+            self.m = get_method(spec)
+        return MethodRecord.of(self.m)
+
+    def run(self, stage, *upstream):
+        return getattr(self, f"_{stage.name}")(stage, *upstream)
+
+    def close(self) -> None:
+        pass
 
 
-def _denoise_streamed(p: DenoiseParams, stage: Path, progress) -> dict:
-    """Bounded memory: stream to find the axis, bin points into per-tile files, voxelise and
-    segment each tile, merge labels into memory maps, stream the input again to write."""
-    from tunnelclean.denoise import tilefiles as tf
+class MemoryRunner(_LocalRunner):
+    """The stages on arrays held in memory: the cloud is read once and written once."""
 
-    timer = Timer()
-    with timer.stage("load_method"):
-        method = get_method(method_spec(p))
-    voxel = resolve_voxel(p, method)
-    feats = method.features
-    work = Path(tempfile.mkdtemp(prefix=".tiles-", dir=stage))
-    try:
-        with timer.stage("axis"):
-            cl_path = tf.axis_file(p.input, p.curved, p.chunk_size, work)
-        with timer.stage("tile"):
-            binned = tf.bin_tiles(p.input, cl_path, p.tile_length, p.margin, p.chunk_size, work, feats)
-        origin = grid_origin_of(p.input)
-        vox, probs = [], []
-        check = surface_check(method, tf.tile_specs(binned["plan"]))
-        for t in binned["tiles"]:
-            with timer.stage("voxel"):
-                vox.append(tf.voxel_file(Path(t["path"]), voxel, origin))
-            with timer.stage("segment"):
-                probs.append(tf.infer_file(Path(vox[-1]["path"]), method, p.seed + t["index"]))
-                check_file(check, t["index"], vox[-1], probs[-1])
-            if progress:
-                progress(t, len(binned["tiles"]))
-        with timer.stage("merge"):
-            merged = tf.merge_files(binned["tiles"], vox, probs, binned["n"], method.scheme, work)
-        with timer.stage("write"):
-            outs, counts = tf.write_outputs(p.input, merged, stage, p.chunk_size, p.outputs)
-        cl = tf.load_centreline(cl_path)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    n_vox = sum(v["voxels"] for v in vox)
-    summary = _summary(p, method, voxel, cl, tf.tile_specs(binned["plan"]), counts, binned["n"],
-                       timer, n_vox, True, tile_warning(cl.length, p))
-    summary["qa"] = check.result()
-    summary["outputs"] = outs.names
-    outs.write_summary(summary)
-    return summary
+    def _ingest(self, st) -> Ingested:
+        with self.timer.stage("ingest"):
+            self.cloud = read(st.input)
+            self.xyz = self.cloud.world
+            self.extra = extra_features(self.cloud, self.m.features)
+        return Ingested(st.input, file_hash(st.input), format_of(st.input))
+
+    def _axis(self, st) -> AxisResult:
+        with self.timer.stage("axis"):
+            self.sample = self.xyz[:: axis_sample_step(len(self.xyz))]
+            self.cl = fit_centreline(self.sample, st.curved)
+            self.local = self.cl.to_local(self.xyz)
+        return AxisResult(None, self.cl.curved, self.cl.length,
+                          tuple(float(v) for v in self.xyz.min(axis=0)))
+
+    def _tile(self, st, axis) -> TilesResult:
+        with self.timer.stage("axis"):
+            self.plan = plan(*sample_range(self.cl, self.sample), st.tile_length, st.margin)
+        self.check = surface_check(self.m, self.plan)
+        self.probs = None
+        return TilesResult(len(self.xyz), [t.to_dict() for t in self.plan],
+                           [TileFile(t.index, None, None, t.to_dict()) for t in self.plan])
+
+    def run_tiles(self, jobs):
+        n = len(self.xyz)
+        with self.timer.stage("segment"):
+            for job, (t, mem, owned) in zip(jobs, tiles_for(self.local[:, 0], self.plan)):
+                pr, nv = segment_points(self.m, self.xyz[mem], self.local[mem],
+                                        {k: v[mem] for k, v in self.extra.items()},
+                                        job.voxel.voxel, np.asarray(job.voxel.grid_origin),
+                                        seed=job.inference.seed, check=self.check,
+                                        tile_index=t.index)
+                if self.probs is None:
+                    self.probs = np.zeros((n, pr.shape[1]), dtype=np.float32)
+                self.probs[mem[owned]] = pr[owned]
+                yield VoxelResult(None, nv), InferenceResult(None)
+
+    def _qa(self, st, tiles, voxels, probs) -> dict:
+        return self.check.result()
+
+    def _merge(self, st, tiles, voxels, probs) -> MergeResult:
+        self.codes, self.keep, self.remove_p = decide(self.probs, self.m.scheme)
+        return MergeResult(None, None, None)
+
+    def _outputs(self, st, merged) -> OutputsResult:
+        with self.timer.stage("write"):
+            outs = OutputSet(self.out, st.input,
+                             self.cloud.las.header if self.cloud.las is not None else None,
+                             st.outputs)
+            outs.write_chunk(self.cloud, self.codes, self.keep, self.remove_p)
+            outs.close()
+        counts = {int(c): int(k) for c, k in zip(*np.unique(self.codes, return_counts=True))}
+        return OutputsResult(dict(outs.names), counts,
+                             {k: str(self.out / v) for k, v in outs.names.items()})
+
+
+class StreamedRunner(_LocalRunner):
+    """The file-based stages in one work folder inside the staging folder (bounded memory):
+    stream to find the axis, bin points into per-tile files, voxelise and segment each tile,
+    merge labels into memory maps, stream the input again to write."""
+
+    streamed = True
+    #: summary.json's timer of each stage
+    TIMERS = {"axis": "axis", "tile": "tile", "qa": "segment", "merge": "merge",
+              "outputs": "write"}
+
+    def __init__(self, out: Path):
+        super().__init__(out)
+        self.work = Path(tempfile.mkdtemp(prefix=".tiles-", dir=self.out))
+
+    def run(self, stage, *upstream):
+        if stage.name == "ingest":
+            return stage.run()
+        with self.timer.stage(self.TIMERS[stage.name]):
+            if stage.name == "qa":
+                return stage.run(self.m, *upstream)
+            return stage.run(self.out if stage.name == "outputs" else self.work, *upstream)
+
+    def run_tiles(self, jobs):
+        for job in jobs:
+            with self.timer.stage("voxel"):
+                v = job.voxel.run(self.work, job.tile)
+            with self.timer.stage("segment"):
+                p = job.inference.run(self.work, v, self.m)
+            yield v, p
+
+    def close(self) -> None:
+        shutil.rmtree(self.work, ignore_errors=True)

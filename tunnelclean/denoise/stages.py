@@ -105,13 +105,16 @@ class Timer:
 
 def grid_origin_of(path, xyz_min=None) -> np.ndarray:
     """Voxel-grid origin: the floor of the header minimum for LAS/LAZ (known before reading any
-    point), else of the coordinates' minimum."""
+    point), else of the coordinates' minimum ``xyz_min`` (m), which other formats must give."""
     from tunnelclean.io import format_of
 
     if format_of(path) == "las":
         from tunnelclean.io.las import read_header
 
         return np.floor(np.asarray(read_header(path).mins, dtype=np.float64))
+    if xyz_min is None:
+        raise ValueError(f"{path}: the grid origin of a cloud without a header needs its "
+                         "coordinates' minimum")
     return np.floor(np.asarray(xyz_min, dtype=np.float64))
 
 

@@ -1,6 +1,6 @@
 """The file-based denoise stages: each reads its inputs from paths and writes its outputs to
-paths, with memory bounded by one tile plus one chunk. The streamed run calls them in a loop;
-the Prefect flow runs each as a task (tiles in parallel on Dask)."""
+paths, with memory bounded by one tile plus one chunk. The stage records of
+:mod:`tunnelclean.denoise.sequence` call them, in the streamed run and in the Prefect tasks."""
 from __future__ import annotations
 
 import json
@@ -30,18 +30,28 @@ def _count(path, chunk_size) -> int:
 
 
 def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Path:
-    """Fit the centreline on every k-th point (streamed) and save it as JSON."""
+    """Fit the centreline on every k-th point (streamed) and save it as JSON; for input
+    without a LAS header, with the coordinates' minimum (``world_min``, m: the voxel grid's
+    origin, :func:`tunnelclean.denoise.stages.grid_origin_of`)."""
+    from tunnelclean.io import format_of
+
     n = _count(input_path, chunk_size)
     k = axis_sample_step(n)
-    parts, start = [], 0
+    parts, start, lo = [], 0, None
+    headerless = format_of(input_path) != "las"
     for ch in iter_chunks(input_path, chunk_size):
         parts.append(ch.world[(-start) % k::k])
+        if headerless and len(ch):
+            m = ch.world.min(axis=0)
+            lo = m if lo is None else np.minimum(lo, m)
         start += len(ch)
     sample = np.concatenate(parts)
     cl = fit_centreline(sample, curved)
     s_min, s_max = sample_range(cl, sample)
     out = Path(work) / "centreline.json"
-    out.write_text(json.dumps({**cl.to_dict(), "n": n, "s_min": s_min, "s_max": s_max}))
+    world_min = [float(v) for v in lo] if lo is not None else None
+    out.write_text(json.dumps({**cl.to_dict(), "n": n, "s_min": s_min, "s_max": s_max,
+                               "world_min": world_min}))
     return out
 
 

@@ -1,0 +1,476 @@
+"""The denoise stage sequence, defined once: method -> ingest -> axis -> tile -> per tile (voxel,
+inference) -> guard -> merge -> outputs.
+
+Each stage is a typed record: what it takes (its parameters and the keys of the stages it
+depends on, which are its cache-key inputs) and, from :meth:`run`, what it returns (a small
+record of paths and counts, never big arrays). :func:`run_sequence` wires them in that order
+through a runner: the in-memory and streamed runners (:mod:`tunnelclean.denoise.run`) execute
+each stage in the process, the Prefect flows (``tunnelclean_flows.pipeline``) wrap each stage in
+a cached task. Keys chain, so a change upstream invalidates everything downstream and nothing
+else; the code version is part of every key.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+from tunnelclean._version import code_version
+from tunnelclean.denoise import tilefiles
+from tunnelclean.denoise.methods import MethodSpec
+from tunnelclean.denoise.outputs import OUTPUTS
+from tunnelclean.denoise.qa import qa_from_files
+from tunnelclean.denoise.stages import grid_origin_of
+from tunnelclean.geometry.tiling import TileSpec
+from tunnelclean_schemas.denoise import SENSOR_VOXEL
+
+__all__ = ["Progress", "ProgressFn", "RunRequest", "method_spec", "decide_voxel", "grid_origin",
+           "key_of", "relocated", "MethodRecord", "IngestStage", "Ingested", "AxisStage",
+           "AxisResult", "TileStage", "TileFile", "TilesResult", "VoxelStage", "VoxelResult",
+           "InferenceStage", "InferenceResult", "TileJob", "QAStage", "MergeStage", "MergeResult",
+           "OutputsStage", "OutputsResult", "DenoiseRun", "StageRunner", "run_sequence",
+           "POINT_METHODS"]
+
+#: Methods that see every point, as their users run them: no voxel grid.
+POINT_METHODS = ("sor", "radius", "geometric")
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One progress event of a run: ``done`` of ``total`` items of ``stage`` finished (the
+    denoise routes report each tile's inference)."""
+
+    stage: str
+    done: int
+    total: int
+
+
+#: What every route's ``progress`` callback receives.
+ProgressFn = Callable[[Progress], None]
+
+
+def key_of(stage: str, *parts) -> str:
+    """A stage's cache key: its name, parameters and upstream keys, and the code version."""
+    blob = json.dumps([stage, code_version(), *parts], sort_keys=True, default=str)
+    return f"{stage}-{hashlib.sha256(blob.encode()).hexdigest()[:24]}"
+
+
+def relocated(record, old, new):
+    """``record`` (a stage result: dataclasses, dicts, lists, strings) with every path under the
+    folder ``old`` under ``new`` instead (a stage built in a temporary folder, then renamed)."""
+    old, new = str(old), str(new)
+    if isinstance(record, str):
+        return record.replace(old, new)
+    if dataclasses.is_dataclass(record) and not isinstance(record, type):
+        return dataclasses.replace(record, **{f.name: relocated(getattr(record, f.name), old, new)
+                                              for f in dataclasses.fields(record) if f.init})
+    if isinstance(record, dict):
+        return {k: relocated(v, old, new) for k, v in record.items()}
+    if isinstance(record, (list, tuple)):
+        return type(record)(relocated(v, old, new) for v in record)
+    return record
+
+
+def method_spec(p) -> MethodSpec:
+    """The method a denoise run's parameters ask for (:class:`DenoiseParams`)."""
+    opts = {"sor_k": p.sor_k, "sor_sigma": p.sor_sigma, "radius_nb": p.radius_nb,
+            "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
+            "ensemble_model": p.ensemble_model}
+    # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
+    return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
+                      slabs=p.slabs, options=json.dumps(opts, sort_keys=True))
+
+
+def decide_voxel(asked: float | None, method: str, method_voxel: float | None,
+                 sensor: str) -> float | None:
+    """The voxel size (m) of a run, on every route: as asked, else the method's (a network was
+    trained at it), else the sensor's default; the filters (:data:`POINT_METHODS`) work on the
+    raw points (None), as their users run them."""
+    if asked:
+        return asked
+    if method in POINT_METHODS:
+        return None
+    return method_voxel or SENSOR_VOXEL[sensor]
+
+
+def grid_origin(input_path, world_min) -> list[float]:
+    """The voxel grid's origin (m), on every route: the floor of the LAS/LAZ header's minimum,
+    else of the coordinates' minimum, which the axis stage measures as it reads the cloud."""
+    return [float(v) for v in grid_origin_of(input_path, world_min)]
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """What a denoise run asks of the stages (from :class:`DenoiseParams` or an inspection)."""
+
+    input: str
+    spec: MethodSpec
+    voxel: float | None          # asked; None: decided by :func:`decide_voxel`
+    sensor: str
+    tile_length: float
+    margin: float
+    curved: str
+    chunk_size: int
+    seed: int
+    outputs: tuple[str, ...] = OUTPUTS
+
+    @classmethod
+    def of(cls, p) -> RunRequest:
+        """The request of a denoise run's parameters (:class:`DenoiseParams`)."""
+        return cls(input=str(p.input), spec=method_spec(p), voxel=p.voxel, sensor=p.sensor,
+                   tile_length=p.tile_length, margin=p.margin, curved=p.curved,
+                   chunk_size=p.chunk_size, seed=p.seed, outputs=tuple(p.outputs))
+
+    @classmethod
+    def of_inspection(cls, p, scan) -> RunRequest:
+        """The denoise part of an inspection (:class:`InspectParams`) of ``scan``: a laser scan."""
+        return cls(input=str(scan), spec=MethodSpec(method=p.method, model=p.model, device=p.device),
+                   voxel=p.voxel, sensor="tls", tile_length=p.tile_length, margin=p.margin,
+                   curved=p.curved, chunk_size=p.chunk_size, seed=p.seed)
+
+
+@dataclass(frozen=True)
+class MethodRecord:
+    """The method stage's record: what the other stages need of the method."""
+
+    voxel: float | None          # the method's own voxel size (m), None: every point
+    scheme: str                  # class scheme name
+    features: tuple[str, ...]
+    describe: dict               # summary.json's "method"
+
+    @classmethod
+    def of(cls, method) -> MethodRecord:
+        return cls(method.voxel, method.scheme.name, tuple(method.features), method.describe())
+
+    @property
+    def weights(self):
+        """What identifies the method's parameters in the inference key."""
+        return self.describe.get("weights_sha256") or self.describe
+
+
+@dataclass(frozen=True)
+class Ingested:
+    input: str
+    sha256: str
+    format: str
+
+
+@dataclass(frozen=True)
+class IngestStage:
+    """Identify the input: its format and content hash (the root of every key)."""
+
+    name: ClassVar[str] = "ingest"
+    input: str
+
+    def run(self, hasher: Callable[[Path], str] | None = None, validate: bool = False) -> Ingested:
+        """``hasher``: a path's SHA-256 (default :func:`tunnelclean.io.file_hash`);
+        ``validate``: read the cloud now (non-LAS) or its header, for a clear error before any
+        work on a route whose stages run elsewhere."""
+        from tunnelclean.io import file_hash, format_of, read
+
+        path = Path(self.input)
+        fmt = format_of(path)
+        if validate:
+            if fmt != "las":
+                read(path)
+            else:
+                from tunnelclean.io.las import read_header, read_las
+
+                if read_header(path).point_count == 0:
+                    read_las(path)           # raises the package's EmptyCloudError
+        return Ingested(self.input, (hasher or file_hash)(path), fmt)
+
+
+@dataclass(frozen=True)
+class AxisResult:
+    centreline: str | None       # centreline.json (file-based routes)
+    curved: bool
+    length: float                # m
+    world_min: tuple[float, ...] | None  # the coordinates' minimum (m): non-LAS grid origin
+
+
+@dataclass(frozen=True)
+class AxisStage:
+    """Fit the centreline on every k-th point."""
+
+    name: ClassVar[str] = "axis"
+    input: str
+    input_sha256: str
+    curved: str
+    chunk_size: int
+
+    @property
+    def key(self) -> str:
+        return key_of("axis", self.input_sha256, self.curved)
+
+    def run(self, folder) -> AxisResult:
+        path = tilefiles.axis_file(Path(self.input), self.curved, self.chunk_size, Path(folder))
+        meta = json.loads(path.read_text())
+        cl = tilefiles.load_centreline(path)
+        lo = meta.get("world_min")
+        return AxisResult(str(path), cl.curved, cl.length, tuple(lo) if lo is not None else None)
+
+
+@dataclass(frozen=True)
+class TileFile:
+    index: int
+    path: str | None             # tile_NNNNN.npz (file-based routes)
+    points: int | None
+    tile: dict                   # TileSpec.to_dict()
+
+
+@dataclass(frozen=True)
+class TilesResult:
+    n: int                       # points of the input
+    plan: list[dict]             # every planned tile (TileSpec.to_dict()), summary.json's "tiles"
+    tiles: list[TileFile]        # the tiles to process, in order
+
+    def specs(self) -> list[TileSpec]:
+        return [TileSpec(**d) for d in self.plan]
+
+
+@dataclass(frozen=True)
+class TileStage:
+    """Plan the tiles along the axis and bin every point into the tiles that process it."""
+
+    name: ClassVar[str] = "tile"
+    input: str
+    axis_key: str
+    tile_length: float
+    margin: float
+    chunk_size: int
+    features: tuple[str, ...]
+
+    @property
+    def key(self) -> str:
+        return key_of("tile", self.axis_key, self.tile_length, self.margin, list(self.features))
+
+    def run(self, folder, axis: AxisResult) -> TilesResult:
+        res = tilefiles.bin_tiles(Path(self.input), Path(axis.centreline), self.tile_length,
+                                  self.margin, self.chunk_size, Path(folder), list(self.features))
+        return TilesResult(res["n"], res["plan"], [TileFile(t["index"], t["path"], t["points"],
+                                                            t["tile"]) for t in res["tiles"]])
+
+
+@dataclass(frozen=True)
+class VoxelResult:
+    path: str | None             # voxels_NNNNN.npz (file-based routes)
+    voxels: int
+
+
+@dataclass(frozen=True)
+class VoxelStage:
+    """Voxelise one tile on the global grid (so neighbouring tiles' voxels line up)."""
+
+    name: ClassVar[str] = "voxel"
+    tile_key: str
+    index: int
+    voxel: float | None
+    grid_origin: list[float]
+
+    @property
+    def key(self) -> str:
+        return key_of("voxel", self.tile_key, self.index, self.voxel, self.grid_origin)
+
+    def run(self, folder, tile: TileFile) -> VoxelResult:
+        res = tilefiles.voxel_file(Path(tile.path), self.voxel, self.grid_origin,
+                                   out=Path(folder) / f"voxels_{self.index:05d}.npz")
+        return VoxelResult(res["path"], res["voxels"])
+
+
+@dataclass(frozen=True)
+class InferenceResult:
+    path: str | None             # probs_NNNNN.npy (file-based routes)
+
+
+@dataclass(frozen=True)
+class InferenceStage:
+    """Class probabilities of one tile's voxels."""
+
+    name: ClassVar[str] = "inference"
+    voxel_key: str
+    index: int
+    spec: MethodSpec
+    weights: Any                 # MethodRecord.weights
+    seed: int                    # the run's seed plus the tile's index
+
+    @property
+    def key(self) -> str:
+        return key_of("inference", self.voxel_key, self.weights, self.spec.method,
+                      self.spec.stride, self.spec.slabs, self.spec.options, self.seed)
+
+    def run(self, folder, voxels: VoxelResult, method) -> InferenceResult:
+        res = tilefiles.infer_file(voxels.path, method, self.seed,
+                                   out=Path(folder) / f"probs_{self.index:05d}.npy")
+        return InferenceResult(res["path"])
+
+
+@dataclass(frozen=True)
+class TileJob:
+    """One tile's voxel and inference stages (the flow runs the tiles in parallel)."""
+
+    tile: TileFile
+    voxel: VoxelStage
+    inference: InferenceStage
+
+    @property
+    def index(self) -> int:
+        return self.tile.index
+
+
+@dataclass(frozen=True)
+class QAStage:
+    """The label-free guard (:mod:`tunnelclean.denoise.qa`) over every tile's voxels and
+    predictions; seconds from files the other stages hold, so never cached."""
+
+    name: ClassVar[str] = "qa"
+    spec: MethodSpec
+
+    def run(self, method, tiles: TilesResult, voxels: list[VoxelResult],
+            probs: list[InferenceResult]) -> dict:
+        return qa_from_files(method, tiles.plan, [{"index": t.index} for t in tiles.tiles],
+                             [{"path": v.path} for v in voxels], [{"path": p.path} for p in probs])
+
+
+@dataclass(frozen=True)
+class MergeResult:
+    codes: str | None            # codes.npy, keep.npy, prob.npy (file-based routes)
+    keep: str | None
+    prob: str | None
+
+
+@dataclass(frozen=True)
+class MergeStage:
+    """Every point's class code, keep flag and removal probability, from the tile whose core
+    holds it, in input order."""
+
+    name: ClassVar[str] = "merge"
+    inference_keys: list[str]
+    scheme: str
+
+    @property
+    def key(self) -> str:
+        return key_of("merge", self.inference_keys, self.scheme)
+
+    def run(self, folder, tiles: TilesResult, voxels: list[VoxelResult],
+            probs: list[InferenceResult]) -> MergeResult:
+        from tunnelclean.labels import get_scheme
+
+        res = tilefiles.merge_files([{"path": t.path} for t in tiles.tiles],
+                                    [{"path": v.path} for v in voxels],
+                                    [{"path": p.path} for p in probs], tiles.n,
+                                    get_scheme(self.scheme), Path(folder))
+        return MergeResult(res["codes"], res["keep"], res["prob"])
+
+
+@dataclass(frozen=True)
+class OutputsResult:
+    names: dict[str, str]        # output kind -> file name
+    counts: dict[int, int]       # LAS class code -> points
+    paths: dict[str, str]        # output kind -> where the stage wrote it
+
+
+@dataclass(frozen=True)
+class OutputsStage:
+    """Stream the input again and write the outputs asked for (labelled, clean, noise)."""
+
+    name: ClassVar[str] = "outputs"
+    input: str
+    merge_key: str
+    chunk_size: int
+    outputs: tuple[str, ...]
+
+    @property
+    def key(self) -> str:
+        return key_of("outputs", self.merge_key, self.chunk_size, list(self.outputs))
+
+    def run(self, folder, merged: MergeResult) -> OutputsResult:
+        folder = Path(folder)
+        outs, counts = tilefiles.write_outputs(Path(self.input), dataclasses.asdict(merged), folder,
+                                               self.chunk_size, tuple(self.outputs))
+        return OutputsResult(dict(outs.names), {int(k): int(v) for k, v in counts.items()},
+                             {k: str(folder / v) for k, v in outs.names.items()})
+
+
+@dataclass(frozen=True)
+class DenoiseRun:
+    """The record of a run of the sequence: every stage's result, and the keys that name them."""
+
+    request: RunRequest
+    method: MethodRecord
+    ingest: Ingested
+    voxel: float | None
+    grid_origin: list[float]
+    axis: AxisResult
+    tiles: TilesResult
+    voxels: list[VoxelResult]
+    probs: list[InferenceResult]
+    qa: dict
+    merge: MergeResult
+    outputs: OutputsResult
+    keys: dict[str, str]
+    streamed: bool               # the file-based stages ran (the streamed and flow routes)
+
+    @property
+    def n_voxels(self) -> int:
+        return sum(v.voxels for v in self.voxels)
+
+
+class StageRunner(Protocol):
+    """How a route executes the stages of :func:`run_sequence`."""
+
+    #: Whether the route runs the file-based stages (summary.json's "streamed").
+    streamed: bool
+
+    def method(self, spec: MethodSpec) -> MethodRecord:
+        """Load the method (once per process) and describe it."""
+        ...
+
+    def run(self, stage, *upstream):
+        """Execute one stage on its upstream results; returns the stage's result."""
+        ...
+
+    def run_tiles(self, jobs: list[TileJob]) -> Iterable[tuple[VoxelResult, InferenceResult]]:
+        """Execute every tile's voxel and inference stages; yields their results in tile order."""
+        ...
+
+
+def run_sequence(req: RunRequest, runner: StageRunner, progress: ProgressFn | None = None
+                 ) -> DenoiseRun:
+    """The denoise stages in order, each executed by ``runner``; ``progress`` gets a
+    :class:`Progress` as each tile's inference finishes."""
+    method = runner.method(req.spec)
+    ingest = runner.run(IngestStage(req.input))
+    voxel = decide_voxel(req.voxel, req.spec.method, method.voxel, req.sensor)
+    axis_stage = AxisStage(req.input, ingest.sha256, req.curved, req.chunk_size)
+    axis = runner.run(axis_stage)
+    tile_stage = TileStage(req.input, axis_stage.key, req.tile_length, req.margin, req.chunk_size,
+                           method.features)
+    tiles = runner.run(tile_stage, axis)
+    origin = grid_origin(req.input, axis.world_min)
+    jobs = []
+    for t in tiles.tiles:
+        vs = VoxelStage(tile_stage.key, t.index, voxel, origin)
+        jobs.append(TileJob(t, vs, InferenceStage(vs.key, t.index, req.spec, method.weights,
+                                                  req.seed + t.index)))
+    voxels, probs = [], []
+    for v, p in runner.run_tiles(jobs):
+        voxels.append(v)
+        probs.append(p)
+        if progress:
+            progress(Progress("inference", len(probs), len(jobs)))
+    qa = runner.run(QAStage(req.spec), tiles, voxels, probs)
+    merge_stage = MergeStage([j.inference.key for j in jobs], method.scheme)
+    merged = runner.run(merge_stage, tiles, voxels, probs)
+    outputs_stage = OutputsStage(req.input, merge_stage.key, req.chunk_size, tuple(req.outputs))
+    outputs = runner.run(outputs_stage, merged)
+    return DenoiseRun(request=req, method=method, ingest=ingest, voxel=voxel, grid_origin=origin,
+                      axis=axis, tiles=tiles, voxels=voxels, probs=probs, qa=qa, merge=merged,
+                      outputs=outputs, keys={"axis": axis_stage.key, "tile": tile_stage.key,
+                                             "merge": merge_stage.key,
+                                             "outputs": outputs_stage.key},
+                      streamed=runner.streamed)
