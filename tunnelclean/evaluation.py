@@ -172,10 +172,10 @@ def table4_markdown(df: pd.DataFrame) -> str:
 
 
 def _figures(path: Path, truth: np.ndarray, preds: dict, scheme, png: Path) -> None:
-    from tunnelclean.geometry.axis import fit_axis
+    from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
     from tunnelclean.report.plots import plot_side_by_side
 
     xyz = read(path).world
-    cl = fit_axis(xyz[:: max(1, len(xyz) // 200_000)])
+    cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])   # the sample denoise fits
     loc = cl.to_local(xyz)
     plot_side_by_side(loc, truth, preds, scheme, png)
