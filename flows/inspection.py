@@ -73,7 +73,7 @@ def _lining_codes(scheme_name: str) -> list[int] | None:
     scheme = get_scheme(scheme_name)
     if set(scheme.keep) == {"lining"}:
         return None
-    return [int(c) for n, c in zip(scheme.classes, scheme.codes) if n == "lining"]
+    return [int(scheme.codes[scheme.index("lining")])]
 
 
 def _link(src: Path, dst: Path) -> None:
