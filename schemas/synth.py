@@ -200,6 +200,10 @@ class RockParams(Strict):
 
     amplitude: NonNegRange = 0.0      # m, standard deviation of the undulation (0: smooth lining)
     scale: PositiveRange = (0.3, 2.0)  # m, wavelength of the undulation
+    # drill-and-blast overbreak is rough at every scale: octaves > 1 add waves at half, quarter ...
+    # the wavelength, each with ``persistence`` times the previous amplitude (total std unchanged)
+    octaves: int = Field(1, ge=1, le=6)
+    persistence: float = Field(0.6, gt=0.0, le=1.0)
 
 
 class CatenaryParams(Strict):
@@ -318,16 +322,17 @@ def _merge(base: dict, over: dict) -> dict:
 class SynthesizeParams(Strict):
     """Parameters of the synthesize flow."""
 
-    preset: str | None = "dpt"
+    preset: str | None = Field("dpt", description="generator preset (data/configs/NAME.yaml) or "
+                               "a YAML path")
     config: SynthParams | None = None      # overrides the preset when given
-    n: int = Field(20, ge=1, le=100_000)
-    out: Path = Path("data/synthetic")
-    seed: int = Field(0, ge=0)
-    workers: int | None = Field(None, ge=1)
-    dask_address: str | None = None
-    start_index: int = Field(0, ge=0)
+    n: int = Field(20, ge=1, le=100_000, description="number of samples")
+    out: Path = Field(Path("data/synthetic"), description="output folder")
+    seed: int = Field(0, ge=0, description="run seed; sample i uses (seed, i)")
+    workers: int | None = Field(None, ge=1, description="parallel workers (default: CPU cores)")
+    dask_address: str | None = Field(None, description="existing Dask scheduler (prefect engine)")
+    start_index: int = Field(0, ge=0, description="index of the first sample")
     overrides: dict | None = None           # dotted keys, e.g. {"length": 5}
-    overwrite: bool = False
+    overwrite: bool = Field(False, description="replace existing samples")
 
 
 def load_preset(name_or_path: str | Path) -> SynthParams:
@@ -344,9 +349,31 @@ def load_preset(name_or_path: str | Path) -> SynthParams:
         raise ConfigError(f"{p}: no such generator preset (available: {', '.join(avail)})")
     try:
         data = yaml.safe_load(p.read_text())
+        if isinstance(data, dict) and "extends" in data:
+            base = load_preset(data.pop("extends")).model_dump(mode="json")
+            data = _extend(base, data)
         return SynthParams.model_validate(data)
+    except ConfigError:
+        raise
     except Exception as exc:
         raise ConfigError(f"{p}: invalid generator preset: {exc}") from exc
+
+
+def _extend(base: dict, child: dict) -> dict:
+    """A preset that ``extends`` another: its keys override the base's (nested dicts merged);
+    its ``variants`` / ``sensors`` merge by name: an entry named like a base entry takes its new
+    ``weight`` and merges its ``set`` into the base's, ``weight: 0`` drops it, a new name is added."""
+    out = _merge(base, {k: v for k, v in child.items() if k not in ("variants", "sensors")})
+    for key in ("variants", "sensors"):
+        if key not in child:
+            continue
+        entries = {v["name"]: dict(v) for v in (base.get(key) or [])}
+        for v in child[key] or []:
+            old = entries.get(v["name"], {"name": v["name"], "weight": 1.0, "set": {}})
+            entries[v["name"]] = {"name": v["name"], "weight": v.get("weight", old["weight"]),
+                                  "set": _merge(old.get("set") or {}, v.get("set") or {})}
+        out[key] = [v for v in entries.values() if v["weight"] > 0] or None
+    return out
 
 
 def apply_overrides(params: SynthParams, overrides: dict | None) -> SynthParams:

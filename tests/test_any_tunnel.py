@@ -133,6 +133,25 @@ def test_rock_roughness_moves_the_lining_off_the_profile():
     assert np.std(r_r - 2.75) == pytest.approx(0.04, rel=0.35)
 
 
+def test_rock_octaves_add_short_wavelength_roughness_at_the_same_std():
+    """Drill-and-blast overbreak: more octaves keep the surface's standard deviation but make
+    neighbouring points along the profile differ more (short-wavelength bumps)."""
+    def radii(octaves):
+        t = generate(_params(resolution=0.02, rock={"amplitude": 0.05, "scale": 2.0,
+                                                     "octaves": octaves}), 11)
+        loc = _local(t)[t.component == 0]
+        ring = np.abs(loc[:, 0] - 3.0) < 0.011          # one row of points across the profile
+        ang = np.arctan2(loc[ring, 2], loc[ring, 1])
+        order = np.argsort(ang)
+        return np.hypot(loc[ring, 1], loc[ring, 2])[order] - 2.75
+
+    one, three = radii(1), radii(3)
+    assert np.std(three) == pytest.approx(0.05, rel=0.4)
+    assert np.std(one) == pytest.approx(0.05, rel=0.4)
+    step = lambda r: np.median(np.abs(np.diff(r)))     # noqa: E731
+    assert step(three) > 1.5 * step(one)
+
+
 def test_railway_and_road_clutter_hang_under_the_roof():
     t = generate(_params(ancillary={"catenary": {"enabled": True, "drop": 0.6},
                                     "hanging": {"enabled": True, "per_100m": 60.0}}), 5)
@@ -320,3 +339,23 @@ def test_longest_lost_run_wraps_and_skips_holes():
     kept[7] = False
     assert _longest_lost_run(measured, kept) == 4     # 3, 4, (5 unmeasured), 6, 7
     assert _longest_lost_run(measured, np.zeros(12, bool)) == 11
+
+
+def test_a_preset_that_extends_another_merges_variants_by_name(tmp_path):
+    """any-rough = any with rough rock on the unlined kinds, more line scanners, no road ellipse:
+    a named variant's ``set`` merges into the base's, ``weight: 0`` drops it, the rest is kept."""
+    base, rough = load_preset("any"), load_preset("any-rough")
+    b = {v.name: v for v in base.variants}
+    r = {v.name: v for v in rough.variants}
+    assert "road-ellipse" in b and "road-ellipse" not in r
+    hs = r["horseshoe-double-track"].set
+    assert hs["rock"]["octaves"] == 3 and hs["rock"]["amplitude"] == [0.02, 0.10]
+    assert hs["ancillary"] == b["horseshoe-double-track"].set["ancillary"]   # inherited
+    assert rough.noise == base.noise and rough.length == base.length
+    assert {s.name: s.weight for s in rough.sensors}["profile"] == 4
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("extends: no-such-preset\nname: x\n")
+    from tunnelclean.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="no-such-preset"):
+        load_preset(bad)

@@ -100,6 +100,9 @@ def resolve(params: SynthParams, rng: np.random.Generator) -> dict:
     rock = {"amplitude": sample(params.rock.amplitude, rng), "scale": None}
     if rock["amplitude"] > 0:
         rock["scale"] = sample(params.rock.scale, rng)
+    if params.rock.octaves > 1:
+        rock["octaves"] = params.rock.octaves
+        rock["persistence"] = params.rock.persistence
     d = params.density
     dens = {"scanner_spacing": sample(d.scanner_spacing, rng),
             "reference_range": sample(d.reference_range, rng),
@@ -348,20 +351,31 @@ class _Density:
 
 class _Rock:
     """Unlined rock / shotcrete undulation along the surface normal: a sum of random plane waves
-    in (chainage, profile arc length) with the given standard deviation and wavelength."""
+    in (chainage, profile arc length) with the given standard deviation and wavelength; with
+    ``octaves`` > 1, further sets of waves at half, a quarter ... of the wavelength, each octave's
+    amplitude ``persistence`` times the one before, the sum scaled back to ``amplitude``."""
 
-    def __init__(self, amplitude: float, scale: float, rng: np.random.Generator, n: int = 12):
+    def __init__(self, amplitude: float, scale: float, rng: np.random.Generator, n: int = 12,
+                 octaves: int = 1, persistence: float = 0.6):
         self.amplitude = amplitude
-        ang = rng.uniform(0, np.pi, n)
-        wl = scale * rng.uniform(0.5, 2.0, n)
-        self.k = np.stack([np.cos(ang), np.sin(ang)], 1) * (2 * np.pi / wl)[:, None]
-        self.phase = rng.uniform(0, 2 * np.pi, n)
+        ks, phases, weights = [], [], []
+        for o in range(octaves):
+            ang = rng.uniform(0, np.pi, n)
+            wl = (scale / 2 ** o) * rng.uniform(0.5, 2.0, n)
+            ks.append(np.stack([np.cos(ang), np.sin(ang)], 1) * (2 * np.pi / wl)[:, None])
+            phases.append(rng.uniform(0, 2 * np.pi, n))
+            weights.append(np.full(n, persistence ** o))
+        self.k = np.concatenate(ks)
+        self.phase = np.concatenate(phases)
+        w = np.concatenate(weights)
+        # each cosine has variance 1/2: the weighted sum has variance sum(w^2)/2
+        self.weight = w * np.sqrt(2.0 / np.sum(w ** 2))
 
     def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         out = np.zeros(len(s))
-        for (ks, ku), ph in zip(self.k, self.phase):
-            out += np.cos(ks * s + ku * u + ph)
-        return out * (self.amplitude * np.sqrt(2.0 / len(self.phase)))
+        for (ks, ku), ph, w in zip(self.k, self.phase, self.weight):
+            out += w * np.cos(ks * s + ku * u + ph)
+        return out * self.amplitude
 
 
 def generate(params: SynthParams, seed) -> SyntheticTunnel:
@@ -393,7 +407,9 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     columns = [piece.at(surf.v_grid) for piece, surf in zip(profile.pieces, lining)]
     # density variation thins every real surface the same way, on the grids before positions
     density = _Density(params.density, rec["density"], L, res, rng)
-    rock = _Rock(rec["rock"]["amplitude"], rec["rock"]["scale"], rng) \
+    rock = _Rock(rec["rock"]["amplitude"], rec["rock"]["scale"], rng,
+                 octaves=rec["rock"].get("octaves", 1),
+                 persistence=rec["rock"].get("persistence", 0.6)) \
         if rec["rock"]["amplitude"] > 0 else None
     x_min = min(profile.pavement_x)
     for surf, (xz, _, _) in zip(lining, columns):
