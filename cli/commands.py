@@ -1,6 +1,6 @@
 """The ``tunnelclean`` command line. Each command builds the same pydantic parameter model the
 Prefect flow takes, then runs the core directly (``--engine local``, no server needed) or the flow
-(``--engine prefect``). denoise, train and inspect generate their options from the model's fields
+(``--engine prefect``). The commands generate their options from the model's fields
 (:func:`tunnelclean_cli.options.from_model`): a default or a help text is declared once, there."""
 from __future__ import annotations
 
@@ -13,13 +13,15 @@ from typing import Optional
 
 import typer
 
-from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.errors import TunnelcleanError
 from tunnelclean_cli.options import default_of, from_model, help_of
-from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_schemas.denoise import DemoParams, DenoiseParams
+from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.inspect import InspectParams
 from tunnelclean_schemas.model import ModelConfig
-from tunnelclean_schemas.train import TrainParams
+from tunnelclean_schemas.sections import CompareParams, SectionsParams
+from tunnelclean_schemas.synth import SynthesizeParams
+from tunnelclean_schemas.train import EnsembleTrainParams, TrainParams
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Clean tunnel point clouds and measure lining deformation.")
@@ -107,32 +109,24 @@ def _parse_sets(sets: list[str] | None) -> dict | None:
 
 @app.command()
 @friendly
+@from_model(SynthesizeParams, exclude=["config", "overrides"])
 def synthesize(
-    preset: str = typer.Option("dpt", help="generator preset (data/configs/NAME.yaml) or a YAML path"),
-    n: int = typer.Option(20, "--n", help="number of samples"),
-    out: Path = typer.Option(Path("data/synthetic"), help="output folder"),
-    seed: int = typer.Option(0, help="run seed; sample i uses (seed, i)"),
-    workers: Optional[int] = typer.Option(None, help="parallel workers (default: CPU cores)"),
-    start_index: int = typer.Option(0, help="index of the first sample"),
+    params,
     set_: Optional[list[str]] = typer.Option(None, "--set", help="override, e.g. --set length=5"),
     engine: str = typer.Option("local", help="local (process pool) or prefect (flow on Dask)"),
-    dask_address: Optional[str] = typer.Option(None, help="existing Dask scheduler (prefect engine)"),
-    overwrite: bool = typer.Option(False, help="replace existing samples"),
-    verbose: bool = typer.Option(False, "-v", "--verbose"),
+    verbose: bool = typer.Option(False, "-v/-q", "--verbose/--quiet"),
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Generate labelled synthetic tunnels (LAZ + JSON sidecar each, and a manifest)."""
     from tunnelclean_flows.runners import local_workers
-    from tunnelclean_schemas.synth import SynthesizeParams
 
     from tunnelclean.io import check_output_dir
 
     _setup_logging(verbose)
-    check_output_dir(out)
-    params = SynthesizeParams(preset=preset, n=n, out=out, seed=seed,
-                              workers=local_workers(workers) if engine == "local" else workers,
-                              start_index=start_index, overrides=_parse_sets(set_),
-                              dask_address=dask_address, overwrite=overwrite)
+    check_output_dir(params.out)
+    params = params.model_copy(update={
+        "workers": local_workers(params.workers) if engine == "local" else params.workers,
+        "overrides": _parse_sets(set_)})
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
             from tunnelclean_flows.server import api_server
@@ -144,10 +138,10 @@ def synthesize(
         from tunnelclean.console import progress
         from tunnelclean.synth.batch import synthesize_local
 
-        with progress("samples", "samples", total=n, fallback=lambda i, total, text: typer.echo(
+        with progress("samples", "samples", total=params.n, fallback=lambda i, total, text: typer.echo(
                 f"  [{i}/{total}] {text}", err=True)) as step:
             summary = synthesize_local(params, progress=lambda r: step(
-                n, f"{Path(r['laz']).name}: {r['n_points']:,} points"))
+                params.n, f"{Path(r['laz']).name}: {r['n_points']:,} points"))
     typer.echo(json.dumps({k: summary[k] for k in ("n", "total_points", "dataset_hash", "wall_s")},
                           indent=1))
 
@@ -327,52 +321,26 @@ def _windows(text: str | None, option: str = "--exclude-angles") -> list[tuple[f
 
 @app.command()
 @friendly
+@from_model(SectionsParams, arguments=["input"], exclude=["plots", "run_id"],
+            options={"n_arcs": {"decls": ("--arcs",)}, "by_ring": {"decls": ("--by-ring",)},
+                     "lining_only": {"decls": ("--lining-only",)},
+                     "compare_lining_only": {"decls": ("--compare-lining-only",)},
+                     "invert": {"decls": ("--invert",)}},
+            convert={"chainages": _floats,
+                     "lining_codes": lambda t: _numbers(t, "--lining-codes", int, "64,65"),
+                     "exclude_angles": _windows},
+            panels={"Stations": ["spacing", "chainages", "by_ring", "ring_field", "centreline",
+                                 "curved", "thickness"],
+                    "Fit": ["fit", "n_arcs", "invert", "robust", "lining_only", "lining_codes",
+                            "exclude_angles", "poor_rmse", "min_points"],
+                    "Compare": ["compare_with", "compare_source", "compare_lining_only"],
+                    "Design": ["design", "design_radius"]})
 def sections(
-    input: Path = typer.Argument(..., help="cloud: raw, labelled or clean output of denoise"),
-    out: Path = typer.Option(..., help="output folder (sections.parquet, plots)"),
-    spacing: Optional[float] = typer.Option(1.0, help="station spacing along the axis (m)"),
-    chainages: Optional[str] = typer.Option(None, help="explicit stations, e.g. 10,12.5,20"),
-    by_ring: bool = typer.Option(False, "--by-ring", help="one section per ring (point_source_id)"),
-    ring_field: str = typer.Option("point_source_id", help="ring attribute for --by-ring"),
-    thickness: float = typer.Option(0.1, help="slab thickness (m)"),
-    lining_only: bool = typer.Option(False, "--lining-only", help="fit only lining points"),
-    compare_lining_only: bool = typer.Option(False, "--compare-lining-only",
-                                             help="fit only lining points of --compare-with"),
-    lining_codes: str = typer.Option("64", help="classification codes that are lining"),
-    fit: str = typer.Option("circle", help="circle, ellipse, both (circle and ellipse) or arcs "
-                            "(a tangent-continuous chain of arcs: horseshoe, NATM, box...)"),
-    arcs: Optional[int] = typer.Option(None, "--arcs", help="arcs: 3 or 5 elements (default: "
-                                       "chosen per section by BIC)"),
-    invert: bool = typer.Option(False, "--invert", help="arcs: an invert arc closes the chain"),
-    robust: str = typer.Option("none", help="none, soft_l1 or huber (for raw clouds)"),
-    design_radius: Optional[float] = typer.Option(None, help="design radius (m) to compare with"),
-    design: Optional[Path] = typer.Option(None, help="design profile YAML (arcs and lines, or a "
-                                          "circle): deviation.parquet measures from it"),
-    exclude_angles: Optional[str] = typer.Option(None, help="angle windows to drop, e.g. -135:-45"),
-    compare_with: Optional[Path] = typer.Option(None, help="second cloud on the same stations "
-                                                "(Table 3: raw vs clean)"),
-    source: Optional[str] = typer.Option(None, help="label of the input (raw/clean/reference)"),
-    compare_source: Optional[str] = typer.Option(None, help="label of --compare-with"),
-    centreline: Optional[Path] = typer.Option(None, help="reuse centreline.json from another run"),
-    poor_rmse: float = typer.Option(0.02, help="RMSE (m) above which a fit is flagged poor"),
-    overwrite: bool = typer.Option(False),
+    params,
     engine: str = typer.Option("local", help="local or prefect (the sections flow)"),
 ):
     """Slice cross-sections along the axis and fit circles / ellipses / arcs into a Parquet
     table, with the per-degree deviation from the design (or the median section)."""
-    from tunnelclean_schemas.sections import SectionsParams
-
-    if by_ring:
-        spacing = None
-    params = SectionsParams(
-        input=input, out=out, spacing=spacing, chainages=_floats(chainages), by_ring=by_ring,
-        ring_field=ring_field, thickness=thickness, lining_only=lining_only,
-        compare_lining_only=compare_lining_only,
-        lining_codes=_numbers(lining_codes, "--lining-codes", int, "64,65"), fit=fit, robust=robust,
-        n_arcs=arcs, invert=invert, design=design,
-        design_radius=design_radius, exclude_angles=_windows(exclude_angles),
-        compare_with=compare_with, source=source, compare_source=compare_source,
-        centreline=centreline, poor_rmse=poor_rmse, overwrite=overwrite)
     if engine == "prefect":
         from tunnelclean_flows.sections import sections_flow
         from tunnelclean_flows.server import api_server
@@ -388,49 +356,27 @@ def sections(
 
 @app.command()
 @friendly
-def compare(
-    old: Path = typer.Argument(..., help="sections.parquet of the earlier inspection"),
-    new: Path = typer.Argument(..., help="sections.parquet of the later inspection"),
-    out: Path = typer.Option(Path("."), help="output folder"),
-    threshold: float = typer.Option(0.005, help="alert when a change exceeds this (m) ..."),
-    sigma_factor: float = typer.Option(3.0, help="... and this many combined sigma"),
-    fit: str = typer.Option("circle", help="circle, ellipse or arcs (then span and crown)"),
-):
+@from_model(CompareParams, arguments=["old", "new"], exclude=["overwrite"])
+def compare(params):
     """Per-station change in radius, centre and ovalisation (arcs: span and crown) between two
     inspection epochs, and per degree from each run's deviation.parquet."""
-    from tunnelclean_schemas.sections import CompareParams
     from tunnelclean.sectioning import compare_epochs
 
-    res = compare_epochs(CompareParams(old=old, new=new, out=out, threshold=threshold,
-                                       sigma_factor=sigma_factor, fit=fit))
+    res = compare_epochs(params)
     typer.echo(json.dumps(res, indent=1, default=str))
 
 
 @app.command()
 @friendly
+@from_model(EvaluateParams, arguments=["clouds"], exclude=["models", "overwrite"],
+            convert={"methods": lambda t: [m.strip() for m in t.split(",") if m.strip()] or None})
 def evaluate(
-    clouds: list[Path] = typer.Argument(..., help="labelled clouds or folders of them"),
-    out: Path = typer.Option(..., help="output folder (evaluation.parquet, table4.md, figures)"),
-    scheme: str = typer.Option("wuxi", help="class scheme to score in: wuxi, dpt or full"),
-    labels: str = typer.Option("codes", help="'codes' (LAS class codes) or a mapping such as "
-                               "'0:other,1-6:lining' (moshnet)"),
-    methods: Optional[str] = typer.Option(
-        None, help="comma list (default: the default model, the paper's model of the scheme, "
-        "point-transformer, ensemble, geometric, sor:10:1, sor:5:1, sor:5:2); randla@MODEL, "
-        "sor:K:sigma, radius:n:r, geometric:threshold"),
-    max_files: Optional[int] = typer.Option(None, help="at most this many files per folder"),
-    no_figures: bool = typer.Option(False, "--no-figures"),
+    params,
     engine: str = typer.Option("local", help="local or prefect (the evaluate flow)"),
     verbose: bool = typer.Option(False, "-v", "--verbose", help="Prefect / Dask INFO lines"),
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Run each method on labelled clouds and score it: the method's Table 4 and more."""
-    from tunnelclean_schemas.evaluate import EvaluateParams
-
-    params = EvaluateParams(clouds=clouds, out=out, scheme=scheme, labels=labels,
-                            methods=[m.strip() for m in methods.split(",") if m.strip()]
-                            if methods else None,
-                            max_files=max_files, figures=not no_figures)
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
             from tunnelclean_flows.evaluate import evaluate_flow
@@ -444,24 +390,20 @@ def evaluate(
         run(params, progress=lambda r: typer.echo(
             f"  {r['cloud']}: {r['method']:32s} OA {100 * r['oa']:6.2f}  mIoU {100 * r['miou']:6.2f}"
             f"  ({r['wall_s']:.1f} s)", err=True))
-    typer.echo((out / "table4.md").read_text())
+    typer.echo((params.out / "table4.md").read_text())
 
 
 @app.command("train-ensemble")
 @friendly
-def train_ensemble_cmd(
-    data: list[Path] = typer.Option(..., help="synthetic training folder(s)"),
-    val: list[Path] = typer.Option(..., help="synthetic validation folder(s)"),
-    out: Path = typer.Option(..., help="model folder, e.g. data/models/ensemble-wuxi"),
-    n_train: int = typer.Option(20_000, help="training points for the stack"),
-    n_search: int = typer.Option(6_000, help="points for each base model's grid search"),
-    seed: int = typer.Option(0),
-):
+@from_model(EnsembleTrainParams)
+def train_ensemble_cmd(params):
     """Train the stacked-ensemble baseline on the same synthetic data as the network."""
     from tunnelclean.baselines.ensemble import train_ensemble
 
     _setup_logging(True)
-    rec = train_ensemble(data, val, out, n_train=n_train, n_search=n_search, seed=seed)
+    rec = train_ensemble(params.data, params.val, params.out, scheme=params.scheme,
+                         voxel=params.voxel, n_train=params.n_train, n_search=params.n_search,
+                         seed=params.seed)
     typer.echo(json.dumps({k: rec[k] for k in ("val_oa", "val_miou", "wall_s")}, indent=1))
 
 
@@ -542,28 +484,25 @@ def run_stage(
 
 @app.command()
 @friendly
-def demo(
-    out: Path = typer.Option(Path("out/demo"), help="output folder"),
-    seed: int = typer.Option(7, help="seed of the embedded synthetic tunnel"),
-    model: str = typer.Option(DEFAULT_MODEL, help="model to clean it with"),
-):
+@from_model(DemoParams)
+def demo(params):
     """The main job on its embedded default: a synthetic curved metro tunnel with known truth,
     generated on the fly, cleaned with the shipped default model, scored against the truth."""
     import numpy as np
 
     from tunnelclean.labels import get_scheme
-    from tunnelclean_schemas.synth import SynthesizeParams
     from tunnelclean.denoise import denoise as run
     from tunnelclean.io import read
     from tunnelclean.metrics import confusion, scores
     from tunnelclean.synth.batch import synthesize_local
 
+    out = params.out
     src = out / "input"
-    man = synthesize_local(SynthesizeParams(preset="demo", n=1, out=src, seed=seed, workers=1,
-                                            overwrite=True))
+    man = synthesize_local(SynthesizeParams(preset="demo", n=1, out=src, seed=params.seed,
+                                            workers=1, overwrite=True))
     laz = src / man["samples"][0]["laz"]
     typer.echo(f"generated {laz} ({man['total_points']:,} points, curved, known truth)")
-    summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=model, overwrite=True))
+    summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=params.model, overwrite=True))
     _print_denoise(summary, out / "cleaned")
     scheme = get_scheme(summary["scheme"])
     truth = scheme.codes_to_index(read(laz).attributes["classification"])

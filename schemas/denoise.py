@@ -1,6 +1,7 @@
 """Parameters of the denoise flow and the ``tunnelclean denoise`` command."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal, get_args
 
 from pydantic import Field, model_validator
@@ -8,7 +9,7 @@ from pydantic import Field, model_validator
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean_schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
 
-__all__ = ["DenoiseParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS"]
+__all__ = ["DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS"]
 
 #: The segmentation methods a run can use.
 MethodName = Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"]
@@ -81,3 +82,11 @@ class DenoiseParams(Strict):
 #: The baselines' parameters when a method spec or an evaluation token leaves them out.
 BASELINE_DEFAULTS = {k: DenoiseParams.model_fields[k].default
                      for k in ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold")}
+
+
+class DemoParams(Strict):
+    """``tunnelclean demo``: the main job on its embedded default tunnel."""
+
+    out: OutputDir = Field(Path("out/demo"), description="output folder")
+    seed: int = Field(7, ge=0, description="seed of the embedded synthetic tunnel")
+    model: str = Field(DEFAULT_MODEL, description="model to clean it with")

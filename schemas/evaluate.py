@@ -23,15 +23,19 @@ def default_methods(scheme: str) -> list[str]:
 
 
 class EvaluateParams(Strict):
-    clouds: list[Path]                        # labelled clouds, or folders of them
-    out: OutputDir
-    scheme: SchemeName = "wuxi"
-    labels: str = "codes"                     # "codes" (LAS class codes) or e.g. "0:other,1-6:lining"
-    methods: list[str] | None = None          # default: default_methods(scheme)
+    clouds: list[Path] = Field(description="labelled clouds or folders of them")
+    out: OutputDir = Field(description="output folder (evaluation.parquet, table4.md, figures)")
+    scheme: SchemeName = Field("wuxi", description="class scheme to score in: wuxi, dpt or full")
+    labels: str = Field("codes", description="'codes' (LAS class codes) or a mapping such as "
+                        "'0:other,1-6:lining' (moshnet)")
+    methods: list[str] | None = Field(
+        None, description="comma list (default: the default model, the paper's model of the "
+        "scheme, point-transformer, ensemble, geometric, sor:10:1, sor:5:1, sor:5:2); "
+        "randla@MODEL, sor:K:sigma, radius:n:r, geometric:threshold")
     models: dict[str, str] = Field(default_factory=dict)   # method -> model (default per scheme)
-    max_files: int | None = Field(None, ge=1)  # per folder
-    figures: bool = True
-    isolate: bool = True                      # one process per run (honest peak memory)
+    max_files: int | None = Field(None, ge=1, description="at most this many files per folder")
+    figures: bool = Field(True, description="confusion and accuracy figures")
+    isolate: bool = Field(True, description="one process per run (honest peak memory)")
     overwrite: bool = True
 
     @model_validator(mode="after")

@@ -12,32 +12,42 @@ __all__ = ["SectionsParams", "CompareParams"]
 
 
 class SectionsParams(Strict):
-    input: InputFile
-    out: OutputDir
-    source: str | None = None                 # raw / clean / reference...; default from the name
-    compare_with: InputFile | None = None     # a second cloud fitted on the same stations
-    compare_source: str | None = None
-    spacing: float | None = Field(1.0, gt=0)
-    chainages: list[float] | None = None
-    by_ring: bool = False
-    ring_field: str = "point_source_id"
-    thickness: float = Field(0.1, gt=0)
-    lining_only: bool = False                 # fit only lining points of the input ...
-    compare_lining_only: bool = False         # ... and of --compare-with
-    lining_codes: list[int] = Field(default_factory=lambda: [64])
-    fit: Literal["circle", "ellipse", "both", "arcs"] = "circle"
-    n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: chosen by BIC)
-    invert: bool = False                      # arcs: an invert arc closes the chain below
-    robust: Literal["none", "soft_l1", "huber"] = "none"
-    design_radius: float | None = Field(None, gt=0)
-    design: InputFile | None = None           # design profile YAML (tunnelclean_schemas.design)
-    exclude_angles: list[tuple[float, float]] | None = None
-    centreline: Path | None = None            # reuse an axis (centreline.json) from another run
-    curved: Literal["auto", "yes", "no"] = "auto"
-    poor_rmse: float = Field(0.02, gt=0)
-    min_points: int = Field(20, ge=3)
+    input: InputFile = Field(description="cloud: raw, labelled or clean output of denoise")
+    out: OutputDir = Field(description="output folder (sections.parquet, plots)")
+    source: str | None = Field(None, description="label of the input (raw / clean / reference; "
+                               "default from the file name)")
+    compare_with: InputFile | None = Field(None, description="second cloud fitted on the same "
+                                           "stations (Table 3: raw vs clean)")
+    compare_source: str | None = Field(None, description="label of --compare-with")
+    spacing: float | None = Field(1.0, gt=0, description="station spacing along the axis (m)")
+    chainages: list[float] | None = Field(None, description="explicit stations (m), e.g. 10,12.5,20")
+    by_ring: bool = Field(False, description="one section per ring (--ring-field)")
+    ring_field: str = Field("point_source_id", description="ring attribute for --by-ring")
+    thickness: float = Field(0.1, gt=0, description="slab thickness (m)")
+    lining_only: bool = Field(False, description="fit only lining points of the input")
+    compare_lining_only: bool = Field(False, description="fit only lining points of --compare-with")
+    lining_codes: list[int] = Field(default_factory=lambda: [64],
+                                    description="classification codes that are lining")
+    fit: Literal["circle", "ellipse", "both", "arcs"] = Field(
+        "circle", description="circle, ellipse, both (circle and ellipse) or arcs (a "
+        "tangent-continuous chain of arcs: horseshoe, NATM, box...)")
+    n_arcs: Literal[3, 5] | None = Field(None, description="arcs: 3 or 5 elements (default: "
+                                         "chosen per section by BIC)")
+    invert: bool = Field(False, description="arcs: an invert arc closes the chain below")
+    robust: Literal["none", "soft_l1", "huber"] = Field(
+        "none", description="none, soft_l1 or huber (for raw clouds)")
+    design_radius: float | None = Field(None, gt=0, description="design radius (m) to compare with")
+    design: InputFile | None = Field(None, description="design profile YAML (arcs and lines, or a "
+                                     "circle): deviation.parquet measures from it")
+    exclude_angles: list[tuple[float, float]] | None = Field(
+        None, description="angle windows to drop (degrees), e.g. -135:-45,80:100")
+    centreline: Path | None = Field(None, description="reuse centreline.json from another run")
+    curved: Literal["auto", "yes", "no"] = Field("auto", description="fit a curved axis: auto, "
+                                                 "yes or no")
+    poor_rmse: float = Field(0.02, gt=0, description="RMSE (m) above which a fit is flagged poor")
+    min_points: int = Field(20, ge=3, description="fewest points a section is fitted on")
     plots: bool = True
-    overwrite: bool = False
+    overwrite: bool = Field(False, description="replace an earlier run's outputs")
     run_id: str | None = None
 
     @model_validator(mode="after")
@@ -53,14 +63,16 @@ class SectionsParams(Strict):
 
 
 class CompareParams(Strict):
-    old: InputFile
-    new: InputFile
-    out: OutputDir
-    threshold: float = Field(0.005, gt=0)     # |dr|, centre shift, |d_span|, |d_crown| or a
-                                              # degree's |change| above this (m) raises an alert
-    sigma_factor: float = Field(3.0, gt=0)    # ... and only when it exceeds this many sigma
-    fit: Literal["circle", "ellipse", "arcs"] = "circle"
-    source: str | None = None                 # rows of this source (default: the first source
-                                              # both tables hold, e.g. clean before raw)
-    station_tolerance: float = Field(0.25, gt=0)
+    old: InputFile = Field(description="sections.parquet of the earlier inspection")
+    new: InputFile = Field(description="sections.parquet of the later inspection")
+    out: OutputDir = Field(Path("."), description="output folder")
+    threshold: float = Field(0.005, gt=0, description="alert when a change (|dr|, centre shift, "
+                             "|d_span|, |d_crown| or a degree's change) exceeds this (m) ...")
+    sigma_factor: float = Field(3.0, gt=0, description="... and this many combined sigma")
+    fit: Literal["circle", "ellipse", "arcs"] = Field(
+        "circle", description="circle, ellipse or arcs (then span and crown)")
+    source: str | None = Field(None, description="rows of this source (default: the first "
+                               "source both tables hold, e.g. clean before raw)")
+    station_tolerance: float = Field(0.25, gt=0, description="stations this close (m) are the "
+                                     "same station")
     overwrite: bool = True

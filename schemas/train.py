@@ -9,7 +9,7 @@ from pydantic import Field
 from tunnelclean_schemas.classes import SchemeName
 from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize
 
-__all__ = ["TrainParams", "DEFAULT_VOXEL"]
+__all__ = ["TrainParams", "EnsembleTrainParams", "DEFAULT_VOXEL"]
 
 #: Voxel size (m) a model of each scheme is trained at, unless set: dpt is UAV photogrammetry
 #: whose noise clusters are sampled at 5 cm (Table 1), wuxi is TLS.
@@ -49,3 +49,16 @@ class TrainParams(Strict):
                                   "wuxi) on your own labelled clouds")
     labels: str = Field("codes", description="label mapping of the data, e.g. "
                         "'0:other,1-6:lining'")
+
+
+class EnsembleTrainParams(Strict):
+    """The stacked-ensemble baseline, trained on the same synthetic data as the network."""
+
+    data: list[Path] = Field(description="synthetic training folder(s)")
+    val: list[Path] = Field(description="synthetic validation folder(s)")
+    out: OutputDir = Field(description="model folder, e.g. data/models/ensemble-wuxi")
+    scheme: SchemeName | None = Field(None, description="class scheme (default: the data's)")
+    voxel: VoxelSize | None = Field(None, description="voxel size (m); default per scheme")
+    n_train: int = Field(20_000, ge=100, description="training points for the stack")
+    n_search: int = Field(6_000, ge=100, description="points for each base model's grid search")
+    seed: int = Field(0, ge=0, description="seed of the subsamples and the models")

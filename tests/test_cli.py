@@ -111,3 +111,53 @@ def test_station_count_is_bounded_by_the_cloud():
     with pytest.raises(ConfigError, match="at least 0.3 m"):
         stations_regular(None, 1e-7, 0.0, 30.0, max_count=100)
     assert np.allclose(stations_regular(None, 0.3, 0.0, 30.0, max_count=101), np.arange(101) * 0.3)
+
+
+COMMAND_MODELS = {
+    "denoise": "tunnelclean_schemas.denoise:DenoiseParams",
+    "inspect": "tunnelclean_schemas.inspect:InspectParams",
+    "train": "tunnelclean_schemas.train:TrainParams",
+    "train-ensemble": "tunnelclean_schemas.train:EnsembleTrainParams",
+    "sections": "tunnelclean_schemas.sections:SectionsParams",
+    "compare": "tunnelclean_schemas.sections:CompareParams",
+    "evaluate": "tunnelclean_schemas.evaluate:EvaluateParams",
+    "synthesize": "tunnelclean_schemas.synth:SynthesizeParams",
+    "demo": "tunnelclean_schemas.denoise:DemoParams",
+}
+
+
+@pytest.mark.parametrize("name", list(COMMAND_MODELS))
+def test_each_option_has_the_default_and_help_of_its_model_field(name):
+    """A parameter is declared once: every option a command shares with its parameter model
+    shows that field's default and help text, and a model field the command offers is not
+    declared a second time by hand."""
+    import importlib
+
+    import typer.main
+
+    mod, cls = COMMAND_MODELS[name].split(":")
+    model = getattr(importlib.import_module(mod), cls)
+    cmd = typer.main.get_command(app).commands[name]
+    shared = [p for p in cmd.params if p.name in model.model_fields]
+    assert len(shared) >= 2, name
+    for p in shared:
+        info = model.model_fields[p.name]
+        if info.description is not None:
+            assert getattr(p, "help", None) in (None, info.description), (name, p.name)
+        if info.is_required() or not hasattr(p, "default"):
+            continue
+        want = info.get_default(call_default_factory=True)
+        got = p.default
+        if isinstance(want, (list, tuple)) and isinstance(got, str):   # a comma-list option
+            want = ",".join(map(str, want))
+        if hasattr(want, "__fspath__"):
+            want, got = str(want), str(got)
+        assert got == want, (name, p.name, got, want)
+
+
+def test_sections_by_ring_needs_no_spacing(tube_cloud, tmp_path):
+    """--by-ring stations are the rings, whatever --spacing says."""
+    from tunnelclean_schemas.sections import SectionsParams
+
+    p = SectionsParams(input=write(tmp_path / "t.laz", tube_cloud), out=tmp_path / "s", by_ring=True)
+    assert p.spacing == 1.0 and p.station_spacing is None
