@@ -133,7 +133,8 @@ def test_tiny_model_overfits_a_tiny_set(tiny_data, tmp_path):
         assert (tmp_path / "m" / f).exists(), f
     record = json.loads((tmp_path / "m" / "record.json").read_text())
     assert record["scheme"] == "wuxi" and record["voxel"] == 0.08
-    assert len(record["history"]) == 6 and record["trained_on"] == "synthetic data only"
+    # copies without the generator's manifest: the record cannot vouch that they are synthetic
+    assert len(record["history"]) == 6 and record["trained_on"].startswith("labelled clouds")
     assert record["weights_sha256"] == _sha(tmp_path / "m" / "model.pt")   # the final record too
     import pandas as pd
 
@@ -145,6 +146,7 @@ def test_tiny_model_overfits_a_tiny_set(tiny_data, tmp_path):
 
 def test_training_record_names_its_data(tiny_data, tmp_path):
     rec = train(_params(tiny_data, tmp_path / "m", epochs=1, steps_per_epoch=2))
+    assert rec["trained_on"] == "synthetic data only"
     assert rec["train_data"]["folders"][0]["dataset_hash"].startswith("sha256:")
     assert rec["val_files"] == ["wuxi_00000.laz"] and rec["n_val_voxels"] > 0
 
@@ -277,3 +279,18 @@ def test_optional_input_features(rng):
     assert 0 <= f[:, 7].min() and f[:, 7].max() <= 1
     out = RandLANet(cfg)(collate([p]))
     assert out.shape == (1, cfg.num_points, 2)
+
+
+def test_fine_tuning_on_synthetic_data_records_its_lineage(tiny_data, tmp_path):
+    """A model fine-tuned from a synthetic-only model on more synthetic data stays "synthetic
+    data only" and names the weights it started from and what they cost."""
+    train(_params(tiny_data, tmp_path / "a", epochs=1, steps_per_epoch=2))
+    first = json.loads((tmp_path / "a" / "record.json").read_text())
+    rec = train(_params(tiny_data, tmp_path / "b", epochs=1, steps_per_epoch=2,
+                        init_from=str(tmp_path / "a")))
+    assert rec["trained_on"] == "synthetic data only (fine-tuned from a)"
+    lin = rec["init_from"]
+    assert lin["weights_sha256"] == first["weights_sha256"] == _sha(tmp_path / "a" / "model.pt")
+    assert lin["epochs"] == 1 and lin["wall_s"] == pytest.approx(first["wall_s"])
+    assert lin["train_data"]["folders"][0]["dataset_hash"] == first["train_data"]["folders"][0][
+        "dataset_hash"]

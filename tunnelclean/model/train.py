@@ -103,6 +103,18 @@ def _write_log(history: list[dict], out: Path) -> None:
         df.to_parquet(tmp, index=False)
 
 
+def _trained_on(params: TrainParams, base_rec: dict | None) -> str:
+    """What the weights have seen: "synthetic data only" while every step (and the starting
+    model's, when fine-tuning) used the generator's own labels; otherwise the user's clouds."""
+    synthetic = params.labels == "codes" and all(
+        (dataset_info([d]).get("folders") or [{}])[0].get("preset") for d in params.data)
+    if base_rec is None:
+        return "synthetic data only" if synthetic else f"labelled clouds {[str(d) for d in params.data]}"
+    if synthetic and str(base_rec.get("trained_on", "")).startswith("synthetic data only"):
+        return f"synthetic data only (fine-tuned from {base_rec.get('name', params.init_from)})"
+    return f"fine-tuned from {params.init_from} on {[str(d) for d in params.data]}"
+
+
 def train(params: TrainParams, progress=None) -> dict:
     """Train (or resume) and return the training record; writes weights, record, log and plot."""
     t_start = time.perf_counter()
@@ -119,7 +131,7 @@ def train(params: TrainParams, progress=None) -> dict:
     if vinfo["scheme"] not in (None, scheme_name):
         raise ConfigError(f"validation data is scheme {vinfo['scheme']!r}, training {scheme_name!r}")
     scheme = get_scheme(scheme_name)
-    init = None
+    init = base_rec = None
     if params.init_from:
         from tunnelclean_schemas.model import ModelConfig
         from tunnelclean.model.store import load_model
@@ -179,9 +191,13 @@ def train(params: TrainParams, progress=None) -> dict:
         "threads": torch.get_num_threads(),
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpus": os.cpu_count()},
-        "trained_on": ("synthetic data only" if params.labels == "codes" and not params.init_from
-                       else f"fine-tuned from {params.init_from} on {[str(d) for d in params.data]}"),
+        "trained_on": _trained_on(params, base_rec),
     }
+    if base_rec is not None:     # the lineage: what the starting weights were and what they cost
+        record["init_from"] = {k: base_rec.get(k) for k in (
+            "name", "weights_sha256", "trained_on", "train_data", "best_epoch", "val_miou", "wall_s")}
+        record["init_from"]["epochs"] = len(base_rec.get("history") or [])
+        record["init_from"]["arg"] = params.init_from
     stopped = "epochs"
     for epoch in range(start_epoch, params.epochs):
         te = time.perf_counter()
