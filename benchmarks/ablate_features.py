@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def tiles_for(data: Path | None, n: int, work: Path):
     from tunnelclean.labels import get_scheme
-    from tunnelclean.model.dataset import load_tile
+    from tunnelclean.model.labelled_tiles import load_tile
 
     if data is None:
         import sys
@@ -58,7 +58,7 @@ def main():
     ap.add_argument("--tiles", type=int, default=8)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "ablation")
     a = ap.parse_args()
-    import tunnelclean.model.data as data
+    import tunnelclean.model.patches as data
     from tunnelclean_schemas.model import ModelConfig
     from tunnelclean.model.store import load_model
 

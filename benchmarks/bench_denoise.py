@@ -66,7 +66,7 @@ FLOORS = r"""
 import json, sys, time
 import laspy, numpy as np, torch
 from tunnelclean.io import read
-from tunnelclean.denoise.stages import axis_sample_step, fit_centreline, voxelize_tile, grid_origin_of
+from tunnelclean.denoise.ops import axis_sample_step, fit_centreline, voxelize_tile, grid_origin_of
 from tunnelclean.denoise.methods import MethodSpec, get_method
 path, out = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter(); las = laspy.read(path); decode = time.perf_counter() - t0
@@ -77,7 +77,7 @@ cl = fit_centreline(xyz[::axis_sample_step(len(xyz))], "auto")
 g = voxelize_tile(xyz, m.voxel, grid_origin_of(path, xyz.min(axis=0)))
 sel = g.index[: 20 * m.cfg.num_points]          # a sample of voxels, each predicted once
 loc = cl.to_local(xyz[sel])
-from tunnelclean.model.data import make_tile
+from tunnelclean.model.patches import make_tile
 from tunnelclean.model.predict import predict_tile
 tile = make_tile(loc)
 predict_tile(m.model, make_tile(loc[: m.cfg.num_points]), m.cfg, stride=1.0)   # warm-up

@@ -119,7 +119,7 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     fixtures, cables, catenary) removed."""
     from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.qa import QAThresholds, surface_band
-    from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
+    from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample
     from tunnelclean.io import read
 

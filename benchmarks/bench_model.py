@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from open3d_ml_randlanet import copy_weights, load_open3d_randlanet  # noqa: E402
 from tunnelclean_schemas.model import model_preset  # noqa: E402
-from tunnelclean.model.data import collate, make_tile, make_patch  # noqa: E402
+from tunnelclean.model.patches import collate, make_tile, make_patch  # noqa: E402
 from tunnelclean.model.randlanet import RandLANet, count_parameters  # noqa: E402
 
 

@@ -348,7 +348,7 @@ def sections(
         with api_server():
             res = sections_flow(params)
     else:
-        from tunnelclean.sectioning import run_sections
+        from tunnelclean.section_tables import run_sections
 
         res = run_sections(params)
     typer.echo(json.dumps(res, indent=1, default=str))
@@ -360,7 +360,7 @@ def sections(
 def compare(params):
     """Per-station change in radius, centre and ovalisation (arcs: span and crown) between two
     inspection epochs, and per degree from each run's deviation.parquet."""
-    from tunnelclean.sectioning import compare_epochs
+    from tunnelclean.section_tables import compare_epochs
 
     res = compare_epochs(params)
     typer.echo(json.dumps(res, indent=1, default=str))

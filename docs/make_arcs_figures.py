@@ -21,7 +21,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from tunnelclean.io import PointCloud, write
-from tunnelclean.sectioning import compare_epochs, run_sections
+from tunnelclean.section_tables import compare_epochs, run_sections
 from tunnelclean.synth import generate
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.synth import SynthParams

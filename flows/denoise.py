@@ -11,7 +11,7 @@ from prefect import flow, get_run_logger
 from tunnelclean.denoise.outputs import prepare_out_dir, publish, write_summary
 from tunnelclean.denoise.run import build_summary, flow_cache_dir
 from tunnelclean.denoise.sequence import RunRequest
-from tunnelclean.io.staging import abandon_stage
+from tunnelclean.io.publish import abandon_stage
 from tunnelclean_flows.pipeline import denoise_stages
 from tunnelclean_flows.runners import dask_runner, deployment_runner
 from tunnelclean_schemas.denoise import DenoiseParams

@@ -25,11 +25,11 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
 from tunnelclean_flows.pipeline import denoise_stages, stage
 from tunnelclean_flows.runners import dask_runner, deployment_runner
 from tunnelclean_schemas.inspect import InspectParams
-from tunnelclean_tasks.stages import key_of
+from tunnelclean_tasks.cached_stages import key_of
 from tunnelclean.denoise.sequence import RunRequest
 from tunnelclean.io import file_hash
 from tunnelclean.io.common import check_room
-from tunnelclean.io.staging import space_needed
+from tunnelclean.io.publish import space_needed
 from tunnelclean.report.html import sections_headline, write_report, write_tunnel_index
 from tunnelclean.report.markdown import inspection_markdown, read_sections, section_rows
 
@@ -93,7 +93,7 @@ def _link(src: Path, dst: Path) -> None:
 @task(name="compare-epochs")
 def compare_stage(old_sections: str, new_sections: str, out: str, threshold: float, fit: str) -> dict:
     from tunnelclean_schemas.sections import CompareParams
-    from tunnelclean.sectioning import compare_epochs
+    from tunnelclean.section_tables import compare_epochs
 
     return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,
                                         threshold=threshold, fit=fit if fit != "both" else "circle"))
@@ -145,7 +145,7 @@ def index_stage(tunnel_dir: str) -> str:
 def inspect_flow(params: InspectParams) -> dict:
     """Run one inspection; returns the run record (also ``run.json`` in the run folder)."""
     from tunnelclean._version import code_version
-    from tunnelclean.denoise.stages import peak_rss_mb
+    from tunnelclean.denoise.ops import peak_rss_mb
 
     log = get_run_logger()
     t0 = time.perf_counter()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tunnelclean.denoise.sequence import DenoiseRun, ProgressFn, RunRequest, run_sequence
 from tunnelclean_tasks.qa import qa_task
-from tunnelclean_tasks.stages import STAGE_TASKS, damage, ingest_task, method_info_task
+from tunnelclean_tasks.cached_stages import STAGE_TASKS, damage, ingest_task, method_info_task
 
 __all__ = ["denoise_stages", "stage", "PrefectStageRunner"]
 

@@ -73,7 +73,7 @@ class DenoiseParams(Strict):
     def _room(self):
         """Refuse an output disk that cannot hold the outputs, before any work."""
         from tunnelclean.io.common import check_room
-        from tunnelclean.io.staging import space_needed
+        from tunnelclean.io.publish import space_needed
 
         check_room(self.out, space_needed(self.input, work_files=self.stream == "yes"))
         return self

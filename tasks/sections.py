@@ -4,7 +4,7 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from tunnelclean.sectioning import compare_epochs, run_sections
+from tunnelclean.section_tables import compare_epochs, run_sections
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 
 __all__ = ["sections_task", "compare_task"]

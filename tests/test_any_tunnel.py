@@ -12,7 +12,7 @@ from tunnelclean.denoise.qa import QAThresholds, SurfaceCheck, training_shares
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.tiling import plan_tiles
 from tunnelclean.labels import get_scheme
-from tunnelclean.model.data import SECTION_REF, section_envelope
+from tunnelclean.model.patches import SECTION_REF, section_envelope
 from tunnelclean.synth import generate
 from tunnelclean.synth.alignment import Alignment
 from tunnelclean.synth.profile import Profile, multicentre_arcs
@@ -198,7 +198,7 @@ def test_envelope_depth_tells_the_lining_from_what_hangs_inside_whatever_the_siz
 
 def test_section_frame_brings_every_patch_to_one_size(rng):
     from tunnelclean_schemas.model import ModelConfig
-    from tunnelclean.model.data import make_patch, make_tile
+    from tunnelclean.model.patches import make_patch, make_tile
 
     cfg = ModelConfig(dims=[8, 16], ratios=[4, 4], k=8, num_points=2048, num_classes=4,
                       features=["xyz", "envelope", "scale"], frame="section")

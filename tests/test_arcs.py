@@ -13,7 +13,7 @@ from conftest import nested
 from tunnelclean.geometry.arcs import chain_from_row, fit_arcs
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.sections import fit_sections, slice_sections
-from tunnelclean.sectioning import compare_epochs, write_table
+from tunnelclean.section_tables import compare_epochs, write_table
 from tunnelclean.synth import generate
 from tunnelclean.synth.profile import Profile
 from tunnelclean_schemas.sections import CompareParams

@@ -87,7 +87,7 @@ def test_streamed_equals_in_memory_without_a_header_and_both_report_progress(
 
 
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
-    from tunnelclean.denoise.stages import fit_centreline, grid_origin_of, segment_points
+    from tunnelclean.denoise.ops import fit_centreline, grid_origin_of, segment_points
 
     one = _run(small_tunnel, tmp_path / "one", tiny_model, tile_length=100.0)
     assert len(one["tiles"]) == 1
@@ -95,7 +95,7 @@ def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
     cloud = read(small_tunnel)
     xyz = cloud.world
     method = get_method(MethodSpec(model=str(tiny_model)))
-    from tunnelclean.denoise.stages import axis_sample_step, decide
+    from tunnelclean.denoise.ops import axis_sample_step, decide
 
     cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
     pr, _ = segment_points(method, xyz, cl.to_local(xyz), {}, method.voxel,

@@ -27,7 +27,7 @@ NOT_IN_CORE = ("prefect", "prefect_dask", "typer", "tunnelclean_flows", "tunnelc
 #: the file-system checks their validators run (a folder given as a cloud, an unwritable
 #: output, a full disk). Nothing else of the core: the arrow runs from the core to schemas.
 SCHEMA_FOUNDATION = {"tunnelclean", "tunnelclean.errors", "tunnelclean.defaults",
-                     "tunnelclean.io", "tunnelclean.io.common", "tunnelclean.io.staging"}
+                     "tunnelclean.io", "tunnelclean.io.common", "tunnelclean.io.publish"}
 
 #: Numerical libraries: a flow that imports one holds logic beyond wiring.
 ARRAY_LIBS = ("numpy", "scipy", "pandas", "pyarrow", "torch", "open3d", "laspy", "sklearn")
@@ -87,7 +87,7 @@ def _edges(mod: str) -> set[str]:
 
 def test_the_module_list_covers_the_packages():
     assert {"tunnelclean.denoise.methods", "tunnelclean_cli.commands",
-            "tunnelclean_flows.denoise", "tunnelclean_tasks.stages",
+            "tunnelclean_flows.denoise", "tunnelclean_tasks.cached_stages",
             "tunnelclean_schemas.denoise"} <= set(MODULES)
 
 

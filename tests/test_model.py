@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from tunnelclean.errors import ConfigError, ModelFileError
-from tunnelclean.model.data import build_layers, collate, make_patch, make_tile
+from tunnelclean.model.patches import build_layers, collate, make_patch, make_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
 from tunnelclean.model.store import load_model, save_model, write_record
 from tunnelclean.model.train import train

@@ -80,7 +80,7 @@ def _denoise(inp, out, **kw):
 def _no_work(monkeypatch):
     """Fail the test if the run gets as far as loading its method or reading its cloud."""
     import tunnelclean.denoise.run as run_mod
-    import tunnelclean.sectioning as sec_mod
+    import tunnelclean.section_tables as sec_mod
 
     def work(*a, **k):
         raise AssertionError("work started before the output location was checked")
@@ -100,7 +100,7 @@ def test_unwritable_output_folder_is_refused_before_any_work(tube, tmp_path, rea
             _denoise(tube, out)
         assert str(out) in str(e.value) and "choose another output folder" in str(e.value)
         with pytest.raises(OutputLocationError, match="not writable"):
-            from tunnelclean.sectioning import run_sections
+            from tunnelclean.section_tables import run_sections
 
             run_sections(SectionsParams(input=tube, out=out))
     r = CliRunner().invoke(app, ["denoise", str(tube), "--out", str(ro), "--method", "sor"])
@@ -310,7 +310,7 @@ def sections_scene(tube_cloud, tmp_path):
 
 
 def _sections(inp, out, **kw):
-    from tunnelclean.sectioning import run_sections
+    from tunnelclean.section_tables import run_sections
 
     return run_sections(SectionsParams(input=inp, out=out, spacing=2.0, **kw))
 
@@ -357,7 +357,7 @@ def test_failed_sections_run_leaves_no_folder(sections_scene, tmp_path):
 # -- item 4: the inspect cache reuses only intact entries ---------------------------------------
 
 def _built(root: Path, payload: bytes = b"x" * 1000) -> Path:
-    from tunnelclean_tasks.stages import _Building
+    from tunnelclean_tasks.cached_stages import _Building
 
     b = _Building(str(root / "outputs" / "outputs-abc"))
     with b as d:
@@ -378,7 +378,7 @@ def _force_writable(path: Path) -> None:
 def test_damaged_cache_entry_is_not_reused(tmp_path):
     from tunnelclean_flows.inspection import _link
     from tunnelclean_flows.pipeline import stage
-    from tunnelclean_tasks.stages import is_built
+    from tunnelclean_tasks.cached_stages import is_built
 
     entry = _built(tmp_path)
     assert is_built(entry) and not stage("outputs", [], str(entry)).refresh_cache
@@ -396,7 +396,7 @@ def test_damaged_cache_entry_is_not_reused(tmp_path):
         f.write(b"EDITED")
     assert not is_built(entry)
     assert stage("outputs", [], str(entry)).refresh_cache    # the flow recomputes it
-    from tunnelclean_tasks.stages import damage
+    from tunnelclean_tasks.cached_stages import damage
 
     assert damage(entry) == "t.clean.laz was modified"
     entry = _built(tmp_path / "2")
@@ -411,7 +411,7 @@ def test_damaged_cache_entry_is_not_reused(tmp_path):
 def test_building_folders_of_dead_processes_are_removed(tmp_path):
     import socket
 
-    from tunnelclean_tasks.stages import _Building
+    from tunnelclean_tasks.cached_stages import _Building
 
     b = _Building(str(tmp_path / "tile" / "tile-abc"))
     host = "".join(c if c.isalnum() or c in "_-" else "_" for c in socket.gethostname())

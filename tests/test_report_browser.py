@@ -305,7 +305,7 @@ def test_report_names_the_bad_file(tmp_path):
         sample_cloud(tmp_path / "x.labelled.laz")
     import pandas as pd
 
-    from tunnelclean.sectioning import write_table
+    from tunnelclean.section_tables import write_table
     from tunnelclean_schemas.tables import SECTIONS
 
     write_table(pd.DataFrame({"station": [0.0], "fit": ["circle"], "source": ["clean"],

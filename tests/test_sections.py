@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from tunnelclean.io import PointCloud, read, write
-from tunnelclean.sectioning import compare_epochs, run_sections
+from tunnelclean.section_tables import compare_epochs, run_sections
 from tunnelclean.synth.batch import synthesize_local
 from tunnelclean_cli import app
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
@@ -136,7 +136,7 @@ def test_moshnet_reference_rings_near_design(real_dir, tmp_path):
 
 
 def test_ovalisation_uncertainty_matches_monte_carlo(rng):
-    from tunnelclean.sectioning import _se_ovalisation
+    from tunnelclean.section_tables import _se_ovalisation
 
     a, b, se_a, se_b = 2.78, 2.73, 0.0008, 0.0012
     m = pd.DataFrame({"a_x": [a], "b_x": [b], "se_a_x": [se_a], "se_b_x": [se_b]})

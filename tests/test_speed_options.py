@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tunnelclean.io import read
-from tunnelclean.model.data import make_tile, slab_starts
+from tunnelclean.model.patches import make_tile, slab_starts
 from tunnelclean.model.predict import _owners, predict_tile
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.model import model_preset

@@ -141,7 +141,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
         if pool:
             pool.shutdown()
     df = pd.DataFrame(rows)
-    from tunnelclean.sectioning import write_table
+    from tunnelclean.section_tables import write_table
 
     write_table(df, EVALUATION, out / "evaluation.parquet")
     with atomic_path(out / "evaluation.csv") as tmp:
@@ -172,7 +172,7 @@ def table4_markdown(df: pd.DataFrame) -> str:
 
 
 def _figures(path: Path, truth: np.ndarray, preds: dict, scheme, png: Path) -> None:
-    from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
+    from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
     from tunnelclean.report.plots import plot_side_by_side
 
     xyz = read(path).world

@@ -70,7 +70,7 @@ def train_ensemble(data: list[Path], val: list[Path], out: Path, scheme: str | N
 
     from tunnelclean_schemas.train import DEFAULT_VOXEL
     from tunnelclean.metrics import confusion, scores
-    from tunnelclean.model.dataset import dataset_info, list_samples, load_tiles
+    from tunnelclean.model.labelled_tiles import dataset_info, list_samples, load_tiles
 
     t0 = time.perf_counter()
     info = dataset_info(data)

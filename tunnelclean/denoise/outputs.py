@@ -1,6 +1,6 @@
 """Writing the denoise outputs: labelled (every point, input order), clean (kept) and noise
 (removed), in the input's format, into a locked staging folder published only when the whole run
-succeeds (tunnelclean.io.staging). A file bears an output's name only once it is complete."""
+succeeds (tunnelclean.io.publish). A file bears an output's name only once it is complete."""
 from __future__ import annotations
 
 import copy
@@ -15,7 +15,7 @@ import numpy as np
 from tunnelclean.errors import OutputExistsError
 from tunnelclean.io import PointCloud, atomic_path, format_of, write
 from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
-from tunnelclean.io.staging import open_stage, publish_stage
+from tunnelclean.io.publish import open_stage, publish_stage
 
 __all__ = ["OutputSet", "OUTPUTS", "output_names", "prepare_out_dir", "publish", "previous_outputs",
            "PARTIAL", "add_copc", "write_summary"]
@@ -39,7 +39,7 @@ def output_names(input_path: Path, which=OUTPUTS) -> dict[str, str]:
 
 def prepare_out_dir(out: Path, overwrite: bool) -> Path:
     """Check and lock the output folder; returns the staging folder outputs are written into
-    first (:func:`publish` moves them in, :func:`tunnelclean.io.staging.abandon_stage` or the
+    first (:func:`publish` moves them in, :func:`tunnelclean.io.publish.abandon_stage` or the
     removal of the staging folder gives the folder up)."""
 
     def refuse_existing(o: Path) -> None:

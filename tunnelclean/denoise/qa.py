@@ -2,7 +2,7 @@
 
 A scanner sees the tunnel's surface as the outer envelope of each cross-section; clutter hangs
 inside it. Per station (a slab of chainage), the check finds the envelope voxels (within
-``depth`` of the envelope, :func:`tunnelclean.model.data.section_envelope`) above the floor band
+``depth`` of the envelope, :func:`tunnelclean.model.patches.section_envelope`) above the floor band
 (the lowest ``max(floor_band, 10 % of the section scale)``: pavement and track bed, which a
 lining / other scheme removes by design) and measures
 
@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from tunnelclean.geometry.tiling import TileSpec, core_tile
-from tunnelclean.model.data import section_envelope
+from tunnelclean.model.patches import section_envelope
 
 __all__ = ["QAThresholds", "SurfaceCheck", "training_shares", "surface_check", "check_file",
            "qa_from_files", "surface_band"]

@@ -23,14 +23,14 @@ from tunnelclean.denoise.sequence import (AxisResult, DenoiseRun, Ingested, Infe
                                           MergeResult, MethodRecord, OutputsResult, ProgressFn,
                                           RunRequest, TileFile, TilesResult, VoxelResult,
                                           method_spec, run_sequence)
-from tunnelclean.denoise.stages import (Timer, axis_sample_step, decide, fit_centreline,
+from tunnelclean.denoise.ops import (Timer, axis_sample_step, decide, fit_centreline,
                                         peak_rss_mb, plan, sample_range, segment_points,
                                         tiles_for)
 from tunnelclean.errors import MissingFileError, naming
 from tunnelclean.io import file_hash, format_of, read
-from tunnelclean.io.staging import abandon_stage
+from tunnelclean.io.publish import abandon_stage
 from tunnelclean.labels import get_scheme
-from tunnelclean.model.dataset import extra_features
+from tunnelclean.model.labelled_tiles import extra_features
 from tunnelclean_schemas.denoise import DenoiseParams
 
 __all__ = ["denoise", "method_spec", "should_stream", "build_summary", "class_counts",

@@ -24,7 +24,7 @@ from tunnelclean.denoise import tilefiles
 from tunnelclean.denoise.methods import MethodSpec
 from tunnelclean.denoise.outputs import OUTPUTS
 from tunnelclean.denoise.qa import qa_from_files
-from tunnelclean.denoise.stages import grid_origin_of
+from tunnelclean.denoise.ops import grid_origin_of
 from tunnelclean.geometry.tiling import TileSpec
 from tunnelclean_schemas.denoise import SENSOR_VOXEL
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean.denoise.outputs import OUTPUTS, OutputSet
-from tunnelclean.denoise.stages import (axis_sample_step, decide, fit_centreline, plan,
+from tunnelclean.denoise.ops import (axis_sample_step, decide, fit_centreline, plan,
                                         predict_voxels, sample_range, tiles_for, voxelize_tile)
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.tiling import TileSpec
 from tunnelclean.io import iter_chunks
-from tunnelclean.model.dataset import extra_features
+from tunnelclean.model.labelled_tiles import extra_features
 
 __all__ = ["axis_file", "bin_tiles", "voxel_file", "infer_file", "merge_files", "write_outputs"]
 
@@ -32,7 +32,7 @@ def _count(path, chunk_size) -> int:
 def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Path:
     """Fit the centreline on every k-th point (streamed) and save it as JSON; for input
     without a LAS header, with the coordinates' minimum (``world_min``, m: the voxel grid's
-    origin, :func:`tunnelclean.denoise.stages.grid_origin_of`)."""
+    origin, :func:`tunnelclean.denoise.ops.grid_origin_of`)."""
     from tunnelclean.io import format_of
 
     n = _count(input_path, chunk_size)

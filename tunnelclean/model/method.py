@@ -10,7 +10,7 @@ import torch
 
 from tunnelclean.errors import ModelFileError, ModelOutputError
 from tunnelclean.labels import ClassScheme, get_scheme
-from tunnelclean.model.data import make_tile
+from tunnelclean.model.patches import make_tile
 from tunnelclean.model.predict import predict_tile
 from tunnelclean.model.store import (MODELS_DIR, WEIGHTS, load_model, resolve_model_dir,
                                      weights_sha256)

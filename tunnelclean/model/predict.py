@@ -10,7 +10,7 @@ import torch
 
 from tunnelclean_schemas.model import ModelConfig
 from tunnelclean.errors import ModelOutputError
-from tunnelclean.model.data import Tile, collate, make_patch, slab_starts, to_device
+from tunnelclean.model.patches import Tile, collate, make_patch, slab_starts, to_device
 
 __all__ = ["predict_tile"]
 

@@ -5,7 +5,7 @@ Same layers and parameter count as Open3D-ML's RandLANet; tensors are ``(B, N, C
 lookups, and the score layer of attentive pooling is split so its neighbour-feature half runs on
 N points before the gather instead of N*K after it (the same arithmetic, fewer operations).
 
-Inputs (all built by the data loader, :mod:`tunnelclean.model.data`):
+Inputs (all built by the data loader, :mod:`tunnelclean.model.patches`):
 ``features (B, N, C_in)``, and per layer i: ``xyz[i] (B, N_i, 3)``, ``neigh[i] (B, N_i, K)``,
 ``pool[i] (B, N_{i+1}, K)``, ``up[i] (B, N_i)``; indices are already offset by ``b * N_i`` so
 they index the flattened batch.

@@ -22,8 +22,8 @@ from tunnelclean.errors import ConfigError
 from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
 from tunnelclean.metrics import confusion, scores
-from tunnelclean.model.data import PatchDataset, collate, to_device
-from tunnelclean.model.dataset import dataset_info, list_samples, load_tiles
+from tunnelclean.model.patches import PatchDataset, collate, to_device
+from tunnelclean.model.labelled_tiles import dataset_info, list_samples, load_tiles
 from tunnelclean.model.predict import predict_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
 from tunnelclean.model.store import save_model, write_record

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tunnelclean.denoise.stages import axis_sample_step, fit_centreline
+from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
 from tunnelclean.errors import InputFileError, OutputExistsError, naming
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
-from tunnelclean.io.staging import abandon_stage, open_stage, publish_stage
+from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
                             SECTIONS, conform)

@@ -1,4 +1,4 @@
-"""The denoise stages as plain functions on arrays; the in-memory run, the streamed run and the
+"""Each denoise stage's work as plain functions on arrays; the in-memory run, the streamed run and the
 Prefect tasks all call these, so they agree point for point."""
 from __future__ import annotations
 

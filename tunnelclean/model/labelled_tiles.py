@@ -12,7 +12,7 @@ from tunnelclean.errors import ConfigError, InputFileError, naming
 from tunnelclean.geometry.axis import fit_axis
 from tunnelclean.geometry.voxel import voxel_downsample
 from tunnelclean.io import file_hash, read
-from tunnelclean.model.data import Tile, make_tile
+from tunnelclean.model.patches import Tile, make_tile
 
 __all__ = ["list_samples", "dataset_info", "load_tile", "load_tiles", "extra_features"]
 

@@ -93,7 +93,7 @@ def is_built(cache_dir: str | Path) -> bool:
 
 
 def _pid_alive(pid: int) -> bool:
-    from tunnelclean.io.staging import pid_alive
+    from tunnelclean.io.publish import pid_alive
 
     return pid_alive(pid)
 
@@ -250,7 +250,7 @@ def outputs_stage(key: str, cache_dir: str, stage: OutputsStage,
 @_cached("sections")
 def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
     from tunnelclean_schemas.sections import SectionsParams
-    from tunnelclean.sectioning import run_sections
+    from tunnelclean.section_tables import run_sections
 
     b = _Building(cache_dir)
     with b as d:
