@@ -269,6 +269,34 @@ def test_guard_passes_a_good_run_and_flags_a_lost_crown(rng):
     assert res["suspect_stations"] and res["stations_flagged"] == res["stations_judged"]
 
 
+def test_guard_sees_the_recesses_of_a_rough_surface_removed(rng):
+    """Rough rock (drill-and-blast overbreak, which changes from one 3-5 m blast round to the
+    next): a method that removes the recessed patches of the surface (as the default model did
+    on ringo's walls) loses lining that a 5 m envelope hides (the recesses lie deeper than its
+    band); the 1 m envelope the guard uses sees most of it."""
+    local, truth, th = _labelled_section(rng)
+    lin = truth == 0
+    s = local[lin, 0]
+    bump = 0.07 * np.sin(2 * np.pi * s / 4.0) * np.cos(3.0 * th)
+    local = local.copy()
+    local[lin, 1:] *= ((2.75 + bump) / 2.75)[:, None]
+    recess = np.zeros(len(truth), bool)
+    recess[np.flatnonzero(lin)[bump < -0.04]] = True
+    pred = np.where(recess, 3, truth)                    # the recesses labelled ancillary
+    share = recess.sum() / lin.sum()
+    assert share > 0.1
+    tiles = plan_tiles(local[:, 0].min(), local[:, 0].max(), 40.0, 2.0)
+
+    def removed(slab):
+        chk = SurfaceCheck(get_scheme("full"), tiles, None, QAThresholds(slab=slab))
+        chk.add(0, local, np.eye(4)[pred])
+        return chk.result()["surface_removed"]
+
+    assert QAThresholds().slab == 1.0
+    assert removed(5.0) < 0.6 * share
+    assert removed(1.0) > max(0.6 * share, removed(5.0) + 0.3 * share)
+
+
 def test_guard_does_not_count_a_removed_floor_or_clutter(rng):
     local, truth, _ = _labelled_section(rng)
     # lining / other scheme: the floor and the pipe are "other", removed by design

@@ -1,10 +1,11 @@
 """The label-free guard of a denoise run: did the method remove the tunnel's own surface?
 
 A scanner sees the tunnel's surface as the outer envelope of each cross-section; clutter hangs
-inside it. Per station (a slab of chainage), the check finds the envelope voxels (within
-``depth`` of the envelope, :func:`tunnelclean.model.patches.section_envelope`) above the floor band
-(the lowest ``max(floor_band, 10 % of the section scale)``: pavement and track bed, which a
-lining / other scheme removes by design) and measures
+inside it. Per station (a 5 m slab of chainage), the check finds the envelope voxels (within
+``depth`` of the envelope, :func:`tunnelclean.model.patches.section_envelope`, of each 1 m slab
+in it, so that the envelope follows a rough rock surface's bumps instead of their outermost
+tips) above the floor band (the lowest ``max(floor_band, 10 % of the section scale)``: pavement
+and track bed, which a lining / other scheme removes by design) and measures
 
 - ``removed``: the share of them the method labelled noise or ancillary (the clean output drops
   them). A model used on a tunnel it cannot handle removes the lining itself: ringo through the
@@ -39,6 +40,8 @@ class QAThresholds:
     """When a run is suspect. Shares are of envelope voxels; lengths in metres."""
 
     station: float = 5.0            # chainage slab of one station
+    slab: float = 1.0               # the envelope is found per slab of this length (m) within
+                                    # a station: short slabs follow a rough rock surface
     depth: float = 0.05             # envelope band: within this of the outer surface
     bins: int = 72                  # angle sectors for the coverage (5 degrees)
     run_removed: float = 0.30       # suspect above this share of the surface removed overall
@@ -95,7 +98,12 @@ class SurfaceCheck:
             if len(grp) < 10:
                 continue
             k = int(st[grp[0]])
-            _, env, _ = surface_band(local[grp], self.th)
+            env = np.zeros(len(grp), bool)
+            sub = np.floor(local[grp, 0] / min(self.th.slab, self.th.station)).astype(np.int64)
+            for lab in np.unique(sub):
+                part = sub == lab
+                if part.sum() >= 10:
+                    env[part] = surface_band(local[grp[part]], self.th)[1]
             kept = self.keep[cls[grp]]
             th = np.arctan2(local[grp, 2], local[grp, 1])
             sector = np.minimum(((th + np.pi) / (2 * np.pi) * self.th.bins).astype(np.int64),
