@@ -26,9 +26,14 @@ def build_baseline(spec):
         scheme = o.get("scheme") or ("dpt" if spec.model == "dpt" else "wuxi")
         return GeometricFilter(o["geometric_threshold"], scheme=scheme)
     if spec.method == "ensemble":
-        from tunnelclean.baselines.ensemble import EnsembleMethod
+        from pathlib import Path
+
+        from tunnelclean.baselines.ensemble import FILE, EnsembleMethod
         from tunnelclean.model.store import resolve_model_dir
 
-        name = o.get("ensemble_model") or f"ensemble-{spec.model}"
+        name = o.get("ensemble_model")
+        if not name:   # --model: an ensemble's own folder, or the scheme of a shipped one
+            own = Path(str(spec.model))
+            name = str(own) if (own / FILE).is_file() else f"ensemble-{spec.model}"
         return EnsembleMethod(resolve_model_dir(name))
     raise ConfigError(f"unknown method {spec.method!r}")
