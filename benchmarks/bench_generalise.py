@@ -6,8 +6,9 @@
 Prints, for every model:
 
 - synthetic test sets made with unseen seeds (5000 and up; training used 0, validation 1): one
-  set per profile family of the ``any`` preset (sensors drawn as in training) and one per sensor
-  model (families drawn as in training); mIoU in the model's own class scheme, and the guard's
+  set per profile family of the ``any`` preset (sensors drawn as in training), one per sensor
+  model (families drawn as in training), and one of rough unlined rock (the ``any-rough``
+  preset's horseshoe and NATM kinds with its sensors); mIoU in the model's own class scheme, and the guard's
   verdict (how many runs came out ``suspect``);
 - moshnet-1-1 (real metro TLS, labelled): OA / mIoU of lining (classification 1..6) vs other;
 - ringo (real horseshoe railway tunnel, profile scanner, unlabelled): the guard's figures, the
@@ -32,10 +33,14 @@ def make_sets(out: Path, n: int, length: float) -> dict[str, list[Path]]:
     from tunnelclean.synth.writer import write_sample
 
     p = load_preset("any")
+    rough = load_preset("any-rough")
     sets: dict[str, list[Path]] = {}
-    groups = [("family", v.name, [v], p.sensors) for v in p.variants] + \
-             [("sensor", s.name, p.variants, [s]) for s in p.sensors]
-    for k, (kind, name, variants, sensors) in enumerate(groups):
+    groups = [("family", v.name, p, [v], p.sensors) for v in p.variants] + \
+             [("sensor", s.name, p, p.variants, [s]) for s in p.sensors] + \
+             [("rough", "unlined-rock", rough,
+               [v for v in rough.variants if (v.set.get("rock") or {}).get("octaves", 1) > 1],
+               rough.sensors)]
+    for k, (kind, name, p, variants, sensors) in enumerate(groups):
         folder = out / f"{kind}-{name}"
         folder.mkdir(parents=True, exist_ok=True)
         files = []
