@@ -17,6 +17,7 @@ class OutlierFilter:
     method: str
     voxel = None
     features = ("xyz",)
+    record = None           # nothing trained
 
     def __init__(self, **params):
         self.params = params

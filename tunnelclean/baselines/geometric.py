@@ -18,6 +18,7 @@ class GeometricFilter:
 
     voxel = None
     features = ("xyz",)
+    record = None           # nothing trained
 
     def __init__(self, threshold: float, slab: float = 0.5, scheme: str = "wuxi"):
         self.threshold, self.slab = float(threshold), float(slab)

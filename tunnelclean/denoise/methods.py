@@ -58,6 +58,9 @@ class SegmentationMethod(Protocol):
     #: Input features ``predict`` reads (names of :data:`tunnelclean_schemas.model.FEATURES`,
     #: ``xyz`` first); ``extra`` holds those beyond ``xyz``.
     features: tuple[str, ...]
+    #: The training record of a trained method (the guard compares the run's class shares with
+    #: its training data's); None for a filter.
+    record: dict | None
 
     def describe(self) -> dict:
         """What ran, as summary.json records it (method, parameters, model and weights hash)."""
@@ -74,7 +77,7 @@ def check_method(method, name: str):
     :class:`MethodContractError` naming the method and every member that is missing or wrong."""
     problems = []
     if not isinstance(method, SegmentationMethod):
-        missing = [m for m in ("scheme", "voxel", "features", "describe", "predict")
+        missing = [m for m in ("scheme", "voxel", "features", "record", "describe", "predict")
                    if not hasattr(method, m)]
         problems.append(f"it has no {', '.join(missing)}")
     else:
@@ -87,6 +90,8 @@ def check_method(method, name: str):
         if not (isinstance(f, tuple) and f and f[0] == "xyz" and set(f) <= set(FEATURES)):
             problems.append(f"features is {f!r}, not a tuple of {', '.join(FEATURES)} "
                             "starting with 'xyz'")
+        if method.record is not None and not isinstance(method.record, dict):
+            problems.append(f"record is a {type(method.record).__name__}, not a dict or None")
         if not callable(method.describe):
             problems.append("describe is not a method")
         else:
@@ -106,7 +111,8 @@ def check_method(method, name: str):
     if problems:
         raise MethodContractError(
             f"method {name!r} ({type(method).__name__}) does not keep the segmentation-method "
-            f"contract (scheme, voxel, features, describe(), predict()): {'; '.join(problems)}")
+            f"contract (scheme, voxel, features, record, describe(), predict()): "
+            f"{'; '.join(problems)}")
     return method
 
 

@@ -202,8 +202,7 @@ def _longest_lost_run(measured: np.ndarray, kept: np.ndarray) -> int:
 
 def surface_check(method, tiles: list[TileSpec]) -> SurfaceCheck:
     """The check for a run of ``method`` (its scheme, and its training data's class shares)."""
-    return SurfaceCheck(method.scheme, tiles, training_shares(getattr(method, "record", None),
-                                                              method.scheme))
+    return SurfaceCheck(method.scheme, tiles, training_shares(method.record, method.scheme))
 
 
 def check_file(check: SurfaceCheck, tile_index: int, voxel_record: dict, prob_record: dict) -> None:
