@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.classes import SchemeName
 from tunnelclean_schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
                             PositiveRange, Range, Strict)
@@ -22,7 +23,7 @@ __all__ = [
     "load_preset", "apply_overrides", "PRESET_DIR",
 ]
 
-PRESET_DIR = Path(__file__).resolve().parent.parent / "data" / "configs"
+PRESET_DIR = DATA_DIR / "configs"
 
 
 class Arc(Strict):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
+import os
 import zipfile
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 #: Installed package name -> folder in the repository (pyproject.toml's package-dir).
-PACKAGES = {"tunnelclean": "tunnelclean", "tunnelclean_cli": "cli",
+PACKAGES = {"tunnelclean": "tunnelclean", "tunnelclean_cli": "cli", "tunnelclean_data": "data",
             "tunnelclean_flows": "flows", "tunnelclean_tasks": "tasks",
             "tunnelclean_schemas": "schemas"}
 
@@ -209,3 +210,18 @@ def test_the_wheel_installs_no_collision_prone_top_level_names(tmp_path):
     assert top == set(PACKAGES)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     assert "tunnelclean = tunnelclean_cli:app" in zipfile.ZipFile(wheel).read(entry).decode()
+    # a non-editable install carries the presets and the models: they load from the install
+    assert "tunnelclean_data/configs/any.yaml" in names
+    assert {"tunnelclean_data/models/tunnel/model.pt",
+            "tunnelclean_data/models/tunnel/record.json"} <= set(names)
+    assert not [n for n in names if n.endswith("last.pt")]
+    target = tmp_path / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                        str(target), str(wheel)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    probe = ("import tunnelclean.model.store as s; from tunnelclean_schemas.synth import "
+             "load_preset; load_preset('any-rough'); print(s.resolve_model_dir('tunnel'))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                       cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(target)})
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert Path(r.stdout.strip()).is_relative_to(target)

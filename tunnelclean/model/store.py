@@ -13,6 +13,7 @@ import torch
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
+from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record",
@@ -20,7 +21,7 @@ __all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_
 
 log = logging.getLogger(__name__)
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "data" / "models"
+MODELS_DIR = DATA_DIR / "models"
 WEIGHTS = "model.pt"
 RECORD = "record.json"
 #: record.json key of the weights file's SHA-256 (hex)
