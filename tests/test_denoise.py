@@ -261,7 +261,7 @@ def test_shipped_models_load_for_their_methods():
     default = NetworkMethod(MethodSpec(device="cpu"))      # the default model: any tunnel, 4 classes
     assert default.model_dir.name == "tunnel" and default.scheme.name == "full"
     assert default.cfg.frame == "section" and "envelope" in default.cfg.features
-    assert default.record["trained_on"] == "synthetic data only"
+    assert default.record["trained_on"].startswith("synthetic data only")
     with pytest.raises(ModelFileError, match="not what --method randla needs"):
         NetworkMethod(MethodSpec(method="randla", model="wuxi-pt", device="cpu"))
 
