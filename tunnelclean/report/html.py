@@ -658,9 +658,19 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
 
 def write_tunnel_index(tunnel_dir: str | Path) -> Path:
     """Write ``index.html`` into ``runs/<tunnel>/`` (temporary name, then renamed); rebuilt from
-    the run records each time, so the last writer's page lists every run complete by then."""
-    path = Path(tunnel_dir) / INDEX_NAME
-    page = tunnel_index_html(tunnel_dir)
-    with atomic_path(path) as tmp:
-        tmp.write_text(page, encoding="utf-8")
+    the run records each time. Two runs finishing at once take turns (``.index.lock``, a
+    blocking ``flock``): each lists the runs and writes the page while holding it, so the last
+    writer's page lists every run complete by then, never an older listing written last."""
+    import fcntl
+
+    base = Path(tunnel_dir)
+    path = base / INDEX_NAME
+    with open(base / ".index.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            page = tunnel_index_html(base)
+            with atomic_path(path) as tmp:
+                tmp.write_text(page, encoding="utf-8")
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
     return path
