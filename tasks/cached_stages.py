@@ -194,57 +194,52 @@ def method_info_task(spec: MethodSpec) -> MethodRecord:
     return MethodRecord.of(get_method(spec))
 
 
+def _build(cache_dir: str, make):
+    """Run ``make(folder)`` into a cache folder built under a temporary name and renamed into
+    place when complete (:class:`_Building`); its result with paths moved to the final folder."""
+    b = _Building(cache_dir)
+    with b as d:
+        res = make(d)
+    return b.rebase(res)
+
+
 @_cached("axis")
 def axis_stage(key: str, cache_dir: str, stage: AxisStage) -> AxisResult:
-    b = _Building(cache_dir)
-    with b as d, naming(stage.input):
-        res = stage.run(d)
-    return b.rebase(res)
+    def make(d):
+        with naming(stage.input):
+            return stage.run(d)
+
+    return _build(cache_dir, make)
 
 
 @_cached("tile")
 def tile_stage(key: str, cache_dir: str, stage: TileStage, axis: AxisResult) -> TilesResult:
-    b = _Building(cache_dir)
-    with b as d:
-        res = stage.run(d, axis)
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: stage.run(d, axis))
 
 
 @_cached("voxel", task_run_name="voxel-tile-{index}")
 def voxel_stage(key: str, cache_dir: str, stage: VoxelStage, tile: TileFile,
                 index: int) -> VoxelResult:
-    b = _Building(cache_dir)
-    with b as d:
-        res = stage.run(d, tile)
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: stage.run(d, tile))
 
 
 @_cached("inference", task_run_name="inference-tile-{index}")
 def inference_stage(key: str, cache_dir: str, stage: InferenceStage, voxels: VoxelResult,
                     index: int) -> InferenceResult:
     # get_method caches per worker process: the model is loaded once per worker, not per tile
-    b = _Building(cache_dir)
-    with b as d:
-        res = stage.run(d, voxels, get_method(stage.spec))
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: stage.run(d, voxels, get_method(stage.spec)))
 
 
 @_cached("merge")
 def merge_stage(key: str, cache_dir: str, stage: MergeStage, tiles: TilesResult,
                 voxels: list[VoxelResult], probs: list[InferenceResult]) -> MergeResult:
-    b = _Building(cache_dir)
-    with b as d:
-        res = stage.run(d, tiles, voxels, probs)
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: stage.run(d, tiles, voxels, probs))
 
 
 @_cached("outputs")
 def outputs_stage(key: str, cache_dir: str, stage: OutputsStage,
                   merged: MergeResult) -> OutputsResult:
-    b = _Building(cache_dir)
-    with b as d:
-        res = stage.run(d, merged)
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: stage.run(d, merged))
 
 
 @_cached("sections")
@@ -252,10 +247,8 @@ def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
     from tunnelclean_schemas.sections import SectionsParams
     from tunnelclean.section_tables import run_sections
 
-    b = _Building(cache_dir)
-    with b as d:
-        res = run_sections(SectionsParams.model_validate({**params, "out": str(d), "overwrite": True}))
-    return b.rebase(res)
+    return _build(cache_dir, lambda d: run_sections(
+        SectionsParams.model_validate({**params, "out": str(d), "overwrite": True})))
 
 
 STAGE_TASKS = {"axis": axis_stage, "tile": tile_stage, "voxel": voxel_stage,
