@@ -123,7 +123,7 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     surface) kept, and the share of the voxels more than 12 cm inside it (what hangs inside:
     fixtures, cables, catenary) removed."""
     from tunnelclean.labels import get_scheme
-    from tunnelclean.denoise.qa import QAThresholds, surface_band
+    from tunnelclean.denoise.qa import QAThresholds, label_groups, surface_band
     from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample
     from tunnelclean.io import read
@@ -137,10 +137,8 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     sch = get_scheme(scheme_name)
     keep = np.array([k in sch.keep for k in sch.classes])[
         sch.codes_to_index(c.attributes["classification"][g.index])]
-    st = np.floor(loc[:, 0] / slab).astype(np.int64)
-    order = np.argsort(st, kind="stable")
     env_kept = env_n = deep_removed = deep_n = 0
-    for sel in np.split(order, np.flatnonzero(np.diff(st[order])) + 1):
+    for sel in label_groups(np.floor(loc[:, 0] / slab).astype(np.int64)):
         if len(sel) < 100:
             continue
         depth, env, above = surface_band(loc[sel], th)

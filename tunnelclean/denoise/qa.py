@@ -30,7 +30,7 @@ from tunnelclean.geometry.tiling import TileSpec, core_tile
 from tunnelclean.model.patches import section_envelope
 
 __all__ = ["QAThresholds", "SurfaceCheck", "training_shares", "surface_check", "check_file",
-           "qa_from_files", "surface_band"]
+           "qa_from_files", "surface_band", "label_groups"]
 
 log = logging.getLogger(__name__)
 
@@ -92,18 +92,18 @@ class SurfaceCheck:
         local, cls = np.asarray(local[own], np.float64), np.asarray(probs[own]).argmax(axis=1)
         self.counts += np.bincount(cls, minlength=self.scheme.num_classes)
         st = np.floor(local[:, 0] / self.th.station).astype(np.int64)
-        order = np.argsort(st, kind="stable")
-        bounds = np.flatnonzero(np.diff(st[order])) + 1
-        for grp in np.split(order, bounds):
+        # the envelope per slab within each station (slabs never straddle two stations)
+        sub = np.floor(local[:, 0] / min(self.th.slab, self.th.station)).astype(np.int64)
+        slab = np.unique(np.stack([st, sub], 1), axis=0, return_inverse=True)[1].ravel()
+        env_all = np.zeros(len(local), bool)
+        for part in label_groups(slab):
+            if len(part) >= 10:
+                env_all[part] = surface_band(local[part], self.th)[1]
+        for grp in label_groups(st):
             if len(grp) < 10:
                 continue
             k = int(st[grp[0]])
-            env = np.zeros(len(grp), bool)
-            sub = np.floor(local[grp, 0] / min(self.th.slab, self.th.station)).astype(np.int64)
-            for lab in np.unique(sub):
-                part = sub == lab
-                if part.sum() >= 10:
-                    env[part] = surface_band(local[grp[part]], self.th)[1]
+            env = env_all[grp]
             kept = self.keep[cls[grp]]
             th = np.arctan2(local[grp, 2], local[grp, 1])
             sector = np.minimum(((th + np.pi) / (2 * np.pi) * self.th.bins).astype(np.int64),
@@ -184,6 +184,12 @@ def surface_band(local: np.ndarray, th: QAThresholds):
     if env.any():
         above = z > np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
     return depth, env & above, above
+
+
+def label_groups(labels: np.ndarray) -> list[np.ndarray]:
+    """Indices of the points of each label value, in label order (stable within a group)."""
+    order = np.argsort(labels, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(labels[order])) + 1)
 
 
 def _longest_lost_run(measured: np.ndarray, kept: np.ndarray) -> int:
