@@ -103,11 +103,11 @@ def _write_log(history: list[dict], out: Path) -> None:
         df.to_parquet(tmp, index=False)
 
 
-def _trained_on(params: TrainParams, base_rec: dict | None) -> str:
+def _trained_on(params: TrainParams, info: dict, base_rec: dict | None) -> str:
     """What the weights have seen: "synthetic data only" while every step (and the starting
-    model's, when fine-tuning) used the generator's own labels; otherwise the user's clouds."""
-    synthetic = params.labels == "codes" and all(
-        (dataset_info([d]).get("folders") or [{}])[0].get("preset") for d in params.data)
+    model's, when fine-tuning) used the generator's own labels (each training folder holds the
+    generator's manifest: ``info``, :func:`dataset_info`); otherwise the user's clouds."""
+    synthetic = params.labels == "codes" and all(f.get("preset") for f in info["folders"])
     if base_rec is None:
         return "synthetic data only" if synthetic else f"labelled clouds {[str(d) for d in params.data]}"
     if synthetic and str(base_rec.get("trained_on", "")).startswith("synthetic data only"):
@@ -191,7 +191,7 @@ def train(params: TrainParams, progress=None) -> dict:
         "threads": torch.get_num_threads(),
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpus": os.cpu_count()},
-        "trained_on": _trained_on(params, base_rec),
+        "trained_on": _trained_on(params, info, base_rec),
     }
     if base_rec is not None:     # the lineage: what the starting weights were and what they cost
         record["init_from"] = {k: base_rec.get(k) for k in (
