@@ -665,12 +665,9 @@ def write_tunnel_index(tunnel_dir: str | Path) -> Path:
 
     base = Path(tunnel_dir)
     path = base / INDEX_NAME
-    with open(base / ".index.lock", "a") as lock:
+    with open(base / ".index.lock", "a") as lock:     # closing the file releases the lock
         fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            page = tunnel_index_html(base)
-            with atomic_path(path) as tmp:
-                tmp.write_text(page, encoding="utf-8")
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+        page = tunnel_index_html(base)
+        with atomic_path(path) as tmp:
+            tmp.write_text(page, encoding="utf-8")
     return path
