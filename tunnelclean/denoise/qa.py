@@ -93,8 +93,10 @@ class SurfaceCheck:
         self.counts += np.bincount(cls, minlength=self.scheme.num_classes)
         st = np.floor(local[:, 0] / self.th.station).astype(np.int64)
         # the envelope per slab within each station (slabs never straddle two stations)
-        sub = np.floor(local[:, 0] / min(self.th.slab, self.th.station)).astype(np.int64)
-        slab = np.unique(np.stack([st, sub], 1), axis=0, return_inverse=True)[1].ravel()
+        length = min(self.th.slab, self.th.station)
+        per = int(np.ceil(self.th.station / length)) + 2       # slabs a station can touch
+        first = np.floor(st * self.th.station / length).astype(np.int64)
+        slab = st * per + (np.floor(local[:, 0] / length).astype(np.int64) - first)
         env_all = np.zeros(len(local), bool)
         for part in label_groups(slab):
             if len(part) >= 10:
