@@ -243,3 +243,33 @@ def test_copc_keeps_the_crs_wkt(tmp_path):
     found = [v.string for v in [*back.header.vlrs, *(back.header.evlrs or [])]
              if v.record_id == 2112]
     assert [s.rstrip("\0") for s in found] == [wkt]
+
+
+@pytest.mark.parametrize("fmt, extra", [(6, None), (7, None), (8, "int16"), (10, "float64"),
+                                        (7, "noise_prob")])
+def test_output_records_equal_laspys_own_conversion(tmp_path, fmt, extra):
+    """The writer builds each output record as the input's bytes plus noise_prob (one raw copy);
+    it must give exactly the records laspy's field-by-field add_extra_dim gives, whatever the
+    point format and the extra bytes the input already has (noise_prob included: a re-run)."""
+    from tunnelclean.denoise.outputs import _LasStreams, _rows
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    header = laspy.LasHeader(point_format=fmt, version="1.4")
+    header.scales = [0.001] * 3
+    if extra:
+        header.add_extra_dims([laspy.ExtraBytesParams(
+            name=extra, type=np.float32 if extra == "noise_prob" else np.dtype(extra))])
+    dtype = header.point_format.dtype()
+    raw = rng.integers(0, 256, n * dtype.itemsize, dtype=np.uint8).view(dtype)
+    rec = laspy.ScaleAwarePointRecord(raw, header.point_format, header.scales, header.offsets)
+    codes = rng.choice([64, 65, 2, 7], n).astype(np.uint8)
+    prob = rng.random(n).astype(np.float32)
+    streams = _LasStreams(tmp_path, {}, header)
+    fast_header, fast = streams._convert(rec, codes, prob)
+    ref_header, ref = streams._convert_legacy(rec, codes, prob)
+    assert fast.array.dtype == ref.array.dtype
+    assert fast.array.tobytes() == ref.array.tobytes()
+    assert list(fast_header.point_format.dimension_names) == list(ref_header.point_format.dimension_names)
+    sel = np.flatnonzero(codes == 7)
+    assert _rows(fast, sel).array.tobytes() == ref.array[sel].tobytes()

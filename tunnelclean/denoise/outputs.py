@@ -14,7 +14,8 @@ import numpy as np
 
 from tunnelclean.errors import OutputExistsError
 from tunnelclean.io import PointCloud, atomic_path, format_of, write
-from tunnelclean.io.las import _laz_backend, add_class_lookup, to_modern_format
+from tunnelclean.io.las import (LEGACY_TO_MODERN_FORMAT, _laz_backend, add_class_lookup,
+                                to_modern_format)
 from tunnelclean.io.publish import open_stage, publish_stage
 
 __all__ = ["OutputSet", "OUTPUTS", "output_names", "prepare_out_dir", "publish", "previous_outputs",
@@ -66,7 +67,8 @@ def publish(stage: Path, out: Path) -> None:
 
 
 class _LasStreams:
-    """Three chunked LAS/LAZ writers sharing one output header (classification + noise_prob)."""
+    """Chunked LAS/LAZ writers (one per output) sharing one output header: the input's, with
+    classification set and the noise_prob extra dimension added."""
 
     def __init__(self, stage: Path, names: dict, in_header):
         import laspy
@@ -75,9 +77,11 @@ class _LasStreams:
         self.final = {k: stage / v for k, v in names.items()}
         self.paths = {k: stage / (v + PARTIAL) for k, v in names.items()}
         self.in_header = in_header
+        self.out_header = None
         self.writers = None
 
-    def _convert(self, rec, codes, prob):
+    def _convert_legacy(self, rec, codes, prob):
+        """Point formats 0-5: laspy's conversion to 6-10 (field by field; rare, and slow)."""
         laspy = self.laspy
         las = to_modern_format(laspy.LasData(header=copy.deepcopy(self.in_header), points=rec))
         if NOISE_DIM not in las.point_format.dimension_names:
@@ -85,12 +89,46 @@ class _LasStreams:
                 name=NOISE_DIM, type=np.float32, description=NOISE_DESCRIPTION))
         las.classification = codes
         las[NOISE_DIM] = prob
-        return las
+        return las.header, las.points
+
+    def _convert(self, rec, codes, prob):
+        """The chunk's records in the output format, with their labels.
+
+        Formats 6-10 already hold codes above 31, and an added extra dimension goes after the
+        record's bytes (LAS stores extra bytes at the end of each record), so each output record
+        is the input record's bytes followed by noise_prob: one copy of the raw bytes, instead
+        of laspy's field-by-field copy (which took 40 % of the writing time).
+        """
+        laspy = self.laspy
+        if self.in_header.point_format.id in LEGACY_TO_MODERN_FORMAT:
+            return self._convert_legacy(rec, codes, prob)
+        if self.out_header is None:
+            header = copy.deepcopy(self.in_header)
+            if NOISE_DIM not in header.point_format.dimension_names:
+                header.add_extra_dims([laspy.ExtraBytesParams(
+                    name=NOISE_DIM, type=np.float32, description=NOISE_DESCRIPTION)])
+            self.out_header = header
+        header = self.out_header
+        src = np.ascontiguousarray(rec.array)
+        dtype = header.point_format.dtype()
+        if src.dtype == dtype:
+            out = src.copy()
+        else:
+            width = src.dtype.itemsize
+            if dtype.itemsize <= width or dtype.descr[:len(src.dtype.descr)] != src.dtype.descr:
+                raise AssertionError("output record layout does not extend the input's")
+            out = np.zeros(len(src), dtype)
+            out.view(np.uint8).reshape(len(src), dtype.itemsize)[:, :width] = \
+                src.view(np.uint8).reshape(len(src), width)
+        out["classification"] = codes
+        out[NOISE_DIM] = prob
+        return header, laspy.ScaleAwarePointRecord(out, header.point_format, header.scales,
+                                                   header.offsets)
 
     def write(self, rec, codes, keep, prob) -> None:
-        las = self._convert(rec, codes, prob)
+        header, pts = self._convert(rec, codes, prob)
         if self.writers is None:
-            header = copy.deepcopy(las.header)
+            header = copy.deepcopy(header)
             header.point_count = 0
             add_class_lookup(header)
             self.writers = {
@@ -98,13 +136,12 @@ class _LasStreams:
                                    do_compress=self.final[k].suffix.lower() == ".laz",
                                    laz_backend=_laz_backend())
                 for k, p in self.paths.items()}
-        pts = las.points
         for k, w in self.writers.items():
             sel = _selection(k, keep)
             if sel is None:
                 w.write_points(pts)
             elif len(sel):
-                w.write_points(pts[sel])
+                w.write_points(_rows(pts, sel))
 
     def close(self) -> None:
         for w in (self.writers or {}).values():
@@ -207,6 +244,17 @@ def add_copc(out: Path, summary: dict) -> Path:
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(on_disk, indent=1, default=str))
     return out / name
+
+
+def _rows(points, sel: np.ndarray):
+    """``points[sel]`` for a laspy record: the rows gathered as raw bytes (numpy's fancy indexing
+    of a packed structured array is several times slower)."""
+    import laspy
+
+    arr = np.ascontiguousarray(points.array)
+    raw = arr.view(np.uint8).reshape(len(arr), arr.dtype.itemsize)
+    picked = raw[sel].view(arr.dtype).reshape(-1)
+    return laspy.ScaleAwarePointRecord(picked, points.point_format, points.scales, points.offsets)
 
 
 def _selection(output: str, keep: np.ndarray):
