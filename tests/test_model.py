@@ -259,6 +259,28 @@ def test_train_refuses_validation_that_is_training_data(tiny_data, tmp_path):
         train(_params(tiny_data, tmp_path / "x", val=[tiny_data / "train"]))
 
 
+def test_train_refuses_validation_identical_to_training_under_other_names(tiny_data, tmp_path):
+    """The same preset and seed in another folder (or a preset extending another, drawing the
+    same tunnel) gives identical samples under other paths: still training data."""
+    synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=tmp_path / "again", seed=1,
+                                      workers=1, overrides={"length": 6.0, "resolution": 0.05,
+                                                            "density.mode": "uniform"}))
+    with pytest.raises(ConfigError, match="1 validation sample.*identical to training"):
+        train(_params(tiny_data, tmp_path / "x", val=[tmp_path / "again"]))
+
+
+def test_repeated_training_samples_are_counted(tiny_data, tmp_path, caplog):
+    from tunnelclean.model.labelled_tiles import check_separate, list_samples
+
+    files = list_samples([tiny_data / "train"])
+    copy = tmp_path / "copy.laz"
+    copy.write_bytes(files[0].read_bytes())
+    with caplog.at_level("WARNING"):
+        rep = check_separate(files + [copy], list_samples([tiny_data / "val"]))
+    assert rep == {"train": 1, "val": 0}
+    assert "count twice" in caplog.text
+
+
 def test_optional_input_features(rng):
     """normals (unit, oriented towards the axis) and height above the lowest surface."""
 

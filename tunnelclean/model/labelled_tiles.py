@@ -14,7 +14,8 @@ from tunnelclean.geometry.voxel import voxel_downsample
 from tunnelclean.io import file_hash, read
 from tunnelclean.model.patches import Tile, make_tile
 
-__all__ = ["list_samples", "dataset_info", "load_tile", "load_tiles", "extra_features"]
+__all__ = ["list_samples", "dataset_info", "sample_hashes", "check_separate", "load_tile", "load_tiles",
+           "extra_features"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,45 @@ def dataset_info(folders: list[Path]) -> dict:
                 raise ConfigError(f"data folders mix class schemes {out['scheme']!r} and {sch!r}")
             out["scheme"] = sch
     return out
+
+
+def sample_hashes(files: list[Path]) -> list[str]:
+    """Content hash of each sample file: the one its folder's generator manifest records, else
+    hashed here (a user's own labelled clouds)."""
+    recorded: dict[Path, dict] = {}
+    out = []
+    for p in map(Path, files):
+        man = p.parent / "manifest.json"
+        if man not in recorded:
+            try:
+                recorded[man] = {Path(r["laz"]).name: r["sha256"]
+                                 for r in json.loads(man.read_text())["samples"]}
+            except (OSError, ValueError, KeyError, TypeError):
+                recorded[man] = {}
+        out.append(recorded[man].get(p.name) or file_hash(p))
+    return out
+
+
+def check_separate(train_files: list[Path], val_files: list[Path]) -> dict:
+    """Refuse validation samples that are training samples (the same file, or the same content
+    under another name: two presets or folders generated with one seed can draw identical
+    tunnels), and count the repeats within each set, which only weight those samples twice."""
+    if set(map(str, train_files)) & set(map(str, val_files)):
+        raise ConfigError("training and validation share files; validation must be separate data")
+    th, vh = sample_hashes(train_files), sample_hashes(val_files)
+    by_hash = dict(zip(th, train_files))
+    shared = [(v, by_hash[h]) for v, h in zip(val_files, vh) if h in by_hash]
+    if shared:
+        v, t = shared[0]
+        raise ConfigError(f"{len(shared)} validation sample(s) are identical to training samples "
+                          f"(e.g. {v} = {t}); validation must be separate data: generate it with "
+                          "another seed")
+    repeats = {"train": len(th) - len(set(th)), "val": len(vh) - len(set(vh))}
+    for k, n in repeats.items():
+        if n:
+            log.warning("%d %s sample(s) repeat another one's content (folders generated with the "
+                        "same seed by related presets?); they count twice", n, k)
+    return repeats
 
 
 def extra_features(cloud, features: list[str]) -> dict:

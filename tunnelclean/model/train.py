@@ -23,7 +23,7 @@ from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
 from tunnelclean.metrics import confusion, scores
 from tunnelclean.model.patches import PatchDataset, collate, to_device
-from tunnelclean.model.labelled_tiles import dataset_info, list_samples, load_tiles
+from tunnelclean.model.labelled_tiles import check_separate, dataset_info, list_samples, load_tiles
 from tunnelclean.model.predict import predict_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters
 from tunnelclean.model.store import save_model, write_record
@@ -145,8 +145,7 @@ def train(params: TrainParams, progress=None) -> dict:
         voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
     train_files = list_samples(params.data)
     val_files = list_samples(params.val)[: params.max_val_tiles]
-    if set(map(str, train_files)) & set(map(str, val_files)):
-        raise ConfigError("training and validation share files; validation must be separate data")
+    repeats = check_separate(train_files, val_files)
     t0 = time.perf_counter()
     workers = max(1, min(os.cpu_count() or 1, 4))
     tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers,
@@ -184,6 +183,7 @@ def train(params: TrainParams, progress=None) -> dict:
         "features": list(cfg.features), "voxel": voxel, "seed": params.seed,
         "params": params.model_dump(mode="json"), "train_data": info, "val_data": vinfo,
         "train_files": [p.name for p in train_files], "val_files": [p.name for p in val_files],
+        "repeated_samples": repeats,
         "n_train_voxels": int(sum(len(t) for t in tiles)),
         "n_val_voxels": int(sum(len(t) for t in val_tiles)),
         "class_weights": weights.tolist(), "parameters": count_parameters(model),
