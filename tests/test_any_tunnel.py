@@ -353,6 +353,54 @@ def test_guard_tells_a_lost_wall_from_scattered_fittings(rng):
     assert res["status"] == "suspect" and res["max_lost_arc_deg"] >= 50
 
 
+def test_guard_does_not_take_pipes_hiding_the_wall_for_the_surface(rng):
+    """A 1.1 m utility tube whose pipes lie on the wall and hide it over 100 degrees: the
+    pipes are the outermost surface there, and removing them (rightly) is not losing the lining.
+    An envelope closed over 45 degrees bridges them; the old open envelope called it suspect."""
+    n, r = 60000, 1.1
+    s = rng.uniform(0, 30, n)
+    th = rng.uniform(-np.pi / 4, 5 * np.pi / 4, n)
+    centres = np.radians([10.0, 60.0, 120.0, 170.0])
+    hidden = (np.abs(th[:, None] - centres[None]) < np.radians(12.5)).any(1)
+    rad = np.where(hidden, r - rng.uniform(0.12, 0.2, n), r)     # the pipes' faces
+    local = np.stack([s, rad * np.cos(th), rad * np.sin(th)], 1)
+    truth = np.where(hidden, 3, 0)
+    assert hidden.mean() > 0.3
+    tiles = plan_tiles(0, 30, 40.0, 2.0)
+
+    def run(cls, **kw):
+        chk = SurfaceCheck(get_scheme("full"), tiles, None, QAThresholds(**kw))
+        chk.add(0, local, np.eye(4)[cls])
+        return chk.result()
+
+    assert run(truth, close_deg=0.0)["status"] == "suspect"          # the false alarm before
+    ok = run(truth)
+    assert ok["status"] == "ok" and ok["surface_removed"] < 0.1
+    crown = (np.abs(th - np.pi / 2) < np.pi / 4) & ~hidden           # a crown lost: still seen
+    assert run(np.where(crown, 2, truth))["status"] == "suspect"
+
+
+def test_guard_takes_a_raised_track_bed_for_floor(rng):
+    """A slab track 0.45 m above the invert of a 2.75 m metro tunnel: a lining / other model
+    removes it by design. The floor band (20 % of the section scale here) covers it; the old
+    0.3 m band took the bed top for lining and called a good run suspect."""
+    local, truth, th = _labelled_section(rng)
+    bed = (truth == 1) & (np.abs(local[:, 1]) < 1.4)
+    local = local.copy()
+    local[bed, 2] = -1.5
+    wuxi = np.where(truth == 0, 0, 1)
+    tiles = plan_tiles(local[:, 0].min(), local[:, 0].max(), 40.0, 2.0)
+
+    def run(**kw):
+        chk = SurfaceCheck(get_scheme("wuxi"), tiles, None, QAThresholds(**kw))
+        chk.add(0, local, np.eye(2)[wuxi])
+        return chk.result()
+
+    assert run(floor_share=0.1)["status"] == "suspect"
+    res = run()
+    assert res["status"] == "ok" and res["surface_removed"] < 0.05
+
+
 def test_longest_lost_run_wraps_and_skips_holes():
     from tunnelclean.denoise.qa import _longest_lost_run
 

@@ -4,8 +4,10 @@ A scanner sees the tunnel's surface as the outer envelope of each cross-section;
 inside it. Per station (a 5 m slab of chainage), the check finds the envelope voxels (within
 ``depth`` of the envelope, :func:`tunnelclean.model.patches.section_envelope`, of each 1 m slab
 in it, so that the envelope follows a rough rock surface's bumps instead of their outermost
-tips) above the floor band (the lowest ``max(floor_band, 10 % of the section scale)``: pavement
-and track bed, which a lining / other scheme removes by design) and measures
+tips; closed over 45 degrees, so that pipes or racks lying on the wall and hiding it, inward dips
+of the envelope narrower than that, are not taken for the surface) above the floor band (the
+lowest ``max(floor_band, 20 % of the section scale)``: pavement and track bed, raised beds
+included, which a lining / other scheme removes by design) and measures
 
 - ``removed``: the share of them the method labelled noise or ancillary (the clean output drops
   them). A model used on a tunnel it cannot handle removes the lining itself: ringo through the
@@ -51,6 +53,10 @@ class QAThresholds:
     min_envelope: int = 50          # stations with fewer envelope voxels are not judged, nor
     min_envelope_share: float = 0.3  # those with less than this share of the median station's
     floor_band: float = 0.3         # envelope this close above the lowest one is the floor
+    floor_share: float = 0.2        # ... or this share of the section scale, if more (a
+                                    # raised track bed is floor, not lining)
+    close_deg: float = 45.0         # envelope dips narrower than this angle are bridged: what
+                                    # hides the wall (pipes on it) is not the surface
     lining_share_ratio: float = 0.25  # suspect if the lining share < this x the training share
 
 
@@ -179,12 +185,12 @@ def surface_band(local: np.ndarray, th: QAThresholds):
     the guard judges (within ``th.depth`` of the envelope and above the floor band: pavement,
     track bed and invert fill are not the lining, and a scheme without a pavement class removes
     them by design), and the mask of points above the floor band."""
-    depth, scale = section_envelope(local[:, 1:])
+    depth, scale = section_envelope(local[:, 1:], close_deg=th.close_deg)
     env = np.abs(depth) <= th.depth
     z = local[:, 2]
     above = np.ones(len(z), bool)
     if env.any():
-        above = z > np.percentile(z[env], 2) + max(th.floor_band, 0.1 * scale)
+        above = z > np.percentile(z[env], 2) + max(th.floor_band, th.floor_share * scale)
     return depth, env & above, above
 
 

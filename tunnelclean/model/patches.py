@@ -84,7 +84,7 @@ def _normals(xyz: np.ndarray, neigh: np.ndarray) -> np.ndarray:
     return n.astype(np.float32)
 
 
-def section_envelope(xz: np.ndarray, bins: int = 180, q: float = 85.0):
+def section_envelope(xz: np.ndarray, bins: int = 180, q: float = 85.0, close_deg: float = 0.0):
     """The outer surface of a cross-section slab, seen from its axis: per point, how far (m)
     inside the envelope it lies, and the section's scale (median envelope radius, m).
 
@@ -92,6 +92,10 @@ def section_envelope(xz: np.ndarray, bins: int = 180, q: float = 85.0):
     the axis (the surface the scanner saw, robust to clutter inside and noise outside), median
     filtered over five sectors, empty sectors filled from their neighbours. It depends on neither
     the tunnel's size nor its profile family, so it tells lining from what hangs inside it.
+    ``close_deg`` > 0 closes the envelope over that angle (a running maximum, then a running
+    minimum): an inward dip narrower than it, such as a pipe lying on the wall that hides the
+    wall behind it, is bridged by the wall on either side (the guard's use; the network's
+    envelope feature keeps 0).
     """
     xz = np.asarray(xz, dtype=np.float64)
     r = np.hypot(xz[:, 0], xz[:, 1])
@@ -110,6 +114,11 @@ def section_envelope(xz: np.ndarray, bins: int = 180, q: float = 85.0):
     env = np.interp(idx, idx[ok], env[ok], period=bins)
     pad = np.r_[env[-2:], env, env[:2]]
     env = np.median(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)
+    half = int(round(close_deg / 2 / (360.0 / bins)))
+    if half > 0:
+        win = np.lib.stride_tricks.sliding_window_view
+        up = win(np.r_[env[-half:], env, env[:half]], 2 * half + 1).max(axis=1)
+        env = win(np.r_[up[-half:], up, up[:half]], 2 * half + 1).min(axis=1)
     # linear interpolation between sector centres
     f = (th + np.pi) / (2 * np.pi) * bins - 0.5
     i0 = np.floor(f).astype(np.int64)

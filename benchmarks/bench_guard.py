@@ -1,0 +1,94 @@
+"""The guard re-scored on finished runs, against the truth it stands in for.
+
+    .venv/bin/python benchmarks/bench_guard.py [--root out/generalise]
+
+Reads the run folders ``bench_generalise.py`` left (``<root>/runs/<model>/<case>``, each with its
+labelled output and summary.json) and the synthetic test sets (``<root>/sets``), and scores each
+run again with the current guard (:mod:`tunnelclean.denoise.qa`), from the labelled output: the
+label of a voxel's representative point is the voxel's label, so this reproduces a run's own
+guard without running the network again. For every synthetic run it prints the share of the
+true lining the run kept (lining recall), which the guard is meant to tell without labels, and
+the guard on the true labels themselves (a run as good as the truth must come out ok). The
+summary counts, per model, the runs called suspect among those that kept at least 80 % of the
+lining (false alarms) and among those that kept less (missed failures: they should all be
+suspect).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tunnelclean.denoise.ops import (axis_sample_step, fit_centreline, plan, sample_range,
+                                     tiles_for, voxelize_tile)
+from tunnelclean.denoise.qa import SurfaceCheck
+from tunnelclean.io import read
+from tunnelclean.labels import get_scheme
+
+ROOT = Path(__file__).resolve().parents[1]
+LINING = 64
+
+
+def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None) -> dict:
+    """The guard of a labelled cloud (its classification, or ``codes``), as a run computes it."""
+    cloud = read(path)
+    world = cloud.world
+    codes = np.asarray(cloud.attributes["classification"] if codes is None else codes)
+    scheme = get_scheme(scheme_name)
+    sample = world[::axis_sample_step(len(world))]
+    cl = fit_centreline(sample, "auto")
+    tiles = plan(*sample_range(cl, sample), 40.0, 2.0)
+    local = cl.to_local(world)
+    cls = scheme.codes_to_index(codes)
+    check = SurfaceCheck(scheme, tiles, None)
+    origin = np.floor(world.min(axis=0))
+    for t, members, _ in tiles_for(local[:, 0], tiles):
+        rep = members[voxelize_tile(world[members], voxel, origin).index]
+        check.add(t.index, local[rep], np.eye(scheme.num_classes, dtype=np.float32)[cls[rep]])
+    return check.result()
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--root", type=Path, default=ROOT / "out" / "generalise")
+    args = ap.parse_args()
+    truths = {p.stem: p for p in (args.root / "sets").glob("*/*.laz")}
+    rows = []
+    for summary in sorted((args.root / "runs").glob("*/*/summary.json")):
+        run = summary.parent
+        s = json.loads(summary.read_text())
+        labelled = run / s["outputs"]["labelled"]
+        qa = rescore(labelled, s["scheme"], s["voxel"])
+        recall = None
+        if run.name in truths:
+            truth = np.asarray(read(truths[run.name]).attributes["classification"]) == LINING
+            kept = np.asarray(read(labelled).attributes["classification"]) == LINING
+            recall = float(kept[truth].mean())
+        rows.append({"model": run.parent.name, "case": run.name, "stored": s["qa"]["status"],
+                     "status": qa["status"], "removed": qa["surface_removed"], "recall": recall})
+    truth_rows = [(n, rescore(p, "full", 0.04)) for n, p in sorted(truths.items())]
+
+    print("| model | case | lining kept (truth) | surface removed (guard) | guard | guard at the run |")
+    print("|---|---|---:|---:|---|---|")
+    for r in rows:
+        rec = "" if r["recall"] is None else f"{100 * r['recall']:.1f} %"
+        print(f"| {r['model']} | {r['case']} | {rec} | {100 * r['removed']:.1f} % | {r['status']} "
+              f"| {r['stored']} |")
+    print("\n| model | synthetic runs | suspect | false alarms (kept >= 80 % of the lining, suspect) "
+          "| missed (kept < 80 %, ok) |")
+    print("|---|---:|---:|---:|---:|")
+    for m in sorted({r["model"] for r in rows}):
+        syn = [r for r in rows if r["model"] == m and r["recall"] is not None]
+        print(f"| {m} | {len(syn)} | {sum(r['status'] == 'suspect' for r in syn)} | "
+              f"{sum(r['status'] == 'suspect' and r['recall'] >= 0.8 for r in syn)} | "
+              f"{sum(r['status'] == 'ok' and r['recall'] < 0.8 for r in syn)} |")
+    sus = [n for n, q in truth_rows if q["status"] == "suspect"]
+    worst = max(truth_rows, key=lambda t: t[1]["surface_removed"])
+    print(f"\nthe true labels of {len(truth_rows)} test tunnels: {len(sus)} suspect {sus}; most "
+          f"'removed' {100 * worst[1]['surface_removed']:.1f} % ({worst[0]})")
+
+
+if __name__ == "__main__":
+    main()
