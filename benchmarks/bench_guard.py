@@ -1,6 +1,6 @@
 """The guard re-scored on finished runs, against the truth it stands in for.
 
-    .venv/bin/python benchmarks/bench_guard.py [--root out/generalise]
+    .venv/bin/python benchmarks/bench_guard.py [--root out/generalise] [--sizes out/sizes]
 
 Reads the run folders ``bench_generalise.py`` left (``<root>/runs/<model>/<case>``, each with its
 labelled output and summary.json) and the synthetic test sets (``<root>/sets``), and scores each
@@ -11,7 +11,7 @@ true lining the run kept (lining recall), which the guard is meant to tell witho
 the guard on the true labels themselves (a run as good as the truth must come out ok). The
 summary counts, per model, the runs called suspect among those that kept at least 80 % of the
 lining (false alarms) and among those that kept less (missed failures: they should all be
-suspect).
+suspect). ``--sizes`` adds the runs ``bench_sizes.py`` left (``out<k>`` beside ``case<k>_*.laz``).
 """
 from __future__ import annotations
 
@@ -53,20 +53,30 @@ def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None) -> di
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--root", type=Path, default=ROOT / "out" / "generalise")
+    ap.add_argument("--sizes", type=Path, default=None)
     args = ap.parse_args()
     truths = {p.stem: p for p in (args.root / "sets").glob("*/*.laz")}
+    runs = [(s.parent.parent.name, s.parent, truths.get(s.parent.name))
+            for s in sorted((args.root / "runs").glob("*/*/summary.json"))]
+    if args.sizes:
+        for case in sorted(args.sizes.glob("case*_*.laz")):
+            k = case.stem.split("_")[0][len("case"):]
+            if (args.sizes / f"out{k}" / "summary.json").exists():
+                runs.append((f"sizes:{json.loads((args.sizes / f'out{k}' / 'summary.json').read_text())['method']['model']}",
+                             args.sizes / f"out{k}", case))
+                truths[case.stem] = case
     rows = []
-    for summary in sorted((args.root / "runs").glob("*/*/summary.json")):
-        run = summary.parent
-        s = json.loads(summary.read_text())
+    for model, run, truth_file in runs:
+        s = json.loads((run / "summary.json").read_text())
         labelled = run / s["outputs"]["labelled"]
         qa = rescore(labelled, s["scheme"], s["voxel"])
         recall = None
-        if run.name in truths:
-            truth = np.asarray(read(truths[run.name]).attributes["classification"]) == LINING
+        if truth_file is not None:
+            truth = np.asarray(read(truth_file).attributes["classification"]) == LINING
             kept = np.asarray(read(labelled).attributes["classification"]) == LINING
             recall = float(kept[truth].mean())
-        rows.append({"model": run.parent.name, "case": run.name, "stored": s["qa"]["status"],
+        rows.append({"model": model, "case": run.name if truth_file is None or model[:6] != "sizes:"
+                     else truth_file.stem, "stored": s["qa"]["status"],
                      "status": qa["status"], "removed": qa["surface_removed"], "recall": recall})
     truth_rows = [(n, rescore(p, "full", 0.04)) for n, p in sorted(truths.items())]
 
