@@ -198,7 +198,7 @@ def train(
 #: Help panels of ``denoise --help`` (the rest: input, output and the run's own options).
 DENOISE_PANELS = {
     "Method": ("method", "model", "voxel", "sensor", "device", "stride", "slabs"),
-    "Tiles and streaming": ("tile_length", "margin", "curved", "stream", "chunk_size", "workers",
+    "Tiles and streaming": ("tile_length", "margin", "curved", "up", "stream", "chunk_size", "workers",
                             "dask_address"),
     "Baselines": ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold",
                   "ensemble_model"),
@@ -330,7 +330,7 @@ def _windows(text: str | None, option: str = "--exclude-angles") -> list[tuple[f
                      "lining_codes": lambda t: _numbers(t, "--lining-codes", int, "64,65"),
                      "exclude_angles": _windows},
             panels={"Stations": ["spacing", "chainages", "by_ring", "ring_field", "centreline",
-                                 "curved", "thickness"],
+                                 "curved", "up", "thickness"],
                     "Fit": ["fit", "n_arcs", "invert", "robust", "lining_only", "lining_codes",
                             "exclude_angles", "poor_rmse", "min_points"],
                     "Compare": ["compare_with", "compare_source", "compare_lining_only"],

@@ -9,7 +9,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validat
 
 __all__ = ["Strict", "Range", "sample", "Fraction", "Positive", "NonNeg", "VoxelSize",
            "VOXEL_RANGE", "InputFile", "OutputDir", "SlabStride", "MIN_STRIDE", "check_tiling",
-           "MIN_TILE_LENGTH", "MAX_TILE_OVERLAP"]
+           "MIN_TILE_LENGTH", "MAX_TILE_OVERLAP", "UpAxis", "up_axis_vector", "UP_HELP"]
 
 Positive = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
@@ -32,6 +32,40 @@ def _voxel_size(v: float) -> float:
 
 #: A voxel size in metres, within :data:`VOXEL_RANGE`.
 VoxelSize = Annotated[float, AfterValidator(_voxel_size)]
+
+_NAMED_UP = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
+             "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+
+
+def up_axis_vector(spec) -> tuple[float, float, float]:
+    """A cloud's up direction as a unit vector: None or "z" for +z, "x", "y", "-x", "-y", "-z",
+    or three numbers ("0,1,0" or a sequence)."""
+    if spec is None:
+        return _NAMED_UP["z"]
+    if isinstance(spec, str):
+        key = spec.strip().lower().replace("+", "")
+        if key in _NAMED_UP:
+            return _NAMED_UP[key]
+        try:
+            spec = [float(v) for v in key.split(",")]
+        except ValueError:
+            raise ValueError(f"up axis {spec!r}: give x, y, z, -x, -y, -z or three numbers "
+                             "such as 0,1,0") from None
+    v = np.asarray(spec, dtype=np.float64).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+        raise ValueError(f"up axis {spec!r}: need three finite numbers, not all zero")
+    return tuple(float(c) for c in v / np.linalg.norm(v))
+
+
+def _up_axis(v: str) -> str:
+    up_axis_vector(v)
+    return v.strip().lower()
+
+
+#: The up direction of a cloud's coordinates (:func:`up_axis_vector`).
+UpAxis = Annotated[str, AfterValidator(_up_axis)]
+UP_HELP = ("the cloud's up axis: z (georeferenced and most scanners), y (many photogrammetry "
+           "and mesh exports), x, -x, -y, -z or three numbers such as 0,1,0")
 
 def _input_file(p: Path) -> Path:
     from tunnelclean.io.common import check_not_a_directory

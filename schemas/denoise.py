@@ -7,7 +7,8 @@ from typing import Literal, get_args
 from pydantic import Field, model_validator
 
 from tunnelclean.defaults import DEFAULT_MODEL
-from tunnelclean_schemas.common import InputFile, OutputDir, SlabStride, Strict, VoxelSize, check_tiling
+from tunnelclean_schemas.common import (UP_HELP, InputFile, OutputDir, SlabStride, Strict, UpAxis,
+                                        VoxelSize, check_tiling)
 
 __all__ = ["DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS"]
 
@@ -50,6 +51,7 @@ class DenoiseParams(Strict):
     slabs: Literal["vote", "centre"] = Field(
         "vote", description="vote (average the slabs holding a voxel) or centre (each voxel from "
         "the slab it is central in: with --stride 0.75, a third less inference)")
+    up: UpAxis = Field("z", description=UP_HELP)
     outputs: list[Literal["labelled", "clean", "noise"]] = Field(
         default_factory=lambda: ["labelled", "clean", "noise"], min_length=1,
         description="which clouds to write, comma list of labelled, clean, noise")

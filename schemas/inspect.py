@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
-from tunnelclean_schemas.common import OutputDir, Strict, VoxelSize, check_tiling
+from tunnelclean_schemas.common import UP_HELP, OutputDir, Strict, UpAxis, VoxelSize, check_tiling
 from tunnelclean_schemas.denoise import METHODS, MethodName
 from tunnelclean.defaults import DEFAULT_MODEL, DEFAULT_REPORT_POINTS
 
@@ -47,6 +47,7 @@ class InspectParams(Strict):
     tile_length: float = Field(40.0, gt=0, description="tile length along the axis (m)")
     margin: float = Field(2.0, ge=0)
     curved: Literal["auto", "yes", "no"] = "auto"
+    up: UpAxis = Field("z", description=UP_HELP)
     section_spacing: float = Field(1.0, gt=0, description="station spacing along the axis (m)")
     section_thickness: float = Field(0.1, gt=0)
     by_ring: bool = Field(False, description="one section per ring (point_source_id)")

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from tunnelclean_schemas.common import InputFile, OutputDir, Strict
+from tunnelclean_schemas.common import UP_HELP, InputFile, OutputDir, Strict, UpAxis
 
 __all__ = ["SectionsParams", "CompareParams"]
 
@@ -42,6 +42,7 @@ class SectionsParams(Strict):
     exclude_angles: list[tuple[float, float]] | None = Field(
         None, description="angle windows to drop (degrees), e.g. -135:-45,80:100")
     centreline: Path | None = Field(None, description="reuse centreline.json from another run")
+    up: UpAxis = Field("z", description=UP_HELP)
     curved: Literal["auto", "yes", "no"] = Field("auto", description="fit a curved axis: auto, "
                                                  "yes or no")
     poor_rmse: float = Field(0.02, gt=0, description="RMSE (m) above which a fit is flagged poor")

@@ -55,7 +55,7 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
         return Centreline.from_dict(d)
     # the same axis sample and fit as denoise, so sections and denoise agree on the axis
     with naming(p.input):
-        return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved)
+        return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
 
 
 def load_design_curve(path) -> DesignCurve | None:

@@ -25,9 +25,10 @@ def axis_sample_step(n: int) -> int:
     return max(1, int(np.ceil(n / AXIS_SAMPLE)))
 
 
-def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto") -> Centreline:
+def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto", up: str = "z") -> Centreline:
+    """The centreline of an axis sample: ``curved`` auto / yes / no, ``up`` the cloud's up axis."""
     mode = {"auto": "auto", "yes": True, "no": False}[curved]
-    return fit_axis(sample_xyz, curved=mode)
+    return fit_axis(sample_xyz, curved=mode, up=up)
 
 
 def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[TileSpec]:

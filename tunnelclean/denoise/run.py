@@ -146,7 +146,7 @@ class MemoryRunner(_LocalRunner):
     def _axis(self, st) -> AxisResult:
         with self.timer.stage("axis"):
             self.sample = self.xyz[:: axis_sample_step(len(self.xyz))]
-            self.cl = fit_centreline(self.sample, st.curved)
+            self.cl = fit_centreline(self.sample, st.curved, st.up)
             self.local = self.cl.to_local(self.xyz)
         return AxisResult(None, self.cl.curved, self.cl.length,
                           tuple(float(v) for v in self.xyz.min(axis=0)))

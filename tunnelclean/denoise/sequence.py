@@ -117,20 +117,21 @@ class RunRequest:
     chunk_size: int
     seed: int
     outputs: tuple[str, ...] = OUTPUTS
+    up: str = "z"
 
     @classmethod
     def of(cls, p) -> RunRequest:
         """The request of a denoise run's parameters (:class:`DenoiseParams`)."""
         return cls(input=str(p.input), spec=method_spec(p), voxel=p.voxel, sensor=p.sensor,
                    tile_length=p.tile_length, margin=p.margin, curved=p.curved,
-                   chunk_size=p.chunk_size, seed=p.seed, outputs=tuple(p.outputs))
+                   chunk_size=p.chunk_size, seed=p.seed, outputs=tuple(p.outputs), up=p.up)
 
     @classmethod
     def of_inspection(cls, p, scan) -> RunRequest:
         """The denoise part of an inspection (:class:`InspectParams`) of ``scan``: a laser scan."""
         return cls(input=str(scan), spec=MethodSpec(method=p.method, model=p.model, device=p.device),
                    voxel=p.voxel, sensor="tls", tile_length=p.tile_length, margin=p.margin,
-                   curved=p.curved, chunk_size=p.chunk_size, seed=p.seed)
+                   curved=p.curved, chunk_size=p.chunk_size, seed=p.seed, up=p.up)
 
 
 @dataclass(frozen=True)
@@ -202,13 +203,16 @@ class AxisStage:
     input_sha256: str
     curved: str
     chunk_size: int
+    up: str = "z"
 
     @property
     def key(self) -> str:
-        return key_of("axis", self.input_sha256, self.curved)
+        up = () if self.up == "z" else (self.up,)       # z-up runs keep their earlier keys
+        return key_of("axis", self.input_sha256, self.curved, *up)
 
     def run(self, folder) -> AxisResult:
-        path = tilefiles.axis_file(Path(self.input), self.curved, self.chunk_size, Path(folder))
+        path = tilefiles.axis_file(Path(self.input), self.curved, self.chunk_size, Path(folder),
+                                   self.up)
         meta = json.loads(path.read_text())
         cl = tilefiles.load_centreline(path)
         lo = meta.get("world_min")
@@ -446,7 +450,7 @@ def run_sequence(req: RunRequest, runner: StageRunner, progress: ProgressFn | No
     method = runner.method(req.spec)
     ingest = runner.run(IngestStage(req.input))
     voxel = decide_voxel(req.voxel, req.spec.method, method.voxel, req.sensor)
-    axis_stage = AxisStage(req.input, ingest.sha256, req.curved, req.chunk_size)
+    axis_stage = AxisStage(req.input, ingest.sha256, req.curved, req.chunk_size, req.up)
     axis = runner.run(axis_stage)
     tile_stage = TileStage(req.input, axis_stage.key, req.tile_length, req.margin, req.chunk_size,
                            method.features)

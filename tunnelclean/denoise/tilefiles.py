@@ -29,7 +29,7 @@ def _count(path, chunk_size) -> int:
     return sum(len(c) for c in iter_chunks(path, chunk_size))
 
 
-def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Path:
+def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path, up: str = "z") -> Path:
     """Fit the centreline on every k-th point (streamed) and save it as JSON; for input
     without a LAS header, with the coordinates' minimum (``world_min``, m: the voxel grid's
     origin, :func:`tunnelclean.denoise.ops.grid_origin_of`)."""
@@ -46,7 +46,7 @@ def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path) -> Pat
             lo = m if lo is None else np.minimum(lo, m)
         start += len(ch)
     sample = np.concatenate(parts)
-    cl = fit_centreline(sample, curved)
+    cl = fit_centreline(sample, curved, up)
     s_min, s_max = sample_range(cl, sample)
     out = Path(work) / "centreline.json"
     world_min = [float(v) for v in lo] if lo is not None else None

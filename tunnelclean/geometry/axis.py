@@ -12,17 +12,39 @@ up within the cross-section plane.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from tunnelclean.errors import NotATunnelError
 
-__all__ = ["Centreline", "fit_axis", "surface_normals", "across_axis_vectors", "slice_centres"]
+__all__ = ["Centreline", "fit_axis", "surface_normals", "across_axis_vectors", "slice_centres",
+           "up_vector"]
 
 log = logging.getLogger(__name__)
 
 _UP = np.array([0.0, 0.0, 1.0])
+
+
+def up_vector(spec=None) -> np.ndarray:
+    """The cloud's up direction as a unit vector (:func:`tunnelclean_schemas.common.up_axis_vector`:
+    None or "z" for +z, "x", "y", "-x", "-y", "-z", or three numbers)."""
+    from tunnelclean_schemas.common import up_axis_vector
+
+    return np.asarray(up_axis_vector(spec), dtype=np.float64)
+
+
+def _rotation_to_z(up: np.ndarray) -> np.ndarray:
+    """A rotation R (det +1) with R @ up = +z."""
+    up = up / np.linalg.norm(up)
+    c = float(up @ _UP)
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:                       # upside down: half a turn about x
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(up, _UP)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
 
 
 def surface_normals(xyz: np.ndarray, k: int = 16) -> np.ndarray:
@@ -53,9 +75,10 @@ def across_axis_vectors(xyz: np.ndarray, k: int = 16) -> np.ndarray:
     return np.where(linear[:, None], vecs[:, :, 2], vecs[:, :, 0])
 
 
-def _frame_vectors(t: np.ndarray):
-    """Left (horizontal) and up vectors perpendicular to tangents ``t`` (n, 3)."""
-    left = np.cross(_UP, t)
+def _frame_vectors(t: np.ndarray, ref_up: np.ndarray = _UP):
+    """Left (horizontal) and up vectors perpendicular to tangents ``t`` (n, 3); ``ref_up`` is the
+    cloud's up direction."""
+    left = np.cross(ref_up, t)
     norm = np.linalg.norm(left, axis=-1, keepdims=True)
     if np.any(norm < 1e-6):
         raise NotATunnelError("the tunnel axis is vertical; a shaft is not supported")
@@ -74,26 +97,37 @@ class Centreline:
     left: np.ndarray     # (m, 3)
     up: np.ndarray       # (m, 3)
     curved: bool = False
+    #: the cloud's up direction (world), which the frames' left vectors are horizontal to
+    ref_up: np.ndarray = field(default_factory=lambda: _UP.copy())
 
     @classmethod
-    def from_points(cls, centre: np.ndarray, curved: bool) -> "Centreline":
+    def from_points(cls, centre: np.ndarray, curved: bool, ref_up=None) -> "Centreline":
+        ref_up = _UP.copy() if ref_up is None else np.asarray(ref_up, dtype=np.float64)
         centre = np.asarray(centre, dtype=np.float64)
         seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
         s = np.r_[0.0, np.cumsum(seg)]
         t = np.gradient(centre, s, axis=0)
         t /= np.linalg.norm(t, axis=1, keepdims=True)
-        left, up = _frame_vectors(t)
-        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=curved)
+        left, up = _frame_vectors(t, ref_up)
+        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=curved, ref_up=ref_up)
 
     @classmethod
-    def straight(cls, origin: np.ndarray, direction: np.ndarray, length: float) -> "Centreline":
+    def straight(cls, origin: np.ndarray, direction: np.ndarray, length: float,
+                 ref_up=None) -> "Centreline":
+        ref_up = _UP.copy() if ref_up is None else np.asarray(ref_up, dtype=np.float64)
         d = np.asarray(direction, float) / np.linalg.norm(direction)
         n = max(2, int(np.ceil(length / 1.0)) + 1)
         s = np.linspace(0.0, length, n)
         centre = np.asarray(origin, float)[None] + s[:, None] * d[None]
         t = np.repeat(d[None], n, axis=0)
-        left, up = _frame_vectors(t)
-        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=False)
+        left, up = _frame_vectors(t, ref_up)
+        return cls(s=s, centre=centre, tangent=t, left=left, up=up, curved=False, ref_up=ref_up)
+
+    def rotated(self, m: np.ndarray) -> "Centreline":
+        """The centreline of the cloud rotated by ``m`` (3 x 3, det +1): frames rotate with it."""
+        return Centreline(s=self.s.copy(), centre=self.centre @ m.T, tangent=self.tangent @ m.T,
+                          left=self.left @ m.T, up=self.up @ m.T, curved=self.curved,
+                          ref_up=m @ self.ref_up)
 
     @property
     def length(self) -> float:
@@ -141,21 +175,25 @@ class Centreline:
             out.append(np.stack([np.interp(s, self.s, arr[:, k]) for k in range(3)], 1))
         c, t, left, up = out
         t /= np.linalg.norm(t, axis=1, keepdims=True)
-        left, up = _frame_vectors(t)
+        left, up = _frame_vectors(t, self.ref_up)
         return c, t, left, up
 
     def resampled(self, step: float) -> "Centreline":
         n = max(2, int(np.ceil(self.length / step)) + 1)
         s = np.linspace(self.s[0], self.s[-1], n)
         c, t, left, up = self.frame_at(s)
-        return Centreline(s=s, centre=c, tangent=t, left=left, up=up, curved=self.curved)
+        return Centreline(s=s, centre=c, tangent=t, left=left, up=up, curved=self.curved,
+                          ref_up=self.ref_up)
 
     def to_dict(self) -> dict:
-        return {"s": self.s.tolist(), "centre": self.centre.tolist(), "curved": self.curved}
+        d = {"s": self.s.tolist(), "centre": self.centre.tolist(), "curved": self.curved}
+        if not np.allclose(self.ref_up, _UP):
+            d["up"] = self.ref_up.tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Centreline":
-        c = cls.from_points(np.asarray(d["centre"]), bool(d["curved"]))
+        c = cls.from_points(np.asarray(d["centre"]), bool(d["curved"]), d.get("up"))
         c.s = np.asarray(d["s"], dtype=np.float64)
         return c
 
@@ -184,14 +222,22 @@ def slice_centres(local: np.ndarray, step: float, min_points: int = 200):
 
 
 def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2.0,
-             sample: int = 60_000, seed: int = 0, min_points: int = 1000) -> Centreline:
+             sample: int = 60_000, seed: int = 0, min_points: int = 1000,
+             up=None) -> Centreline:
     """The tunnel centreline of a cloud (world coordinates, metres).
 
     ``curved``: False fits a straight line through the slice centres, True a smoothed polyline,
     "auto" chooses curved when the slice centres bend with a sagitta above 0.1 m over the
-    tunnel (:func:`_looks_curved`).
+    tunnel (:func:`_looks_curved`). ``up``: the cloud's up direction (:func:`up_vector`; +z by
+    default): the cross-section frame's z is the up within the section, its x horizontal.
     Raises :class:`NotATunnelError` for clouds that are not tunnel-shaped.
     """
+    u = up_vector(up)
+    if not np.allclose(u, _UP):
+        # fit in a frame where the cloud's up is +z, then rotate the centreline back
+        r = _rotation_to_z(u)
+        return fit_axis(np.asarray(xyz, dtype=np.float64) @ r.T, curved, slice_step, sample,
+                        seed, min_points).rotated(r.T)
     xyz = np.asarray(xyz)
     n = len(xyz)
     if n < min_points:
@@ -208,7 +254,8 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
             f"the surface normals do not look like a tunnel's (eigenvalues {np.round(evals, 3).tolist()}): "
             "the cloud is a plane, a ball or scattered points, not a tunnel")
     if abs(axis[2]) > 0.5:
-        raise NotATunnelError("the axis found is steeper than 30 degrees; not a tunnel")
+        raise NotATunnelError("the axis found is steeper than 30 degrees; not a tunnel (or the "
+                              "cloud's up is not +z: give it with --up)")
     # orient the chainage along the larger horizontal extent, towards +x (then +y)
     if axis[0] < -1e-9 or (abs(axis[0]) <= 1e-9 and axis[1] < 0):
         axis = -axis

@@ -1,0 +1,121 @@
+"""Clouds whose up axis is not +z (``--up``): many photogrammetry and mesh exports are y-up, and a
+scanner's own frame may be anything. The axis fit, denoise and sections give the same result on
+a rotated copy told its up as on the original."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tunnelclean.geometry.axis import Centreline, fit_axis, up_vector
+from tunnelclean.io import PointCloud, read, write
+
+#: (x, y, z) -> (y, z, x): a permutation, so voxel grids and nearest points are the same cells
+#: and points as the original's; the original's up (+z) becomes +y
+PERMUTE = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def tunnel_and_copy(tmp_path_factory):
+    from tunnelclean_schemas.synth import SynthesizeParams
+    from tunnelclean.synth.batch import synthesize_local
+
+    root = tmp_path_factory.mktemp("up")
+    m = synthesize_local(SynthesizeParams(
+        preset="wuxi", n=1, out=root / "z", seed=4, workers=1,
+        overrides={"length": 12.0, "resolution": 0.05, "density.mode": "uniform",
+                   "alignment.horizontal_radius": 250.0}))
+    original = root / "z" / m["samples"][0]["laz"]
+    c = read(original)
+    copy = root / "y-up.laz"
+    write(copy, PointCloud(xyz=c.world @ PERMUTE.T,
+                           attributes={"classification": c.attributes["classification"]}))
+    return original, copy
+
+
+def test_up_vector_names_and_numbers():
+    assert np.allclose(up_vector("y"), [0, 1, 0]) and np.allclose(up_vector("-Z"), [0, 0, -1])
+    assert np.allclose(up_vector("0, 2, 0"), [0, 1, 0]) and np.allclose(up_vector(None), [0, 0, 1])
+    for bad in ("w", "1,2", "0,0,0", "nan,0,1"):
+        with pytest.raises(ValueError, match="up axis"):
+            up_vector(bad)
+
+
+@pytest.mark.parametrize("curved", [False, True])
+def test_axis_of_a_rotated_cloud_told_its_up_is_the_originals_frame(tunnel_and_copy, curved):
+    original, _ = tunnel_and_copy
+    xyz = read(original).world
+    ref = fit_axis(xyz, curved=curved)
+    # 35 degrees about the tunnel's own axis (no permutation): the axis stays horizontal, only
+    # the sections roll, which nothing but the up axis can tell
+    d = ref.tangent[0]
+    k = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    a = np.radians(35.0)
+    rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    cl = fit_axis(xyz @ rot.T, curved=curved, up=rot @ [0.0, 0.0, 1.0])
+    assert np.abs(cl.to_local(xyz @ rot.T) - ref.to_local(xyz)).max() < 1e-4      # 0.1 mm
+    back = Centreline.from_dict(json.loads(json.dumps(cl.to_dict())))     # centreline.json
+    assert np.abs(back.to_local(xyz @ rot.T) - ref.to_local(xyz)).max() < 1e-4
+    # told nothing, the section frame of the rotated cloud is tilted: its up is not the tunnel's
+    wrong = fit_axis(xyz @ rot.T, curved=curved)
+    assert np.abs(wrong.to_local(xyz @ rot.T)[:, 2] - ref.to_local(xyz)[:, 2]).max() > 0.5
+
+
+def test_denoise_of_a_y_up_copy_is_as_good_as_of_the_original(tunnel_and_copy, tmp_path):
+    """Same lining IoU against the truth (the copy's slabs and voxels differ a little: its
+    coordinates are rounded to other LAS offsets, its chainage may run the other way)."""
+    from tunnelclean.denoise import denoise
+    from tunnelclean_schemas.denoise import DenoiseParams
+
+    original, copy = tunnel_and_copy
+    truth = np.asarray(read(original).attributes["classification"]) == 64
+    iou = {}
+    for name, path, up in (("z", original, "z"), ("y", copy, "y")):
+        s = denoise(DenoiseParams(input=path, out=tmp_path / name, up=up))
+        assert s["qa"]["status"] == "ok"
+        lining = np.asarray(read(tmp_path / name / s["outputs"]["labelled"])
+                            .attributes["classification"]) == 64
+        iou[name] = (lining & truth).sum() / (lining | truth).sum()
+    assert iou["z"] > 0.9 and abs(iou["y"] - iou["z"]) < 0.01, iou
+    # not told, the copy's sections are rolled a quarter turn: the floor is on a wall, the
+    # lowest lining is taken for the floor, and nothing label-free here says so
+    s = denoise(DenoiseParams(input=copy, out=tmp_path / "no-up"))
+    lining = np.asarray(read(tmp_path / "no-up" / s["outputs"]["labelled"])
+                        .attributes["classification"]) == 64
+    iou["no-up"] = (lining & truth).sum() / (lining | truth).sum()
+    print("lining IoU:", {k: round(float(v), 3) for k, v in iou.items()}, "guard told nothing:",
+          s["qa"]["status"])
+    assert iou["no-up"] < iou["y"] - 0.2
+
+
+def test_sections_of_a_y_up_copy_measure_the_same_rings(tunnel_and_copy, tmp_path):
+    import pandas as pd
+
+    from tunnelclean.section_tables import run_sections
+    from tunnelclean_schemas.sections import SectionsParams
+
+    original, copy = tunnel_and_copy
+    tabs = {}
+    for name, path, up in (("z", original, "z"), ("y", copy, "y")):
+        run_sections(SectionsParams(input=path, out=tmp_path / name, up=up, spacing=2.0,
+                                    lining_only=True, lining_codes=[64]))
+        tabs[name] = pd.read_parquet(tmp_path / name / "sections.parquet")
+    z, y = tabs["z"], tabs["y"]
+    assert abs(len(z) - len(y)) <= 1 and len(z) > 3
+    # the copy's chainage may run the other way, so stations sit elsewhere: compare the rings
+    assert abs(z["r"].median() - y["r"].median()) < 5e-4
+    assert abs(z["y_c"].median() - y["y_c"].median()) < 1e-3          # up in the section frame
+    assert (y["status"] == "ok").mean() == pytest.approx((z["status"] == "ok").mean(), abs=0.2)
+
+
+def test_a_bad_up_axis_is_one_line_and_exit_2(tunnel_and_copy, tmp_path):
+    from typer.testing import CliRunner
+
+    from tunnelclean_cli import app
+
+    res = CliRunner().invoke(app, ["denoise", str(tunnel_and_copy[0]), "--out",
+                                   str(tmp_path / "o"), "--up", "sideways"])
+    assert res.exit_code == 2
+    assert "up axis 'sideways'" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
