@@ -17,7 +17,7 @@ from tunnelclean.errors import TunnelcleanError
 from tunnelclean_cli.options import default_of, from_model, help_of
 from tunnelclean_schemas.denoise import DemoParams, DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
-from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.inspect import InspectParams, RerunParams
 from tunnelclean_schemas.model import ModelConfig
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.synth import SynthesizeParams
@@ -448,35 +448,24 @@ def inspect(
 
 @app.command("run")
 @friendly
-def run_stage(
-    stage: str = typer.Argument(..., help="stage to run again: " + ", ".join(
-        ["axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare", "report"])),
-    from_: Path = typer.Option(..., "--from", help="an earlier run folder (holds run.json)"),
-    set_: Optional[list[str]] = typer.Option(None, "--set", help="change a parameter, e.g. "
-                                             "--set section_spacing=0.5"),
-    epoch: Optional[str] = typer.Option(None, help="file the new run under another epoch"),
-):
+@from_model(RerunParams, arguments=["stage"],
+            options={"from_run": {"decls": ("--from",)}, "sets": {"decls": ("--set",)}})
+def run_stage(params: RerunParams):
     """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
     from tunnelclean_flows.inspection import run_inspect
     from tunnelclean_flows.server import api_server
-    from tunnelclean_schemas.inspect import STAGES
     from tunnelclean.errors import InputFileError
 
-    if stage not in STAGES:
-        raise TunnelcleanError(f"unknown stage {stage!r}; stages: {', '.join(STAGES)}")
-    rj = Path(from_) / "run.json"
+    rj = Path(params.from_run) / "run.json"
     if not rj.exists():
         raise InputFileError(rj, "no run record here", "point --from at a run folder")
     rec = json.loads(rj.read_text())
-    params = dict(rec["params"])
-    params.update(_parse_sets(set_) or {})
-    params["refresh"] = sorted(set(params.get("refresh", [])) | {stage})
-    if epoch:
-        params["epoch"] = epoch
-    else:
-        params["epoch"] = rec["epoch"]
-    params = InspectParams.model_validate(params)
+    inspect_params = dict(rec["params"])
+    inspect_params.update(_parse_sets(params.sets) or {})
+    inspect_params["refresh"] = sorted(set(inspect_params.get("refresh", [])) | {params.stage})
+    inspect_params["epoch"] = params.epoch or rec["epoch"]
+    params = InspectParams.model_validate(inspect_params)
     with api_server():
         res = run_inspect(params)
     typer.echo(json.dumps(res, indent=1, default=str))

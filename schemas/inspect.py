@@ -2,6 +2,8 @@
 inbox watcher that triggers it."""
 from __future__ import annotations
 
+import typing
+
 import re
 from pathlib import Path
 from typing import Annotated, Literal
@@ -31,7 +33,10 @@ def _safe_name(v: str) -> str:
 #: A folder name under ``runs/`` (tunnel, epoch); see :data:`SAFE_NAME`.
 SafeName = Annotated[str, AfterValidator(_safe_name)]
 
-STAGES = ("axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare", "report")
+StageName = Literal["axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare",
+                    "report"]
+#: The inspect flow's stages, in order (``--refresh``, ``tunnelclean run STAGE``).
+STAGES: tuple[str, ...] = typing.get_args(StageName)
 
 
 class InspectParams(Strict):
@@ -88,3 +93,13 @@ class WatchParams(Strict):
     patterns: list[str] = Field(default_factory=lambda: ["*.laz", "*.las", "*.ply", "*.xyz"])
     state: Path | None = None                 # where seen files are remembered (default: inbox)
     min_age_s: float = Field(5.0, ge=0)       # a file must be this old (finished copying)
+
+
+class RerunParams(Strict):
+    """``tunnelclean run STAGE --from RUN``: one stage of an earlier inspection run again."""
+
+    stage: StageName = Field(description="stage to run again: " + ", ".join(STAGES))
+    from_run: Path = Field(description="an earlier run folder (holds run.json)")
+    sets: list[str] = Field(default_factory=list, description="change a parameter, e.g. "
+                            "--set section_spacing=0.5 (repeat for more)")
+    epoch: SafeName | None = Field(None, description="file the new run under another epoch")

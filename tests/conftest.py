@@ -78,7 +78,10 @@ def prefect_server(session_tmp):
     port = free_port()
     log = open(session_tmp / "prefect-server.log", "w")
     env = dict(os.environ)
-    proc = subprocess.Popen(
+    from tunnelclean_flows.server import spawn_tied
+
+    # tied to this process: a killed test run leaves no server behind
+    proc = spawn_tied(
         [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1",
          "--port", str(port), "--no-ui"],
         stdout=log, stderr=subprocess.STDOUT, env=env, cwd=str(session_tmp))

@@ -18,7 +18,7 @@ from tunnelclean_cli import app
 from tunnelclean_cli.options import from_model
 from tunnelclean_schemas.common import Strict
 from tunnelclean_schemas.denoise import BASELINE_DEFAULTS, DenoiseParams
-from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.inspect import InspectParams, RerunParams
 from tunnelclean_schemas.train import TrainParams
 
 #: command -> (its model, fields it does not offer, option names other than --field-name)
@@ -28,6 +28,7 @@ GENERATED = {
               {"steps_per_epoch": "--steps", "resume": "--no-resume"}),
     "inspect": (InspectParams, {"margin", "curved", "section_thickness", "n_arcs",
                                 "report_points", "chunk_size", "device", "seed"}, {}),
+    "run": (RerunParams, set(), {"from_run": "--from", "sets": "--set"}),
 }
 
 
