@@ -116,7 +116,7 @@ class _LasStreams:
         else:
             width = src.dtype.itemsize
             if dtype.itemsize <= width or dtype.descr[:len(src.dtype.descr)] != src.dtype.descr:
-                raise AssertionError("output record layout does not extend the input's")
+                return self._convert_legacy(rec, codes, prob)     # a layout laspy must convert
             out = np.zeros(len(src), dtype)
             out.view(np.uint8).reshape(len(src), dtype.itemsize)[:, :width] = \
                 src.view(np.uint8).reshape(len(src), width)
