@@ -1,6 +1,7 @@
 """The guard re-scored on finished runs, against the truth it stands in for.
 
     .venv/bin/python benchmarks/bench_guard.py [--root out/generalise] [--sizes out/sizes]
+        [--roll 90,-90,180]
 
 Reads the run folders ``bench_generalise.py`` left (``<root>/runs/<model>/<case>``, each with its
 labelled output and summary.json) and the synthetic test sets (``<root>/sets``), and scores each
@@ -12,6 +13,9 @@ the guard on the true labels themselves (a run as good as the truth must come ou
 summary counts, per model, the runs called suspect among those that kept at least 80 % of the
 lining (false alarms) and among those that kept less (missed failures: they should all be
 suspect). ``--sizes`` adds the runs ``bench_sizes.py`` left (``out<k>`` beside ``case<k>_*.laz``).
+``--roll`` instead rolls each test tunnel (and the real scans' labelled outputs,
+``<root>/runs/tunnel/{ringo,moshnet}``) about its own axis by the given angles, as a cloud read with the wrong up
+axis is, and counts the clouds the guard's flatness check calls suspect, upright and rolled.
 """
 from __future__ import annotations
 
@@ -31,10 +35,11 @@ ROOT = Path(__file__).resolve().parents[1]
 LINING = 64
 
 
-def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None) -> dict:
-    """The guard of a labelled cloud (its classification, or ``codes``), as a run computes it."""
+def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None, world=None) -> dict:
+    """The guard of a labelled cloud (its classification, or ``codes``), as a run computes it
+    (``world``: other coordinates for its points)."""
     cloud = read(path)
-    world = cloud.world
+    world = cloud.world if world is None else world
     codes = np.asarray(cloud.attributes["classification"] if codes is None else codes)
     scheme = get_scheme(scheme_name)
     sample = world[::axis_sample_step(len(world))]
@@ -50,11 +55,51 @@ def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None) -> di
     return check.result()
 
 
+def rolled(world: np.ndarray, deg: float) -> np.ndarray:
+    """``world`` turned by ``deg`` about the tunnel's own axis (its sections roll)."""
+    d = fit_centreline(world[::axis_sample_step(len(world))], "auto").tangent[0]
+    k = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+    a = np.radians(deg)
+    rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    c = world.mean(axis=0)
+    return (world - c) @ rot.T + c
+
+
+def roll_table(args) -> None:
+    clouds = sorted((args.root / "sets").glob("*/*.laz"))
+    clouds += [p for p in sorted((args.root / "runs" / "tunnel").glob("*/*.labelled.laz"))
+               if p.parent.name in ("ringo", "moshnet")]          # the real scans
+    if args.sizes:
+        clouds += sorted(args.sizes.glob("case*_*.laz"))
+    turns = [0.0] + [float(a) for a in args.roll.split(",")]
+    flagged = {t: [] for t in turns}
+    for f in clouds:
+        world = read(f).world
+        for t in turns:
+            qa = rescore(f, "full", 0.04, world=world if t == 0 else rolled(world, t))
+            if any("--up" in r for r in qa["reasons"]):
+                flagged[t].append(f.stem)
+    print("| roll (degrees) | clouds | flagged by the flatness check (wrong up axis) |")
+    print("|---:|---:|---:|")
+    for t in turns:
+        print(f"| {t:g} | {len(clouds)} | {len(flagged[t])} |")
+    for t in turns:
+        missed = sorted(set(f.stem for f in clouds) - set(flagged[t]))
+        if t and missed:
+            print(f"\nrolled {t:g}: not flagged {missed}")
+        if not t and flagged[t]:
+            print(f"\nupright, flagged (false alarms): {flagged[t]}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--root", type=Path, default=ROOT / "out" / "generalise")
     ap.add_argument("--sizes", type=Path, default=None)
+    ap.add_argument("--roll", default=None, help="comma list of roll angles (degrees)")
     args = ap.parse_args()
+    if args.roll:
+        roll_table(args)
+        return
     truths = {p.stem: p for p in (args.root / "sets").glob("*/*.laz")}
     runs = [(s.parent.parent.name, s.parent, truths.get(s.parent.name))
             for s in sorted((args.root / "runs").glob("*/*/summary.json"))]

@@ -401,6 +401,23 @@ def test_guard_takes_a_raised_track_bed_for_floor(rng):
     assert res["status"] == "ok" and res["surface_removed"] < 0.05
 
 
+def test_guard_tells_a_section_framed_with_the_wrong_up(rng):
+    """The floor is a tunnel's flattest stretch: rolled a quarter or half turn (the cloud's up
+    axis not the one used), a wall or the roof is far flatter than the bottom: suspect, naming
+    --up; upright, ok."""
+    local, truth, _ = _labelled_section(rng)
+    res = _check("full", local, truth)
+    assert res["status"] == "ok" and res["flatness"]["bottom"] < 0.1 * res["flatness"]["left"]
+    for turn in (90.0, -90.0, 180.0):
+        a = np.radians(turn)
+        rolled = local.copy()
+        rolled[:, 1] = np.cos(a) * local[:, 1] - np.sin(a) * local[:, 2]
+        rolled[:, 2] = np.sin(a) * local[:, 1] + np.cos(a) * local[:, 2]
+        bad = _check("full", rolled, truth)
+        assert bad["status"] == "suspect", turn
+        assert any("--up" in r for r in bad["reasons"]), bad["reasons"]
+
+
 def test_longest_lost_run_wraps_and_skips_holes():
     from tunnelclean.denoise.qa import _longest_lost_run
 

@@ -78,9 +78,11 @@ def test_denoise_of_a_y_up_copy_is_as_good_as_of_the_original(tunnel_and_copy, t
                             .attributes["classification"]) == 64
         iou[name] = (lining & truth).sum() / (lining | truth).sum()
     assert iou["z"] > 0.9 and abs(iou["y"] - iou["z"]) < 0.01, iou
-    # not told, the copy's sections are rolled a quarter turn: the floor is on a wall, the
-    # lowest lining is taken for the floor, and nothing label-free here says so
+    # not told, the copy's sections are rolled a quarter turn: the floor is on a wall and the
+    # lowest lining is taken for the floor; the guard sees a wall flatter than the bottom
     s = denoise(DenoiseParams(input=copy, out=tmp_path / "no-up"))
+    assert s["qa"]["status"] == "suspect"
+    assert any("--up" in r for r in s["qa"]["reasons"]), s["qa"]["reasons"]
     lining = np.asarray(read(tmp_path / "no-up" / s["outputs"]["labelled"])
                         .attributes["classification"]) == 64
     iou["no-up"] = (lining & truth).sum() / (lining | truth).sum()

@@ -17,7 +17,10 @@ included, which a lining / other scheme removes by design) and measures
   wall deleted whole shows here even when the rest is fine; cables, bolt pockets and brackets on
   the lining are removed rightly but are a few degrees wide).
 
-and over the run, the predicted class shares against those of the model's training data.
+and over the run, the predicted class shares against those of the model's training data, and
+whether the floor is at the bottom: every tunnel's flattest stretch of section is its floor
+(pavement, track bed, invert fill; gravity), so a section whose walls or roof are much flatter
+than its bottom was framed with the wrong up axis (``--up``), which no label can show.
 ``status`` is ``"suspect"`` when the surface removed, the coverage lost or the class shares
 cross the thresholds of :class:`QAThresholds`, with the stations concerned; else ``"ok"``.
 """
@@ -58,6 +61,9 @@ class QAThresholds:
     close_deg: float = 45.0         # envelope dips narrower than this angle are bridged: what
                                     # hides the wall (pipes on it) is not the surface
     lining_share_ratio: float = 0.25  # suspect if the lining share < this x the training share
+    flat_ratio: float = 0.3         # suspect if a wall or the roof is flatter than this x the
+                                    # bottom (median over slabs): the up axis is wrong
+    flat_min_points: int = 500      # slabs with fewer voxels do not judge the flatness
 
 
 def training_shares(record: dict | None, scheme) -> dict | None:
@@ -88,6 +94,7 @@ class SurfaceCheck:
         self.stations: dict[int, np.ndarray] = {}   # index -> [env, removed]
         self.measured: dict[int, np.ndarray] = {}   # index -> sectors with envelope voxels
         self.kept: dict[int, np.ndarray] = {}       # index -> sectors with kept envelope voxels
+        self.flatness: dict[str, list[float]] = {q: [] for q in QUADRANTS}
 
     def add(self, tile_index: int, local: np.ndarray, probs: np.ndarray) -> None:
         """One tile's voxels: tunnel-frame coordinates (s, x, z) and class probabilities. Only
@@ -106,7 +113,10 @@ class SurfaceCheck:
         env_all = np.zeros(len(local), bool)
         for part in label_groups(slab):
             if len(part) >= 10:
-                env_all[part] = surface_band(local[part], self.th)[1]
+                depth, env_all[part], _ = surface_band(local[part], self.th)
+                if len(part) >= self.th.flat_min_points:
+                    for q, v in quadrant_flatness(local[part, 1:], np.abs(depth) <= self.th.depth).items():
+                        self.flatness[q].append(v)
         for grp in label_groups(st):
             if len(grp) < 10:
                 continue
@@ -161,6 +171,14 @@ class SurfaceCheck:
                                "training data")
         if not judged:
             reasons.append("no station had enough surface to judge")
+        flat = {q: float(np.median(v)) if v else None for q, v in self.flatness.items()}
+        others = [flat[q] for q in ("left", "right", "top") if flat[q] is not None]
+        if flat["bottom"] and others and min(others) < th.flat_ratio * flat["bottom"]:
+            side = min(("left", "right", "top"), key=lambda q: flat[q] if flat[q] is not None
+                       else np.inf)
+            reasons.append(f"the sections' {side} is flatter than their bottom ({min(others):.2g} "
+                           f"against {flat['bottom']:.2g}): a tunnel's floor is its flattest part, "
+                           "so the cloud's up axis is probably not the one used; give it with --up")
         cov = [r["coverage"] for r in judged]
         arcs = [r["lost_arc_deg"] for r in judged]
         return {
@@ -173,6 +191,7 @@ class SurfaceCheck:
             "stations_flagged": len(flagged),
             "suspect_stations": [r["chainage"] for r in flagged],
             "class_shares": {c: round(v, 4) for c, v in shares.items()},
+            "flatness": {q: (None if v is None else float(f"{v:.3g}")) for q, v in flat.items()},
             "training_class_shares": ({c: round(v, 4) for c, v in self.train_shares.items()}
                                       if self.train_shares else None),
             "thresholds": asdict(th),
@@ -192,6 +211,26 @@ def surface_band(local: np.ndarray, th: QAThresholds):
     if env.any():
         above = z > np.percentile(z[env], 2) + max(th.floor_band, th.floor_share * scale)
     return depth, env & above, above
+
+
+#: Quadrants of a section about its axis, by the angle at their middle (degrees; x across, z up).
+QUADRANTS = {"bottom": -90.0, "right": 0.0, "top": 90.0, "left": 180.0}
+
+
+def quadrant_flatness(xz: np.ndarray, envelope: np.ndarray, half_deg: float = 30.0) -> dict:
+    """How far from a straight line the envelope points of each quadrant's middle 60 degrees lie:
+    the smaller over the larger eigenvalue of their scatter (0 for a flat floor or wall, about
+    0.01-0.02 for a 60-degree arc of a circle); quadrants with under 30 points are left out."""
+    th = np.degrees(np.arctan2(xz[:, 1], xz[:, 0]))
+    out = {}
+    for q, c in QUADRANTS.items():
+        sel = envelope & (np.abs((th - c + 180.0) % 360.0 - 180.0) < half_deg)
+        if sel.sum() < 30:
+            continue
+        p = xz[sel] - xz[sel].mean(axis=0)
+        ev = np.linalg.eigvalsh(p.T @ p / len(p))
+        out[q] = float(ev[0] / max(ev[1], 1e-12))
+    return out
 
 
 def label_groups(labels: np.ndarray) -> list[np.ndarray]:
