@@ -18,6 +18,7 @@ def _info_lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if "INFO" in ln]
 
 
+@pytest.mark.slow      # 80 s / 22 s: in make test-all, out of the default run
 @pytest.mark.server
 def test_inspect_is_quiet_by_default_verbose_on_request_and_json_parses(
         small_tunnel, tiny_model, tmp_path, prefect_server):
@@ -114,6 +115,7 @@ def test_local_denoise_cli_keeps_deterministic_tile_lines(tube_cloud, tmp_path):
     assert "tile 1/" in r.output and "INFO" not in r.output
 
 
+@pytest.mark.slow      # 80 s / 22 s: in make test-all, out of the default run
 @pytest.mark.server
 def test_denoise_prefect_engine_is_quiet_and_flushes_its_logs_before_the_server_stops(
         tube_cloud, tmp_path):
