@@ -36,9 +36,12 @@ def list_samples(folders: list[Path]) -> list[Path]:
     return files
 
 
-def dataset_info(folders: list[Path]) -> dict:
-    """Scheme and content hash of data folders (from their manifests, else hashed here)."""
+def dataset_info(folders: list[Path], hashes: dict[str, str] | None = None) -> dict:
+    """Scheme and content hash of data folders (from their manifests, else hashed here).
+    ``hashes``, when given, receives every sample's content hash by path (what
+    :func:`check_separate` compares), so no file is read twice."""
     out = {"folders": [], "scheme": None}
+    hashes = {} if hashes is None else hashes
     for f in folders:
         f = Path(f)
         man = f / "manifest.json"
@@ -47,10 +50,14 @@ def dataset_info(folders: list[Path]) -> dict:
             out["folders"].append({"path": str(f), "dataset_hash": m.get("dataset_hash"),
                                    "n": m.get("n"), "preset": m.get("preset"),
                                    "seed": m.get("seed")})
+            hashes.update(_recorded_hashes(f, m))
             sch = m.get("config", {}).get("scheme")
         else:
             files = list_samples([f])
-            out["folders"].append({"path": str(f), "files": {p.name: file_hash(p) for p in files}})
+            known = {str(p): hashes.get(str(p)) or file_hash(p) for p in files}
+            hashes.update(known)
+            out["folders"].append({"path": str(f),
+                                   "files": {p.name: known[str(p)] for p in files}})
             sch = None
         if sch:
             if out["scheme"] not in (None, sch):
@@ -59,30 +66,39 @@ def dataset_info(folders: list[Path]) -> dict:
     return out
 
 
-def sample_hashes(files: list[Path]) -> list[str]:
-    """Content hash of each sample file: the one its folder's generator manifest records, else
-    hashed here (a user's own labelled clouds)."""
-    recorded: dict[Path, dict] = {}
+def _recorded_hashes(folder: Path, manifest: dict) -> dict[str, str]:
+    """The sample hashes a generator manifest records, by sample path."""
+    try:
+        return {str(folder / Path(r["laz"]).name): r["sha256"] for r in manifest["samples"]}
+    except (KeyError, TypeError):
+        return {}
+
+
+def sample_hashes(files: list[Path], known: dict[str, str] | None = None) -> list[str]:
+    """Content hash of each sample file: from ``known`` (:func:`dataset_info`'s), else the one
+    its folder's generator manifest records, else hashed here (a user's own labelled clouds)."""
+    known = dict(known or {})
     out = []
     for p in map(Path, files):
-        man = p.parent / "manifest.json"
-        if man not in recorded:
+        if str(p) not in known:
             try:
-                recorded[man] = {Path(r["laz"]).name: r["sha256"]
-                                 for r in json.loads(man.read_text())["samples"]}
-            except (OSError, ValueError, KeyError, TypeError):
-                recorded[man] = {}
-        out.append(recorded[man].get(p.name) or file_hash(p))
+                known.update(_recorded_hashes(p.parent, json.loads(
+                    (p.parent / "manifest.json").read_text())))
+            except (OSError, ValueError):
+                pass
+        out.append(known.get(str(p)) or file_hash(p))
     return out
 
 
-def check_separate(train_files: list[Path], val_files: list[Path]) -> dict:
+def check_separate(train_files: list[Path], val_files: list[Path],
+                   known: dict[str, str] | None = None) -> dict:
     """Refuse validation samples that are training samples (the same file, or the same content
     under another name: two presets or folders generated with one seed can draw identical
-    tunnels), and count the repeats within each set, which only weight those samples twice."""
+    tunnels), and count the repeats within each set, which only weight those samples twice.
+    ``known``: sample hashes already read (:func:`dataset_info`)."""
     if set(map(str, train_files)) & set(map(str, val_files)):
         raise ConfigError("training and validation share files; validation must be separate data")
-    th, vh = sample_hashes(train_files), sample_hashes(val_files)
+    th, vh = sample_hashes(train_files, known), sample_hashes(val_files, known)
     by_hash = dict(zip(th, train_files))
     shared = [(v, by_hash[h]) for v, h in zip(val_files, vh) if h in by_hash]
     if shared:

@@ -123,8 +123,9 @@ def train(params: TrainParams, progress=None) -> dict:
     if params.threads:
         torch.set_num_threads(params.threads)
     device = resolve_device(params.device)
-    info = dataset_info(params.data)
-    vinfo = dataset_info(params.val)
+    hashes: dict[str, str] = {}              # every sample's content hash, read once
+    info = dataset_info(params.data, hashes)
+    vinfo = dataset_info(params.val, hashes)
     scheme_name = params.scheme or info["scheme"]
     if scheme_name is None:
         raise ConfigError("cannot tell the class scheme of the data; pass scheme")
@@ -145,7 +146,7 @@ def train(params: TrainParams, progress=None) -> dict:
         voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
     train_files = list_samples(params.data)
     val_files = list_samples(params.val)[: params.max_val_tiles]
-    repeats = check_separate(train_files, val_files)
+    repeats = check_separate(train_files, val_files, hashes)
     t0 = time.perf_counter()
     workers = max(1, min(os.cpu_count() or 1, 4))
     tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers,
