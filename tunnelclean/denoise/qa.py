@@ -115,7 +115,8 @@ class SurfaceCheck:
             if len(part) >= 10:
                 depth, env_all[part], _ = surface_band(local[part], self.th)
                 if len(part) >= self.th.flat_min_points:
-                    for q, v in quadrant_flatness(local[part, 1:], np.abs(depth) <= self.th.depth).items():
+                    near = np.abs(depth) <= self.th.depth
+                    for q, v in quadrant_flatness(local[part, 1:], near).items():
                         self.flatness[q].append(v)
         for grp in label_groups(st):
             if len(grp) < 10:
@@ -172,13 +173,14 @@ class SurfaceCheck:
         if not judged:
             reasons.append("no station had enough surface to judge")
         flat = {q: float(np.median(v)) if v else None for q, v in self.flatness.items()}
-        others = [flat[q] for q in ("left", "right", "top") if flat[q] is not None]
-        if flat["bottom"] and others and min(others) < th.flat_ratio * flat["bottom"]:
-            side = min(("left", "right", "top"), key=lambda q: flat[q] if flat[q] is not None
-                       else np.inf)
-            reasons.append(f"the sections' {side} is flatter than their bottom ({min(others):.2g} "
-                           f"against {flat['bottom']:.2g}): a tunnel's floor is its flattest part, "
-                           "so the cloud's up axis is probably not the one used; give it with --up")
+        others = {q: v for q, v in flat.items() if q != "bottom" and v is not None}
+        if flat["bottom"] and others:
+            side = min(others, key=others.get)
+            if others[side] < th.flat_ratio * flat["bottom"]:
+                reasons.append(f"the sections' {side} is flatter than their bottom "
+                               f"({others[side]:.2g} against {flat['bottom']:.2g}): a tunnel's "
+                               "floor is its flattest part, so the cloud's up axis is probably "
+                               "not the one used; give it with --up")
         cov = [r["coverage"] for r in judged]
         arcs = [r["lost_arc_deg"] for r in judged]
         return {
