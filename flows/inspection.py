@@ -4,9 +4,11 @@ the denoise stages (:mod:`tunnelclean.denoise.sequence`: ingest -> axis -> tile 
 inference per tile (Dask) -> merge -> outputs) -> sections -> comparison with the previous epoch
 of the same tunnel (when there is one) -> report.
 
-Every run writes to its own folder ``<runs>/<tunnel>/<epoch>/<run id>/`` (outputs are hard links
-into the content-addressed cache ``<runs>/.cache``), so two runs at once never touch each other's
-files, and a re-run with only the section spacing changed reuses the cached inference.
+Every run writes to its own folder ``<runs>/<tunnel>/<epoch>/<run id>/`` (its outputs are its own
+files, reflinked or copied from the content-addressed cache ``<runs>/.cache``), so two runs at once
+never touch each other's files, an edit of one run's file changes no other, and a re-run with only
+the section spacing changed reuses the cached inference. Every epoch of a tunnel is cut in one
+reference frame, ``<runs>/<tunnel>/reference/`` (geometry.frame).
 """
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ from tunnelclean.denoise.sequence import RunRequest
 from tunnelclean.io import file_hash
 from tunnelclean.io.common import check_room
 from tunnelclean.io.publish import space_needed
-from tunnelclean.report.html import sections_headline, write_report, write_tunnel_index
+from tunnelclean.report.html import (primary_fit, sections_headline, write_report,
+                                     write_tunnel_index)
 from tunnelclean.report.markdown import inspection_markdown, read_sections, section_rows
 
 __all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan"]
@@ -76,18 +79,41 @@ def _lining_codes(scheme_name: str) -> list[int] | None:
     return [int(scheme.codes[scheme.index("lining")])]
 
 
-def _link(src: Path, dst: Path) -> None:
-    """Hard-link a cached file into a run folder (a copy across file systems). The cached file
-    is made read-only first: every run that links it shares it, so an edit in place fails
-    instead of changing them all (the cache's file record catches what still gets through)."""
+def _place(src: Path, dst: Path) -> None:
+    """Put a cached file into a run folder as the run's own file: a reflink (copy-on-write clone,
+    on file systems that have them) or a copy, never a hard link. Runs share the cache, not their
+    files: an edit of one run's output in place changes neither the cache nor another run."""
+    import fcntl
+
     dst.parent.mkdir(parents=True, exist_ok=True)
     mode = src.stat().st_mode
-    if mode & 0o222:
+    if mode & 0o222:            # the cache is never edited in place (its file record checks it)
         os.chmod(src, mode & ~0o222)
+    tmp = dst.with_name(f".{dst.name}.placing")
     try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
+        with open(src, "rb") as fi, open(tmp, "wb") as fo:
+            try:
+                fcntl.ioctl(fo.fileno(), _FICLONE, fi.fileno())
+            except OSError:
+                shutil.copyfileobj(fi, fo, 16 << 20)
+        shutil.copystat(src, tmp)
+        os.chmod(tmp, os.stat(tmp).st_mode | 0o200)
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+#: Linux's FICLONE ioctl: clone a file's extents (btrfs, XFS with reflink, bcachefs...).
+_FICLONE = 0x40049409
+
+
+def _names_for(scan: Path, cached: dict) -> dict:
+    """Output file names of this run's scan: the cache may hold outputs of the same content
+    under an earlier scan's name (its key is the content, not the name)."""
+    stem = cached.get("labelled", next(iter(cached.values()), "")).split(".labelled")[0]
+    return {k: (scan.stem + v[len(stem):] if stem and v.startswith(stem + ".") else v)
+            for k, v in cached.items()}
 
 
 @task(name="compare-epochs")
@@ -97,6 +123,39 @@ def compare_stage(old_sections: str, new_sections: str, out: str, threshold: flo
 
     return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,
                                         threshold=threshold, fit=fit if fit != "both" else "circle"))
+
+
+def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str) -> dict:
+    """The frame this inspection's sections are cut in, and the fit they take: the tunnel's
+    reference (its first inspection's centreline, or the ``--alignment`` it was given) where
+    there is one, after checking the scan lies on it; else this run's alignment or own axis,
+    which becomes the reference once the run's sections are done (``new``: True)."""
+    from tunnelclean.errors import ConfigError
+    from tunnelclean.geometry.frame import (check_on_reference, frame_id, load_alignment,
+                                            read_reference)
+
+    own = load_alignment(own_centreline)
+    ref = read_reference(tunnel_dir)
+    given = load_alignment(params.alignment) if params.alignment is not None else None
+    if ref is not None:
+        cl = load_alignment(ref["centreline"])
+        if given is not None and frame_id(given) != ref["frame_id"]:
+            raise ConfigError(
+                f"{params.alignment}: tunnel {params.tunnel!r} already has a reference frame "
+                f"({ref['centreline']}, from {ref.get('made_from', 'an earlier run')}); another "
+                "alignment would make this epoch incomparable with the others. Leave out "
+                f"--alignment, or remove {Path(ref['centreline']).parent} to start a new "
+                "reference")
+        check_on_reference(cl, own, str(params.input))
+        fit = params.fit if params.fit != "auto" else ref.get("fit", "auto")
+        return {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": fit,
+                "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False}
+    if given is not None:
+        check_on_reference(given, own, str(params.input))
+        return {"centreline": str(params.alignment), "frame_id": frame_id(given),
+                "fit": params.fit, "source": f"the alignment {params.alignment}", "new": True}
+    return {"centreline": own_centreline, "frame_id": frame_id(own), "fit": params.fit,
+            "source": "this scan's own axis (the tunnel's first inspection)", "new": True}
 
 
 @task(name="report")
@@ -124,7 +183,7 @@ def report_stage(run_dir: str, record: dict, class_names: dict, keep_codes: list
     except Exception as exc:  # artifacts are a courtesy; the files are the product
         get_run_logger().warning("could not create artifacts: %s", exc)
     return {"report": str(page), "report_md": str(run / "report.md"),
-            "sections_summary": sections_headline(sec, record["params"]["fit"])}
+            "sections_summary": sections_headline(sec, primary_fit(record))}
 
 
 @task(name="tunnel-index")
@@ -183,15 +242,17 @@ def inspect_flow(params: InspectParams) -> dict:
                          progress=progress)
     timings["denoise"] = time.perf_counter() - ts
     outs = res.outputs
+    names = _names_for(scan, outs.names)
     for kind, path in outs.paths.items():
-        _link(Path(path), run / outs.names[kind])
+        _place(Path(path), run / names[kind])
     ts = time.perf_counter()
-    sec_params = {"input": str(run / outs.names["clean"]), "source": "clean",
+    frame = reference_frame(params, runs / params.tunnel, res.axis.centreline)
+    sec_params = {"input": str(run / names["clean"]), "source": "clean",
                   "compare_with": str(scan), "compare_source": "raw",
                   "spacing": params.section_spacing, "thickness": params.section_thickness,
-                  "by_ring": params.by_ring, "fit": params.fit,
+                  "by_ring": params.by_ring, "fit": frame["fit"],
                   "design_radius": params.design_radius,
-                  "centreline": res.axis.centreline}
+                  "centreline": frame["centreline"]}
     lining = _lining_codes(res.method.scheme)
     if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
         sec_params.update(lining_only=True, lining_codes=lining)
@@ -200,22 +261,37 @@ def inspect_flow(params: InspectParams) -> dict:
     if params.design is not None:       # the key holds the design file's content
         sec_params["design"] = str(params.design)
     k_sec = key_of("sections", res.keys["outputs"], res.ingest.sha256,
-                   {k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
-                    if k not in ("input", "compare_with", "centreline")})
+                   {**{k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
+                       if k not in ("input", "compare_with", "centreline")},
+                    "frame_id": frame["frame_id"]})
     secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
         k_sec, str(cache / "sections" / k_sec),
                                              {**sec_params, "run_id": k_sec})
     timings["sections"] = time.perf_counter() - ts
     for f in Path(secs["out"]).iterdir():
         if not f.name.startswith("."):
-            _link(f, run / f.name)
+            _place(f, run / f.name)
+    if frame["new"]:
+        from tunnelclean.geometry.frame import load_alignment, write_reference
+
+        made = {"made_from": f"epoch {epoch}, run {run_id}", "source": frame["source"],
+                "fit": secs["fit"]}
+        ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made)
+        if ref["frame_id"] != frame["frame_id"]:
+            log.warning("another run made the tunnel's reference first; this epoch was cut in "
+                        "its own frame and will not compare with the others")
+    log.info("sections cut in %s (frame %s), %s fits: %s", frame["source"], frame["frame_id"],
+             secs["fit"], secs.get("fit_reason", ""))
     from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.run import class_counts
 
     record.update(
         points=res.tiles.n, input_sha256=res.ingest.sha256, method=res.method.describe,
         **class_counts(get_scheme(res.method.scheme), outs.counts),
-        outputs=dict(outs.names), sections="sections.parquet", qa=res.qa,
+        outputs=names, sections="sections.parquet", qa=res.qa,
+        frame={"frame_id": frame["frame_id"], "source": frame["source"],
+               "reference": str(runs / params.tunnel / "reference")},
+        sections_fit=secs["fit"], sections_fit_reason=secs.get("fit_reason"),
         stage_keys={**res.keys, "sections": k_sec})
     if res.qa["status"] == "suspect":
         log.warning("the result is suspect: %s", "; ".join(res.qa["reasons"]))
@@ -223,7 +299,7 @@ def inspect_flow(params: InspectParams) -> dict:
     if prev is not None and (prev / "sections.parquet").exists():
         ts = time.perf_counter()
         cmp = compare_stage(str(prev / "sections.parquet"), str(run / "sections.parquet"),
-                            str(run / "comparison"), params.alert_threshold, params.fit)
+                            str(run / "comparison"), params.alert_threshold, secs["fit"])
         timings["compare"] = time.perf_counter() - ts
         record["comparison"] = {**cmp, "previous_run": str(prev),
                                 "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}

@@ -56,8 +56,13 @@ class InspectParams(Strict):
     section_spacing: float = Field(1.0, gt=0, description="station spacing along the axis (m)")
     section_thickness: float = Field(0.1, gt=0)
     by_ring: bool = Field(False, description="one section per ring (point_source_id)")
-    fit: Literal["circle", "ellipse", "both", "arcs"] = Field(
-        "circle", description="circle, ellipse, both or arcs")
+    fit: Literal["auto", "circle", "ellipse", "both", "arcs"] = Field(
+        "auto", description="auto (the tunnel's first inspection chooses from the sections' "
+        "shape, a design decides when given; later epochs keep it), circle, ellipse, both or "
+        "arcs")
+    alignment: Path | None = Field(None, description="the tunnel's reference alignment: a "
+                                   "centreline.json or a text file of 'x y z' / 'chainage x y "
+                                   "z' points (default: the first inspection's centreline)")
     n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: by BIC)
     design_radius: float | None = Field(None, gt=0, description="design radius (m)")
     design: Path | None = Field(None, description="design profile YAML "

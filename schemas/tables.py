@@ -25,12 +25,16 @@ SECTIONS = pa.schema([
     ("frame_lx", _f), ("frame_ly", _f), ("frame_lz", _f),
     ("frame_ux", _f), ("frame_uy", _f), ("frame_uz", _f),
     ("thickness", _f), ("input_hash", pa.string()), ("run_id", pa.string()),
+    # the reference frame the section was cut in: a hash of its centreline (geometry.frame);
+    # two tables compare only when they share it
+    ("frame_id", pa.string()),
     # fit == "arcs": the chain of elements counter-clockwise from the +x wall, one list entry
     # per element (x_c, y_c, r above are the crown element's): centres of curvature, radii
     # (inf: a straight line), outward normal angle where each starts (deg), length along the
     # lining (m), normal angles of the joints (deg), all with SEs; (arc_x0, arc_y0) where the
-    # chain starts; span = greatest width across, crown = up coordinate of the top (m), NaN
-    # where the points do not reach them (never extrapolated).
+    # chain starts. Every fit: span = greatest width across, crown = up coordinate of the roof's
+    # apex (m), each from a local fit where it is (geometry.extremes), NaN where the points do not
+    # reach them (never extrapolated).
     ("n_arcs", pa.int32()), ("invert", pa.bool_()),
     ("arc_x_c", _fl), ("arc_y_c", _fl), ("arc_r", _fl),
     ("se_arc_x_c", _fl), ("se_arc_y_c", _fl), ("se_arc_r", _fl),

@@ -173,7 +173,8 @@ def test_sections_table_holds_the_chain(horseshoe_epochs, tmp_path):
     chain = chain_from_row(row)                 # the chain rebuilt from the table alone
     d = chain.distance(secs[0].xy)[0]
     assert np.sqrt(np.mean(d ** 2)) == pytest.approx(row.rmse, rel=1e-3)
-    assert chain.span == pytest.approx(row.span, abs=1e-6)
+    # the row's span is measured where it is (geometry.extremes); the chain's own agrees with it
+    assert chain.span == pytest.approx(row.span, abs=1e-3)
 
 
 def test_generator_settlement_draws_nothing_new():

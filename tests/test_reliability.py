@@ -376,22 +376,27 @@ def _force_writable(path: Path) -> None:
 
 
 def test_damaged_cache_entry_is_not_reused(tmp_path):
-    from tunnelclean_flows.inspection import _link
+    from tunnelclean_flows.inspection import _place
     from tunnelclean_flows.pipeline import stage
     from tunnelclean_tasks.cached_stages import is_built
 
     entry = _built(tmp_path)
     assert is_built(entry) and not stage("outputs", [], str(entry)).refresh_cache
     run = tmp_path / "run"
-    _link(entry / "t.clean.laz", run / "t.clean.laz")
-    linked = run / "t.clean.laz"
-    assert os.path.samefile(linked, entry / "t.clean.laz")
-    assert not linked.stat().st_mode & 0o222                 # shared by every run: read-only
-    assert is_built(entry)                                   # linking does not damage it
+    _place(entry / "t.clean.laz", run / "t.clean.laz")
+    placed = run / "t.clean.laz"
+    # the run's own file (a reflink or a copy): no inode shared with the cache or another run
+    assert not os.path.samefile(placed, entry / "t.clean.laz")
+    assert placed.read_bytes() == (entry / "t.clean.laz").read_bytes()
+    with open(placed, "r+b") as f:                           # an edit of the run's file
+        f.seek(10)
+        f.write(b"EDITED")
+    assert is_built(entry)                                   # changes nothing in the cache
     os.utime(entry / "t.clean.laz", ns=(0, 12345))           # a new time, the same bytes
     assert is_built(entry)
-    _force_writable(linked)
-    with open(linked, "r+b") as f:                           # an edit in place
+    cached = entry / "t.clean.laz"
+    _force_writable(cached)
+    with open(cached, "r+b") as f:                           # an edit of the cache itself
         f.seek(10)
         f.write(b"EDITED")
     assert not is_built(entry)

@@ -82,10 +82,11 @@ def test_table3_raw_versus_clean(epochs, tmp_path):
 
 def test_epoch_comparison_flags_the_deformed_stations(epochs, tmp_path):
     secs = []
-    for k, p in enumerate(epochs):
+    for k, p in enumerate(epochs):           # the second epoch cut in the first one's frame
         out = tmp_path / f"s{k}"
+        frame = tmp_path / "s0" / "centreline.json" if k else None
         secs.append(run_sections(SectionsParams(input=p, out=out, spacing=0.5, lining_only=True,
-                                                plots=False))["sections"])
+                                                plots=False, centreline=frame))["sections"])
     res = compare_epochs(CompareParams(old=secs[0], new=secs[1], out=tmp_path / "cmp",
                                        threshold=0.004))
     df = pq.read_table(res["table"]).to_pandas()

@@ -140,15 +140,6 @@ def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | 
         yield step
 
 
-def _sections_count(run: Path, record: dict) -> int | None:
-    try:
-        import pyarrow.parquet as pq
-
-        return pq.ParquetFile(run / record.get("sections", "sections.parquet")).metadata.num_rows
-    except Exception:     # the summary never fails a finished run
-        return None
-
-
 def inspect_summary(res: dict, started: float | None = None) -> list[str]:
     """The one-screen summary of an inspection run: where its outputs are, points per class,
     the guard's verdict, the sections and the epoch comparison, and the time."""
@@ -184,13 +175,22 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
                      f"{qa.get('stations_flagged', 0)} of {qa.get('stations_judged', 0)} "
                      "stations flagged)")
         lines.append(text)
-    n_sec = _sections_count(run, record)
-    if n_sec is not None:
-        lines.append(f"  sections:  {n_sec:,} stations")
+    head = record.get("sections_summary")
+    if head:
+        from tunnelclean.report.html import sections_text
+
+        lines.append(f"  sections:  {sections_text(head)}")
+        frame = record.get("frame") or {}
+        if frame:
+            lines.append(f"  frame:     {frame.get('source')} (frame {frame.get('frame_id')})")
     cmp = res.get("comparison")
     if cmp:
-        lines.append(f"  compared:  with epoch {cmp.get('previous_epoch')}: "
-                     f"{cmp.get('alerts', 0)} alert(s)")
+        text = (f"  compared:  with epoch {cmp.get('previous_epoch')}: "
+                f"{cmp.get('alerts', 0)} alert(s) over {cmp.get('stations', 0)} stations")
+        if cmp.get("median_d_crown_mm") is not None and cmp["median_d_crown_mm"] == cmp["median_d_crown_mm"]:
+            text += (f"; median crown change {cmp['median_d_crown_mm']:+.1f} mm, span change "
+                     f"{cmp['median_d_span_mm']:+.1f} mm")
+        lines.append(text)
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
     if wall is not None:
         lines.append(f"  time:      {wall:.1f} s")

@@ -14,7 +14,8 @@ from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
 from tunnelclean.errors import InputFileError, OutputExistsError, naming
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
-from tunnelclean.geometry.sections import angle_mask, fit_sections, slice_sections
+from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
+from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, file_hash, read
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
@@ -50,9 +51,10 @@ def write_table(df: pd.DataFrame, schema, path: Path) -> Path:
 
 
 def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
+    """The frame the sections are cut in: the given reference (``--centreline``), else the
+    cloud's own axis."""
     if p.centreline:
-        d = json.loads(Path(p.centreline).read_text())
-        return Centreline.from_dict(d)
+        return load_alignment(p.centreline)
     # the same axis sample and fit as denoise, so sections and denoise agree on the axis
     with naming(p.input):
         return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
@@ -69,9 +71,12 @@ def load_design_curve(path) -> DesignCurve | None:
 
 
 def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id: str,
-              lining_only: bool, design: DesignCurve | None = None):
+              lining_only: bool, design: DesignCurve | None = None, fit: str | None = None,
+              sections_only: bool = False):
     """Fits of one cloud's sections (a frame), the sections, and the per-degree deviations
-    (and clearance, when the design has an envelope) of the same points."""
+    (and clearance, when the design has an envelope) of the same points. ``fit`` "auto" is
+    decided here (see :func:`_resolve_fit`); ``extras["fit"]`` holds the fit used. With
+    ``sections_only``, only the decided fit and its reason are returned."""
     cloud = read(path)
     xyz = cloud.world
     keep = np.ones(len(xyz), bool)
@@ -92,7 +97,10 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
     if design is not None and design.align and design.shift == (0.0, 0.0):
         design = align_design(design, sections, mask)
-    fits = ["circle", "ellipse"] if p.fit == "both" else [p.fit]
+    fit, reason = _resolve_fit(fit or p.fit, sections, design, mask, p)
+    if sections_only:
+        return fit, reason
+    fits = ["circle", "ellipse"] if fit == "both" else [fit]
     robust = None if p.robust == "none" else p.robust
     design_radius = p.design_radius
     if design_radius is None and design is not None and design.circle is not None:
@@ -106,14 +114,26 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     df["source"] = source
     df["input_hash"] = file_hash(path)
     df["run_id"] = run_id
+    df["frame_id"] = frame_id(cl)
     dev, _ = deviations(sections, design, source, mask_fn=mask)
     dev["run_id"] = run_id
-    extras = {"deviation": dev, "design": design}
+    extras = {"deviation": dev, "design": design, "fit": fit, "fit_reason": reason}
     if design is not None and design.envelope is not None:
         clr = clearance(sections, design, source, mask_fn=mask)
         clr["run_id"] = run_id
         extras["clearance"] = clr
     return df, sections, extras
+
+
+def _resolve_fit(fit: str, sections, design: DesignCurve | None, mask, p: SectionsParams):
+    """The fit to use and why: as asked, or for "auto" the design's kind (a circle design: circle;
+    any other profile: arcs), else the sections' shape (:func:`choose_fit`)."""
+    if fit != "auto":
+        return fit, f"{fit}, as asked"
+    if design is not None:
+        kind = "circle" if design.circle is not None else "arcs"
+        return kind, f"the design {design.name!r} is a {'circle' if kind == 'circle' else 'profile of arcs and lines'}; {kind}"
+    return choose_fit(sections, mask_fn=mask, min_points=p.min_points)
 
 
 def run_sections(p: SectionsParams) -> dict:
@@ -150,12 +170,22 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
     del first
     src = p.source or source_of(p.input)
     design = load_design_curve(p.design)
-    df, secs, extras = _fits_for(p, p.input, src, cl, run_id, p.lining_only, design)
+    fit, judged = p.fit, None
+    if fit == "auto" and p.compare_with and p.compare_lining_only and not p.lining_only:
+        # the shape is judged on the lining: the second cloud's, where only it is lining-only
+        fit, judged = _fits_for(p, p.compare_with, "probe", cl, run_id, True, design,
+                                sections_only=True)
+    df, secs, extras = _fits_for(p, p.input, src, cl, run_id, p.lining_only, design, fit)
+    if judged:
+        extras["fit_reason"] = f"{judged} (judged on the lining of {Path(p.compare_with).name})"
     design = extras["design"]     # shifted onto the input's points when the design asks
-    with atomic_path(out / "centreline.json") as tmp:
-        tmp.write_text(json.dumps(cl.to_dict()))
+    fit = extras["fit"]
+    log.info("sections of %s: %s", Path(p.input).name, extras["fit_reason"])
+    save_centreline(cl, out / "centreline.json")
     frames = [df]
-    result = {"run_id": run_id}
+    result = {"run_id": run_id, "fit": fit, "fit_reason": extras["fit_reason"],
+              "frame_id": frame_id(cl),
+              "frame": "given" if p.centreline else "own axis"}
     other_secs = None
     src2 = None
     if p.compare_with:
@@ -163,10 +193,10 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         if src2 == src:
             src2 = f"{src2}-2"
         df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
-                                             p.compare_lining_only, design)
+                                             p.compare_lining_only, design, fit)
         frames.append(df2)
-        extras = {k: pd.concat([v, extras2[k]], ignore_index=True) if k != "design" else v
-                  for k, v in extras.items()}
+        extras = {k: pd.concat([v, extras2[k]], ignore_index=True)
+                  if isinstance(v, pd.DataFrame) else v for k, v in extras.items()}
         table3 = compare_sources(df, df2)
         write_table(table3, COMPARISON, out / "table3.parquet")
         with atomic_path(out / "table3.md") as tmp:
@@ -192,10 +222,10 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         dev = extras["deviation"]
         if len(dev):
             plot_deviation_map(dev[dev.source == src], out / "deviation_map.png")
-        if p.fit == "arcs":
-            plot_span_crown({src: allrows[(allrows.source == src) & (allrows.fit == "arcs")]},
-                            out / "span_crown.png")
-        first_fit = "circle" if p.fit == "both" else p.fit
+        first_fit = "circle" if fit == "both" else fit
+        mine = allrows[(allrows.source == src) & (allrows.fit == first_fit)]
+        if np.isfinite(mine.span).any() or np.isfinite(mine.crown).any():
+            plot_span_crown({src: mine}, out / "span_crown.png")
         rows_src = allrows[(allrows.source == src) & (allrows.fit == first_fit)].reset_index(drop=True)
         pick = _representative(rows_src)
         if pick is not None:
@@ -272,19 +302,22 @@ def compare_epochs(p: CompareParams) -> dict:
     import pyarrow.parquet as pq
 
     out = Path(p.out)
+    old = _read_sections(p.old)
+    new = _read_sections(p.new)
+    frame = _common_frame(p, old, new)
+    fit = p.fit or _common_fit(p, old, new)
     out.mkdir(parents=True, exist_ok=True)
-    old = pq.read_table(p.old).to_pandas()
-    new = pq.read_table(p.new).to_pandas()
     for name, df in (("old", old), ("new", new)):
-        df.drop(df[df.fit != p.fit].index, inplace=True)
+        df.drop(df[df.fit != fit].index, inplace=True)
         if df.empty:
-            raise InputFileError(getattr(p, name), f"has no {p.fit} fits")
+            raise InputFileError(getattr(p, name), f"has no {fit} fits",
+                                 f"pass the --fit it holds ({', '.join(_fits_of(p, name))})")
     # one source on both sides: an inspection's table holds the clean cloud's fits and the raw's
     common = [s for s in dict.fromkeys(new.source) if s in set(old.source)]
     src = p.source or (common[0] if common else None)
     for name, df in (("old", old), ("new", new)):
         if src not in set(df.source):
-            raise InputFileError(getattr(p, name), f"has no {p.fit} fits of source {src!r}",
+            raise InputFileError(getattr(p, name), f"has no {fit} fits of source {src!r}",
                                  "pass the source both tables hold")
         df.drop(df[df.source != src].index, inplace=True)
     by_ring = old.ring.notna().all() and new.ring.notna().all()
@@ -313,20 +346,24 @@ def compare_epochs(p: CompareParams) -> dict:
     se_crown = np.hypot(col("se_crown_new"), col("se_crown_old"))
 
     def alert(change, se):
-        return (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)
+        return ((change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)).to_numpy()
 
-    if p.fit == "arcs":
-        # the crown element's radius and centre trade off against the joints: judge the
-        # profile by its span and crown
-        first, second = alert(d_span, se_span), alert(d_crown, se_crown)
-        names = ("span", "crown", "span and crown")
-    else:
-        first, second = alert(dr, se_dr), alert(shift, se_shift)
-        names = ("radius", "centre", "radius and centre")
-    reason = np.where(bad, "fit not ok", np.where(first & second, names[2],
-                      np.where(first, names[0], np.where(second, names[1], ""))))
+    # span and crown are measured where they are, whatever the global fit's status (NaN where
+    # they cannot be); a circle's or ellipse's radius and centre count where both fits are ok
+    # (an arcs chain's crown element trades its radius and centre off against the joints: the
+    # profile is judged by its span and crown alone)
+    fit_ok = ~bad.to_numpy()
+    checks = [] if fit == "arcs" else [("radius", alert(dr, se_dr) & fit_ok),
+                                       ("centre", alert(shift, se_shift) & fit_ok)]
+    checks += [("span", alert(d_span, se_span)), ("crown", alert(d_crown, se_crown))]
+    fired = np.array([flag for _, flag in checks]).reshape(len(checks), -1)
+    any_alert = fired.any(axis=0)
+    reason = np.array([" and ".join(n for (n, _), f in zip(checks, col_) if f)
+                       for col_ in fired.T], dtype=object).reshape(-1)
+    reason = np.array([f"{r}; fit not ok" if r and not ok_ else (r if ok_ else "fit not ok")
+                       for r, ok_ in zip(reason, fit_ok)], dtype=object).reshape(-1)
     res = pd.DataFrame({
-        "station": m.station, "ring": m.ring, "fit": p.fit, "r_old": m.r_old, "r_new": m.r_new,
+        "station": m.station, "ring": m.ring, "fit": fit, "r_old": m.r_old, "r_new": m.r_new,
         "dr": dr, "se_dr": se_dr, "dx_c": dx, "dy_c": dy, "centre_shift": shift,
         "se_centre_shift": se_shift, "ovalisation_old": m.ovalisation_old,
         "ovalisation_new": m.ovalisation_new, "dovalisation": m.ovalisation_new - m.ovalisation_old,
@@ -334,22 +371,86 @@ def compare_epochs(p: CompareParams) -> dict:
         "span_old": col("span_old"), "span_new": col("span_new"), "d_span": d_span,
         "se_d_span": se_span, "crown_old": col("crown_old"), "crown_new": col("crown_new"),
         "d_crown": d_crown, "se_d_crown": se_crown,
-        "alert": (first | second) & ~bad, "reason": reason,
+        "alert": any_alert, "reason": reason,
     })
     path = write_table(res, EPOCH_CHANGE, out / "epoch_change.parquet")
     from tunnelclean.report.plots import plot_epoch_change, plot_span_crown
 
     plot_epoch_change(res, out / "epoch_change.png", p.threshold)
-    summary = {"table": str(path), "stations": int(len(res)), "alerts": int(res.alert.sum()),
-               "max_abs_dr_mm": float(1000 * res.dr.abs().max()) if len(res) else float("nan")}
-    if p.fit == "arcs":
+    ok = res[fit_ok]
+
+    def mm(values, how):
+        v = values.dropna()
+        return float(1000 * how(v)) if len(v) else float("nan")
+
+    summary = {"table": str(path), "stations": int(len(res)), "stations_fit_ok": int(len(ok)),
+               "alerts": int(res.alert.sum()), "fit": fit, "frame_id": frame,
+               "max_abs_dr_mm": mm(ok.dr.abs(), np.max),
+               "median_d_crown_mm": mm(res.d_crown, np.median),
+               "median_d_span_mm": mm(res.d_span, np.median),
+               "max_abs_d_span_mm": mm(res.d_span.abs(), np.max),
+               "max_abs_d_crown_mm": mm(res.d_crown.abs(), np.max)}
+    if np.isfinite(res.d_span).any() or np.isfinite(res.d_crown).any():
         plot_span_crown({"old": old, "new": new}, out / "span_crown.png", change=res)
-        summary.update(
-            max_abs_d_span_mm=float(1000 * res.d_span.abs().max()) if len(res) else float("nan"),
-            max_abs_d_crown_mm=float(1000 * res.d_crown.abs().max()) if len(res) else float("nan"))
     summary["source"] = src
     summary.update(compare_angles(p, old, new, out))
     return summary
+
+
+def _read_sections(path: Path) -> pd.DataFrame:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        df = pq.read_table(path).to_pandas()
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise InputFileError(path, f"is not a readable Parquet table ({exc})") from None
+    missing = {"station", "fit", "source", "status", "r"} - set(df.columns)
+    if missing:
+        raise InputFileError(path, f"is not a sections table (no {', '.join(sorted(missing))})",
+                             "give the sections.parquet of a sections or inspect run")
+    return df
+
+
+def _frames(df: pd.DataFrame) -> set:
+    return set(df.frame_id.dropna()) if "frame_id" in df else set()
+
+
+def _common_frame(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str | None:
+    """The one frame both tables were cut in; refuse two frames (the change would be the fits',
+    not the tunnel's). Tables from before frames were recorded pass with a warning."""
+    a, b = _frames(old), _frames(new)
+    if not a or not b:
+        log.warning("%s does not record the frame it was cut in; the change assumes both "
+                    "tables share one", p.old if not a else p.new)
+        return next(iter(a or b), None)
+    if a != b or len(a) != 1:
+        raise InputFileError(
+            p.new, f"was cut in frame {', '.join(sorted(b))}, {Path(p.old).name} of "
+            f"{Path(p.old).parent} in frame {', '.join(sorted(a))}",
+            f"re-run sections on the later scan with --centreline "
+            f"{Path(p.old).parent / 'centreline.json'}; inspect does this for every epoch of one "
+            "--tunnel")
+    return next(iter(a))
+
+
+_FIT_ORDER = ("arcs", "circle", "ellipse")
+
+
+def _fits_of(p: CompareParams, name: str) -> list[str]:
+    return sorted(set(_read_sections(getattr(p, name)).fit.dropna()))
+
+
+def _common_fit(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str:
+    """The fit both tables hold (arcs before circle before ellipse)."""
+    both = set(old.fit.dropna()) & set(new.fit.dropna())
+    for f in _FIT_ORDER:
+        if f in both:
+            return f
+    raise InputFileError(p.new, f"holds {', '.join(sorted(set(new.fit.dropna()))) or 'no'} "
+                         f"fits, {Path(p.old).name} holds "
+                         f"{', '.join(sorted(set(old.fit.dropna()))) or 'none'}",
+                         "fit both epochs alike (sections --fit)")
 
 
 def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: Path) -> dict:

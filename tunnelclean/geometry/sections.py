@@ -15,9 +15,11 @@ import numpy as np
 from tunnelclean.errors import ConfigError
 from tunnelclean.geometry.arcs import fit_arcs, one_blas_thread
 from tunnelclean.geometry.axis import Centreline
+from tunnelclean.geometry.extremes import measure_span_crown
 from tunnelclean.geometry.fitting import fit_circle, fit_ellipse
 
-__all__ = ["Section", "stations_regular", "slice_sections", "fit_sections", "angle_mask"]
+__all__ = ["Section", "stations_regular", "slice_sections", "fit_sections", "angle_mask",
+           "choose_fit"]
 
 log = logging.getLogger(__name__)
 
@@ -50,13 +52,15 @@ def stations_regular(cl: Centreline, spacing: float, s_min: float, s_max: float,
 
 def angle_mask(xy: np.ndarray, exclude: list[tuple[float, float]] | None) -> np.ndarray:
     """Keep points outside the excluded angle windows (degrees, measured about the frame origin
-    from the left axis, counter-clockwise; e.g. (-135, -45) drops the invert)."""
+    from the left axis, counter-clockwise; e.g. (-135, -45) drops the invert; a window with
+    lo > hi wraps round 180 degrees: (100, -100) drops the right-hand side 100..180..-100)."""
     keep = np.ones(len(xy), bool)
     if not exclude:
         return keep
     ang = np.degrees(np.arctan2(xy[:, 1], xy[:, 0]))
     for lo, hi in exclude:
-        keep &= ~((ang >= lo) & (ang <= hi))
+        inside = (ang >= lo) & (ang <= hi) if lo <= hi else (ang >= lo) | (ang <= hi)
+        keep &= ~inside
     return keep
 
 
@@ -107,6 +111,39 @@ def fit_sections(sections: list[Section], fit: str = "circle", robust: str | Non
                          n_arcs, invert) for sec in sections]
 
 
+def choose_fit(sections: list[Section], mask_fn=None, min_points: int = 20, sample: int = 9,
+               tolerance: float = 0.01) -> tuple[str, str]:
+    """The fit a tunnel's sections call for, and why. A robust circle is fitted to each of a
+    sample of them, and the lining's distance from its centre is taken in 3 degree sectors (the
+    median of each: clutter a raw cloud still holds moves neither the robust fit nor a median):
+    ``circle`` where the sectors lie within ``tolerance`` m of the circle (90th percentile),
+    ``arcs`` where the shape is not a circle (horseshoe, NATM, box, an ovalised ring)."""
+    usable = [xy for xy in (sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]
+                            for sec in sections) if len(xy) >= min_points]
+    if not usable:
+        return "circle", "no section has enough points to judge the shape; circle"
+    pick = [usable[i] for i in np.unique(np.linspace(0, len(usable) - 1, sample).astype(int))]
+    spread = []
+    with one_blas_thread():
+        for xy in pick:
+            f = fit_circle(xy, robust="soft_l1", min_points=min_points)
+            if f.status != "ok":
+                continue
+            d = xy - np.array([f.x_c, f.y_c])
+            sector = np.floor(np.degrees(np.arctan2(d[:, 1], d[:, 0])) / 3.0).astype(int)
+            rad = np.hypot(d[:, 0], d[:, 1])
+            med = [np.median(rad[sector == k]) for k in np.unique(sector)
+                   if (sector == k).sum() >= 3]
+            if len(med) >= 10:
+                spread.append(float(np.percentile(np.abs(np.asarray(med) - f.r), 90)))
+    if not spread:
+        return "arcs", f"no robust circle fits the {len(pick)} sampled sections; arcs"
+    off = float(np.median(spread))
+    said = (f"the lining lies within {1000 * off:.1f} mm of a circle (90 % of 3-degree sectors, "
+            f"median of {len(spread)} sampled sections; limit {1000 * tolerance:.0f} mm)")
+    return ("circle", f"{said}; circle") if off <= tolerance else ("arcs", f"{said}; arcs")
+
+
 def _fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse, n_arcs, invert):
     """One sections row: the fit of one section's (masked) points and its frame."""
     xy = sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]
@@ -117,6 +154,8 @@ def _fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse, n_
     else:
         f = fit_ellipse(xy, robust=robust, min_points=min_points)
     row = f.to_row()
+    # span and crown measured where they are, whatever the global fit (see geometry.extremes)
+    row.update(measure_span_crown(xy).to_row())
     if row["status"] == "ok" and row["rmse"] > poor_rmse:
         row["status"] = "poor_fit"
     if fit in ("circle", "arcs"):

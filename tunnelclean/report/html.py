@@ -24,8 +24,8 @@ from tunnelclean.errors import InputFileError, MissingFileError
 from tunnelclean.io.common import atomic_path
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
-           "sample_cloud", "sections_headline", "report_html", "write_report", "tunnel_index_html",
-           "write_tunnel_index"]
+           "sample_cloud", "sections_headline", "sections_text", "primary_fit", "report_html",
+           "write_report", "tunnel_index_html", "write_tunnel_index"]
 
 log = logging.getLogger(__name__)
 
@@ -293,10 +293,19 @@ def _facts(record: dict, sec, run: Path) -> str:
                                          "</span>"))
     else:
         rows.append(("guard (QA)", "not run"))
-    head = sections_headline(sec, _primary_fit(record))
-    rows.append(("sections", f"{head['stations']:,} stations of the {_e(head['source'])} cloud, "
-                 f"{head['ok']:,} good {_e(head['fit'])} fits"
-                 + (f"; radius median {head['r_median_m']:.4f} m" if head["ok"] else "")))
+    head = sections_headline(sec, primary_fit(record))
+    unusable = head["stations"] and not head["ok"]
+    rows.append(("sections", f"<span id='sections-head' class='{'status-suspect' if unusable else ''}'>"
+                 f"{_e(sections_text(head))}</span>"
+                 + (f"; radius median {head['r_median_m']:.4f} m" if head["r_median_m"] else "")
+                 + (f", span {head['span_median_m']:.4f} m" if head["span_median_m"] else "")
+                 + (f", crown {head['crown_median_m']:.4f} m" if head["crown_median_m"] else "")))
+    frame = record.get("frame")
+    if frame:
+        rows.append(("reference frame", f"{_e(frame.get('source', ''))} "
+                     f"(frame <code>{_e(frame.get('frame_id', ''))}</code>)"))
+    if record.get("sections_fit_reason"):
+        rows.append(("fit chosen", _e(record["sections_fit_reason"])))
     cmp = record.get("comparison")
     if cmp:
         prev = Path(cmp.get("previous_run", ""))
@@ -387,20 +396,38 @@ def _outputs(run: Path, record: dict) -> str:
 
 
 def sections_headline(sec, fit: str) -> dict:
-    """Stations, good fits and median radius (m) of one sections table's cleaned cloud (its
-    first source where it has no ``clean`` rows) and one fit (``both``: the circle)."""
+    """Stations, good and poor fits, and medians of radius, span and crown (m) of one sections
+    table's cleaned cloud (its first source where it has no ``clean`` rows) and one fit
+    (``both``: the circle). The one count the console, run.json and both reports show."""
     fit = "circle" if fit == "both" else fit
     sources = list(dict.fromkeys(sec.source)) if "source" in sec else []
     source = "clean" if "clean" in sources else (sources[0] if sources else "")
     g = sec[(sec.source == source) & (sec.fit == fit)] if sources else sec.iloc[:0]
     ok = g[g.status == "ok"]
+
+    def median(col):
+        v = ok[col].dropna() if col in ok else ok.iloc[:0]
+        return float(v.median()) if len(v) else None
+
     return {"source": source, "fit": fit, "stations": int(len(g)), "ok": int(len(ok)),
-            "r_median_m": float(ok.r.median()) if len(ok) else None}
+            "poor": int((g.status == "poor_fit").sum()), "r_median_m": median("r"),
+            "span_median_m": median("span"), "crown_median_m": median("crown")}
 
 
-def _primary_fit(record: dict) -> str:
-    fit = (record.get("params") or {}).get("fit", "circle")
-    return "circle" if fit == "both" else fit
+def sections_text(head: dict) -> str:
+    """One line of a sections headline: stations, good / poor fits, and "no usable fit"."""
+    text = (f"{head['stations']:,} stations of the {head['source']} cloud, {head['ok']:,} good "
+            f"and {head.get('poor', 0):,} poor {head['fit']} fits")
+    if head["stations"] and not head["ok"]:
+        text += ": no fit is usable"
+    return text
+
+
+def primary_fit(record: dict) -> str:
+    """The fit a run's sections were judged by: the one its sections chose, else its parameter
+    (``both``: the circle)."""
+    fit = record.get("sections_fit") or (record.get("params") or {}).get("fit", "circle")
+    return "circle" if fit in ("both", "auto") else fit
 
 
 def _along(sec, fit: str, source: str | None):
@@ -416,15 +443,14 @@ def _chainage_figure(sec, prev, change, record: dict):
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
-    fit = _primary_fit(record)
+    fit = primary_fit(record)
     cmp = record.get("comparison") or {}
     src = cmp.get("source") or ("clean" if "clean" in set(sec.source) else None)
     this = {s: _along(sec, fit, s) for s in dict.fromkeys(sec.source)}
     before = _along(prev, fit, src if src in set(prev.source) else None) \
         if prev is not None else None
-    panels = [("r", "se_r", "crown element radius (m)" if fit == "arcs" else "radius (m)")]
-    if fit == "arcs":
-        panels += [("span", "se_span", "span (m)"), ("crown", "se_crown", "crown height (m)")]
+    panels = [("r", "se_r", "crown element radius (m)" if fit == "arcs" else "radius (m)"),
+              ("span", "se_span", "span (m)"), ("crown", "se_crown", "crown height (m)")]
     panels = [p for p in panels if any(p[0] in g and np.isfinite(g[p[0]].to_numpy(float)).any()
                                        for g in this.values())]
     n = len(panels) + (change is not None)
@@ -446,6 +472,13 @@ def _chainage_figure(sec, prev, change, record: dict):
                                                                 color="#ff7f0e"),
                 name=f"{cmp.get('previous_epoch', 'previous')} {src or ''}".strip(),
                 legendgroup="previous", showlegend=k == 1), row=k, col=1)
+        for s, g in this.items():
+            poor = g[g.status == "poor_fit"]
+            if len(poor) and (s == src or src is None):
+                fig.add_trace(go.Scatter(
+                    x=poor.station, y=poor[col], mode="markers", name=f"{epoch} {s}: poor fit",
+                    marker=dict(size=9, symbol="circle-open", color="#d62728", line=dict(width=2)),
+                    legendgroup=f"{epoch} {s} poor", showlegend=k == 1), row=k, col=1)
         if col == "r" and "design_radius" in sec and sec.design_radius.notna().any():
             fig.add_hline(y=float(sec.design_radius.dropna().iloc[0]), line_dash="dot",
                           line_color="#333", row=k, col=1)
@@ -453,10 +486,10 @@ def _chainage_figure(sec, prev, change, record: dict):
     if change is not None:
         c = change.sort_values("station")
         al = c.alert.astype(bool).to_numpy()
-        series = [("dr", "se_dr", "radius change")]
-        if fit == "arcs":
-            series = [("d_span", "se_d_span", "span change"),
-                      ("d_crown", "se_d_crown", "crown change")]
+        series = [] if fit == "arcs" else [("dr", "se_dr", "radius change")]
+        series += [(c_, se_, label) for c_, se_, label in
+                   (("d_span", "se_d_span", "span change"), ("d_crown", "se_d_crown", "crown change"))
+                   if c_ in c and np.isfinite(c[c_].to_numpy(float)).any()]
         for col, se, label in series:
             fig.add_trace(go.Scatter(x=c.station, y=1000 * c[col], mode="markers",
                                      error_y=dict(type="data", array=1000 * c[se], thickness=1),
@@ -530,6 +563,13 @@ def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
         change_html = ("<p class='note' id='no-change'>No earlier epoch of this tunnel to "
                        "compare with.</p>")
     qa = (record.get("qa") or {}).get("status")
+    head = sections_headline(sec, primary_fit(record))
+    if head["stations"] and not head["ok"]:
+        # the guard judges the cleaning; it must not read as if the sections were usable
+        badge = (f" <span class='status-suspect' id='sections-badge'>(guard {_e(qa or 'not run')}"
+                 f"; no usable {_e(head['fit'])} fit of {head['stations']} sections)</span>")
+    else:
+        badge = f" <span class='status-{_e(qa)}'>({_e(qa)})</span>" if qa else ""
     generated = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     o = sample.origin
     return f"""<!DOCTYPE html>
@@ -538,7 +578,7 @@ def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
 <title>{_e(title)}</title><style>{_CSS}</style>
 <script>{plotly.offline.get_plotlyjs()}</script>
 </head><body>
-<header><h1>{_e(title)}{f" <span class='status-{_e(qa)}'>({_e(qa)})</span>" if qa else ""}</h1>
+<header><h1>{_e(title)}{badge}</h1>
 <nav><a href="../../{INDEX_NAME}">all epochs of {_e(record['tunnel'])}</a>
 <a href="#cloud">3D view</a>
 <a href="#chainage">along the chainage</a><a href="#change">change</a><a href="#plots">section
@@ -559,8 +599,8 @@ it.</p>
 </div></section>
 <section id="chainage"><h2>Along the chainage</h2>
 <figure class="plot">{_figure_html(chain, "fig-chainage")}<figcaption>1-sigma bars; good and
-poor fits of the {_e(_primary_fit(record))} fit; the raw fits can be switched on from the
-legend.</figcaption></figure>
+poor fits of the {_e(primary_fit(record))} fit, poor ones ringed in red; the raw fits can be
+switched on from the legend.</figcaption></figure>
 </section>
 <section id="change"><h2>Change since the previous epoch</h2>{change_html}</section>
 <section id="plots"><h2>Section plots</h2>{_png_figures(run)}</section>

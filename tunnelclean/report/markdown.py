@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["read_sections", "qa_line", "inspection_markdown", "section_rows", "SECTION_COLUMNS"]
+import numpy as np
+
+__all__ = ["read_sections", "qa_line", "inspection_markdown", "section_rows", "SECTION_COLUMNS",
+           "code"]
 
 #: The section-fit columns the table artifact shows.
-SECTION_COLUMNS = ["station", "ring", "fit", "status", "r", "se_r", "x_c", "y_c", "rmse",
-                   "n_points"]
+SECTION_COLUMNS = ["station", "ring", "source", "fit", "status", "r", "se_r", "x_c", "y_c",
+                   "span", "se_span", "crown", "se_crown", "rmse", "n_points"]
 
 
 def read_sections(run_dir: str | Path):
@@ -29,27 +32,48 @@ def qa_line(qa: dict | None) -> str:
     return line
 
 
+def code(text) -> str:
+    """``text`` as one Markdown code span, whatever backticks it holds (a file name with
+    backticks must not end the span and let the rest through as Markdown or HTML)."""
+    import re
+
+    text = str(text).replace("\n", " ").replace("\r", " ")
+    fence = "`" * (max((len(m) for m in re.findall(r"`+", text)), default=0) + 1)
+    pad = " " if text.startswith("`") or text.endswith("`") else ""
+    return f"{fence}{pad}{text}{pad}{fence}"
+
+
 def inspection_markdown(record: dict, sec) -> str:
     """``report.md`` of an inspection: the run record (run.json's fields) and its sections."""
-    ok = sec[sec.status == "ok"]
+    from tunnelclean.report.html import primary_fit, sections_headline, sections_text
+
     counts = record["counts_by_class"]
+    head = sections_headline(sec, primary_fit(record))
+    medians = ", ".join(f"{name} median {head[key]:.4f} m" for name, key in
+                        (("radius", "r_median_m"), ("span", "span_median_m"),
+                         ("crown", "crown_median_m")) if head[key] is not None)
+    frame = record.get("frame") or {}
     lines = [f"# Inspection {record['tunnel']} / {record['epoch']} (run {record['run_id']})", "",
-             f"- scan: `{record['input']}` ({record['points']:,} points, sha256 "
+             f"- scan: {code(record['input'])} ({record['points']:,} points, sha256 "
              f"`{record['input_sha256'][7:19]}`)",
-             f"- method: {record['method']['method']} / model `{record['method'].get('model', '')}`",
+             f"- method: {code(record['method']['method'])} / model "
+             f"{code(record['method'].get('model', ''))}",
              "- points per class: " + ", ".join(f"{k} {v:,}" for k, v in counts.items()),
              qa_line(record.get("qa")),
-             f"- sections: {len(sec)} ({len(ok)} good fits); radius median "
-             f"{ok.r.median():.4f} m" if len(ok) else f"- sections: {len(sec)} (no good fit)",
+             f"- sections: {sections_text(head)}" + (f"; {medians}" if medians else ""),
              "- stage times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in record["timings_s"].items())]
-    arcs = ok[ok.fit == "arcs"] if "span" in ok else ok.iloc[:0]
-    if len(arcs):
-        lines.insert(-1, f"- arcs: span median {arcs.span.median():.4f} m, crown median "
-                         f"{arcs.crown.median():.4f} m (deviation.parquet: per degree)")
+    if frame:
+        lines.insert(-1, f"- reference frame: {frame.get('source', '')} (frame "
+                         f"`{frame.get('frame_id', '')}`); fit: "
+                         f"{record.get('sections_fit_reason') or head['fit']}")
     cmp = record.get("comparison")
     if cmp:
+        d = ""
+        if np.isfinite(cmp.get("median_d_crown_mm", np.nan)):
+            d = (f", median d_crown {cmp['median_d_crown_mm']:+.1f} mm, median d_span "
+                 f"{cmp['median_d_span_mm']:+.1f} mm")
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
-                     f"{cmp['stations']} stations, max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
+                     f"{cmp['stations']} stations{d}, max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
                      + (f", max |d_span| {cmp['max_abs_d_span_mm']:.1f} mm, max |d_crown| "
                         f"{cmp['max_abs_d_crown_mm']:.1f} mm" if "max_abs_d_span_mm" in cmp else ""))
     else:
@@ -59,5 +83,5 @@ def inspection_markdown(record: dict, sec) -> str:
 
 def section_rows(sec, limit: int = 500) -> list[dict]:
     """The first ``limit`` section fits as plain records (rounded to 0.01 mm; NaN as None)."""
-    head = sec[SECTION_COLUMNS].head(limit)
+    head = sec[[c for c in SECTION_COLUMNS if c in sec]].head(limit)
     return head.round(5).astype(object).where(head.notna(), None).to_dict("records")

@@ -172,19 +172,24 @@ def plot_deviation_map(dev, path: Path, title: str | None = None,
 
 
 def plot_span_crown(tables: dict, path: Path, change=None) -> Path:
-    """Span and crown of arcs fits along the chainage with 1-sigma bars, one series per entry of
-    ``tables`` (name -> sections rows, e.g. two epochs); with ``change`` (epoch_change rows) a
-    third panel of d_span and d_crown."""
+    """Span and crown along the chainage with 1-sigma bars, one series per entry of ``tables``
+    (name -> sections rows of one fit, e.g. two epochs); with ``change`` (epoch_change rows) a
+    third panel of d_span and d_crown. Sections whose fit is poor are drawn hollow."""
     plt = _plt()
     n = 3 if change is not None else 2
     fig, ax = plt.subplots(n, 1, figsize=(12, 3.2 * n), sharex=True)
     for name, g in tables.items():
-        g = g[g.fit == "arcs"].sort_values("station") if "fit" in g else g.sort_values("station")
+        g = g.sort_values("station")
         ok = g.status.isin(["ok", "poor_fit"])
         ax[0].errorbar(g.station[ok], g.span[ok], yerr=g.se_span[ok], fmt="o-", ms=3, lw=0.8,
                        capsize=2, label=name)
         ax[1].errorbar(g.station[ok], g.crown[ok], yerr=g.se_crown[ok], fmt="o-", ms=3, lw=0.8,
                        capsize=2, label=name)
+        poor = g.status == "poor_fit"
+        if poor.any():
+            for k, col in ((0, "span"), (1, "crown")):
+                ax[k].plot(g.station[poor], g[col][poor], "o", ms=7, mfc="none", mec="red",
+                           label=f"{name}: poor fit" if k == 0 else None)
     ax[0].set_ylabel("span (m)")
     ax[1].set_ylabel("crown height (m)")
     if change is not None:

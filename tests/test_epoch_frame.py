@@ -1,0 +1,230 @@
+"""Deformation between epochs at its true size: span and crown measured where they are, against
+deformations no fitted model represents (an ellipse squeeze, a crown squeeze zero at the
+springlines, a local wall bulge, a horseshoe's settlement and convergence); one reference frame
+per tunnel (a settlement is not subtracted by each epoch's own axis; a tunnel that moves as a
+whole shows the move); compare refuses two frames and takes the fit from the tables; the fit is
+chosen from the section's shape; alignment files."""
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from tunnelclean.errors import InputFileError
+from tunnelclean.geometry.extremes import measure_span_crown
+from tunnelclean.geometry.frame import frame_id, load_alignment
+from tunnelclean.io import PointCloud, write
+from tunnelclean.section_tables import compare_epochs, run_sections
+from tunnelclean.synth.deformed import deformed_profile, ring_points, tunnel_points
+from tunnelclean_cli import app
+from tunnelclean_schemas.sections import CompareParams, SectionsParams
+
+CASES = [(kind, de, size) for kind in ("circle", "horseshoe", "multicentre", "box")
+         for de, size in (("ellipse", 0.010), ("crown_squeeze", 0.010), ("wall_bulge", 0.005))]
+CASES.append(("horseshoe", "settle_converge", 0.010))
+
+
+def _section(profile, rng, rings=10):
+    """One 10 cm slab at 1 cm ring spacing: 1 cm along the lining, 1 mm noise."""
+    return np.concatenate([ring_points(profile, 0.01, 0.001, rng) for _ in range(rings)])
+
+
+@pytest.mark.parametrize("kind,deformation,size", CASES)
+def test_span_and_crown_changes_match_a_truth_no_model_represents(kind, deformation, size):
+    rng = np.random.default_rng(abs(hash((kind, deformation))) % 2**32)
+    before, after = deformed_profile(kind), deformed_profile(kind, deformation, size)
+    a, b = (measure_span_crown(_section(p, rng)) for p in (before, after))
+    assert b.crown - a.crown == pytest.approx(after.crown - before.crown, abs=0.0005)
+    assert b.span - a.span == pytest.approx(after.span - before.span, abs=0.0005)
+    # and each absolute value within a millimetre of the lining's own
+    assert a.crown == pytest.approx(before.crown, abs=0.001)
+    assert a.span == pytest.approx(before.span, abs=0.001)
+
+
+@pytest.mark.parametrize("kind", ["circle", "horseshoe", "box"])
+def test_span_and_crown_standard_errors_match_the_scatter_of_repeated_fits(kind):
+    rng = np.random.default_rng(3)
+    prof = deformed_profile(kind)
+    fits = [measure_span_crown(_section(prof, rng, rings=4)) for _ in range(30)]
+    for value, se in (("crown", "se_crown"), ("span", "se_span")):
+        v = np.array([getattr(f, value) for f in fits])
+        s = np.array([getattr(f, se) for f in fits])
+        ratio = np.std(v, ddof=1) / np.sqrt(np.mean(s ** 2))
+        assert 0.6 < ratio < 1.7, (value, ratio)
+
+
+def test_an_open_crown_or_a_cut_wall_is_nan_not_an_extrapolation():
+    rng = np.random.default_rng(4)
+    prof = deformed_profile("circle")
+    xy = _section(prof, rng)
+    top = measure_span_crown(xy[xy[:, 1] < prof.crown - 0.5])      # the crown not scanned
+    assert np.isnan(top.crown) and np.isfinite(top.span)
+    side = measure_span_crown(xy[xy[:, 0] < 2.0])                  # one wall cut off
+    assert np.isnan(side.span) and np.isfinite(side.crown)
+
+
+def _epoch(path, kind, deformation="none", size=0.0, seed=0, length=3.0, shift=(0, 0, 0)):
+    """A georeferenced, yawed straight tunnel: lining (64) and floor (2), 1 cm, 1 mm noise."""
+    rng = np.random.default_rng(seed)
+    xyz, lining = tunnel_points(deformed_profile(kind, deformation, size), length, 0.01, 0.001,
+                                rng, floor=True)
+    yaw = np.radians(30.0)
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    xyz = xyz @ rot.T + np.array([512000.0, 5402000.0, 80.0]) + np.asarray(shift)
+    cls = np.where(lining, 64, 2).astype(np.uint8)
+    return write(path, PointCloud(xyz=xyz, attributes={"classification": cls}))
+
+
+@pytest.fixture(scope="module")
+def horseshoe(tmp_path_factory):
+    """The issue's tunnel: epoch A, epoch B (crown settled 10 mm, walls 4 mm in), and A moved
+    down 6 mm as a whole; A's sections in its own frame."""
+    root = tmp_path_factory.mktemp("frame")
+    a = _epoch(root / "a.las", "horseshoe", seed=1)
+    b = _epoch(root / "b.las", "horseshoe", "settle_converge", 0.010, seed=2)
+    moved = _epoch(root / "moved.las", "horseshoe", seed=3, shift=(0, 0, -0.006))
+    sa = run_sections(SectionsParams(input=a, out=root / "sa", lining_only=True, plots=False))
+    return root, a, b, moved, sa
+
+
+def test_a_settlement_is_measured_whole_in_the_first_epochs_frame(horseshoe):
+    root, _, b, _, sa = horseshoe
+    assert sa["fit"] == "arcs" and sa["fit_reason"].endswith("; arcs")     # from the shape
+    ref = root / "sa" / "centreline.json"
+    sb = run_sections(SectionsParams(input=b, out=root / "sb", lining_only=True, plots=False,
+                                     centreline=ref))
+    assert sb["frame_id"] == sa["frame_id"] == frame_id(load_alignment(ref))
+    res = compare_epochs(CompareParams(old=sa["sections"], new=sb["sections"], out=root / "c"))
+    assert res["fit"] == "arcs" and res["frame_id"] == sa["frame_id"]  # fit from the tables
+    ch = pq.read_table(res["table"]).to_pandas()
+    assert len(ch) >= 2
+    assert np.abs(ch.d_crown + 0.010).max() < 0.0005
+    assert np.abs(ch.d_span + 0.008).max() < 0.0005
+    assert res["median_d_crown_mm"] == pytest.approx(-10.0, abs=0.5)
+    assert ch.alert.all() and set(ch.reason) == {"span and crown"}
+
+
+def test_a_tunnel_that_moves_as_a_whole_shows_the_move(horseshoe):
+    root, _, _, moved, sa = horseshoe
+    sm = run_sections(SectionsParams(input=moved, out=root / "sm", lining_only=True, plots=False,
+                                     centreline=root / "sa" / "centreline.json", fit="arcs"))
+    ch = pq.read_table(compare_epochs(CompareParams(
+        old=sa["sections"], new=sm["sections"], out=root / "cm", threshold=0.003))["table"]
+    ).to_pandas()
+    assert np.abs(ch.d_crown + 0.006).max() < 0.0005 and np.abs(ch.d_span).max() < 0.0005
+
+
+def test_compare_refuses_tables_cut_in_different_frames(horseshoe):
+    root, _, b, _, sa = horseshoe
+    own = run_sections(SectionsParams(input=b, out=root / "own", lining_only=True, plots=False,
+                                      chainages=[1.0, 2.0]))
+    assert own["frame_id"] != sa["frame_id"]
+    with pytest.raises(InputFileError) as e:
+        compare_epochs(CompareParams(old=sa["sections"], new=own["sections"], out=root / "x"))
+    msg = str(e.value)
+    assert "frame" in msg and "--centreline" in msg and str(root / "sa" / "centreline.json") in msg
+    assert not (root / "x").exists()                       # nothing written before the refusal
+    r = CliRunner().invoke(app, ["compare", sa["sections"], own["sections"], "--out",
+                                 str(root / "y")])
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1
+
+
+def test_the_fit_follows_the_shape(tmp_path):
+    p = _epoch(tmp_path / "ring.las", "circle", length=3.0)
+    res = run_sections(SectionsParams(input=p, out=tmp_path / "s", lining_only=True, plots=False))
+    assert res["fit"] == "circle"
+    sec = pq.read_table(res["sections"]).to_pandas()
+    assert set(sec.fit) == {"circle"} and sec.crown.notna().all() and sec.span.notna().all()
+
+
+def test_alignment_files_give_the_frame_and_bad_ones_one_line(tmp_path):
+    p = _epoch(tmp_path / "t.las", "circle", length=2.0)
+    yaw = np.radians(30.0)
+    d = np.array([-np.sin(yaw), np.cos(yaw), 0.0])          # the tunnel runs along rotated +y
+    o = np.array([512000.0, 5402000.0, 80.0 + 1.9])          # the ring's centre line
+    pts = [o + t * d for t in (-1.0, 3.0)]
+    text = "# chainage x y z\n" + "\n".join(f"{1250 + t:.3f}, {q[0]:.4f}, {q[1]:.4f}, {q[2]:.4f}"
+                                            for t, q in zip((-1.0, 3.0), pts))
+    (tmp_path / "axis.csv").write_text(text)
+    cl = load_alignment(tmp_path / "axis.csv")
+    assert cl.s[0] == pytest.approx(1249.0) and not cl.curved
+    res = run_sections(SectionsParams(input=p, out=tmp_path / "s", lining_only=True, plots=False,
+                                      centreline=tmp_path / "axis.csv", spacing=0.5))
+    sec = pq.read_table(res["sections"]).to_pandas()
+    assert sec.station.min() >= 1250.0 - 1e-6 and sec.station.max() <= 1252.0 + 1e-6
+    ok = sec[sec.status == "ok"]
+    # the alignment runs through the ring's centre: centre (0, 0) and the crown 2.75 m above
+    assert np.abs(ok.x_c).max() < 0.002 and np.abs(ok.crown - 2.75).max() < 0.002
+    (tmp_path / "bad.json").write_text("{not json")
+    (tmp_path / "bin.dat").write_bytes(b"\x00\xff" * 100)
+    for bad in ("bad.json", "bin.dat"):
+        r = CliRunner().invoke(app, ["sections", str(p), "--out", str(tmp_path / bad[:3]),
+                                     "--centreline", str(tmp_path / bad)])
+        assert r.exit_code == 2 and bad in r.output, r.output
+        assert len(r.output.strip().splitlines()) == 1
+
+
+def test_angle_windows_wrap_round_and_nonsense_is_refused(tmp_path):
+    from tunnelclean.geometry.sections import angle_mask
+
+    ang = np.radians(np.array([-170.0, -90.0, 0.0, 90.0, 170.0]))
+    xy = np.stack([np.cos(ang), np.sin(ang)], 1)
+    assert angle_mask(xy, [(100.0, -100.0)]).tolist() == [False, True, True, True, False]
+    p = _epoch(tmp_path / "t.las", "circle", length=0.5)
+    for bad in (["--exclude-angles", "nan:10"], ["--exclude-angles", "10:10"],
+                ["--exclude-angles", "-200:10"], ["--chainages", "nan"],
+                ["--thickness", "1e6"]):
+        r = CliRunner().invoke(app, ["sections", str(p), "--out", str(tmp_path / "o"), *bad])
+        assert r.exit_code == 2, (bad, r.output)
+
+
+@pytest.mark.server
+def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, tiny_model,
+                                                                tmp_path, prefect_server):
+    """Three inspections of one tunnel: the scan; the same bytes under another name (every
+    stage from the cache); the scan moved down 5 mm as a whole. The second's outputs carry its
+    own name and are its own files; the third shows the 5 mm as a crown and centre change,
+    which each epoch's own axis (moving with the tunnel) would hide."""
+    import json
+    import os
+    import shutil
+    from pathlib import Path
+
+    import laspy
+
+    from tunnelclean_flows.inspection import run_inspect
+    from tunnelclean_schemas.inspect import InspectParams
+
+    renamed = shutil.copy(small_tunnel, tmp_path / "renamed.laz")
+    las = laspy.read(small_tunnel)
+    las.z = las.z - 0.005
+    las.write(tmp_path / "moved.laz")
+    runs = tmp_path / "runs"
+
+    def inspect(scan, epoch):
+        return run_inspect(InspectParams(input=scan, tunnel="t1", epoch=epoch, runs=runs,
+                                         model=str(tiny_model), tile_length=8.0, workers=1,
+                                         section_spacing=2.0))
+
+    a = inspect(small_tunnel, "2026-01")
+    ref = json.loads((runs / "t1" / "reference" / "reference.json").read_text())
+    assert ref["fit"] == "circle" and "2026-01" in ref["made_from"]
+    b = inspect(renamed, "2026-02")
+    rec_b = json.loads((Path(b["run_dir"]) / "run.json").read_text())
+    assert all(name.startswith("renamed.") for name in rec_b["outputs"].values())
+    for name in rec_b["outputs"].values():
+        placed = Path(b["run_dir"]) / name
+        assert not os.path.samefile(placed, next(Path(a["run_dir"]).glob(f"*{name[7:]}")))
+    assert rec_b["frame"]["frame_id"] == ref["frame_id"] and "reference" in rec_b["frame"]["source"]
+    assert b["comparison"]["alerts"] == 0
+    c = inspect(tmp_path / "moved.laz", "2026-03")
+    cmp = c["comparison"]
+    assert cmp["previous_epoch"] == "2026-02" and cmp["fit"] == "circle"
+    assert cmp["median_d_crown_mm"] == pytest.approx(-5.0, abs=1.0)
+    ch = pq.read_table(cmp["table"]).to_pandas()
+    assert np.abs(ch.d_crown + 0.005).max() < 0.0005          # every station, absolute
+    assert np.median(ch.dy_c) == pytest.approx(-0.005, abs=0.001)
+    assert np.abs(np.median(ch.dr)) < 0.001
+    md = (Path(c["run_dir"]) / "report.md").read_text()
+    assert "reference frame" in md and ref["frame_id"] in md
