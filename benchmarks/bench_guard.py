@@ -1,7 +1,7 @@
 """The guard re-scored on finished runs, against the truth it stands in for.
 
     .venv/bin/python benchmarks/bench_guard.py [--root out/generalise] [--sizes out/sizes]
-        [--roll 90,-90,180]
+        [--roll 90,-90,180] [--synthetic 4]
 
 Reads the run folders ``bench_generalise.py`` left (``<root>/runs/<model>/<case>``, each with its
 labelled output and summary.json) and the synthetic test sets (``<root>/sets``), and scores each
@@ -13,6 +13,9 @@ the guard on the true labels themselves (a run as good as the truth must come ou
 summary counts, per model, the runs called suspect among those that kept at least 80 % of the
 lining (false alarms) and among those that kept less (missed failures: they should all be
 suspect). ``--sizes`` adds the runs ``bench_sizes.py`` left (``out<k>`` beside ``case<k>_*.laz``).
+``--synthetic N`` instead generates N tunnels of each preset (and N rough horseshoes) and scores
+their true labels, everything labelled lining, and the stand-ins of the guard's blind spots
+(:func:`ring_removed`, :func:`patches_removed`): the truths must be ok, the rest suspect.
 ``--roll`` instead rolls each test tunnel (and the real scans' labelled outputs,
 ``<root>/runs/tunnel/{ringo,moshnet}``) about its own axis by the given angles, as a cloud read with the wrong up
 axis is, and counts the clouds the guard's flatness check calls suspect, upright and rolled.
@@ -25,14 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.denoise.ops import (axis_sample_step, fit_centreline, plan, sample_range,
-                                     tiles_for, voxelize_tile)
-from tunnelclean.denoise.qa import SurfaceCheck
+from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
+from tunnelclean.denoise.qa import label_groups, qa_of_labels
 from tunnelclean.io import read
 from tunnelclean.labels import get_scheme
+from tunnelclean.model.patches import section_envelope
 
 ROOT = Path(__file__).resolve().parents[1]
-LINING = 64
+LINING, ANCILLARY = 64, 65
 
 
 def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None, world=None) -> dict:
@@ -41,18 +44,97 @@ def rescore(path: Path, scheme_name: str, voxel: float | None, codes=None, world
     cloud = read(path)
     world = cloud.world if world is None else world
     codes = np.asarray(cloud.attributes["classification"] if codes is None else codes)
-    scheme = get_scheme(scheme_name)
-    sample = world[::axis_sample_step(len(world))]
-    cl = fit_centreline(sample, "auto")
-    tiles = plan(*sample_range(cl, sample), 40.0, 2.0)
-    local = cl.to_local(world)
-    cls = scheme.codes_to_index(codes)
-    check = SurfaceCheck(scheme, tiles, None)
-    origin = np.floor(world.min(axis=0))
-    for t, members, _ in tiles_for(local[:, 0], tiles):
-        rep = members[voxelize_tile(world[members], voxel, origin).index]
-        check.add(t.index, local[rep], np.eye(scheme.num_classes, dtype=np.float32)[cls[rep]])
-    return check.result()
+    return qa_of_labels(world, codes, get_scheme(scheme_name), voxel)
+
+
+# --- stand-ins of the guard's failures, made from a synthetic tunnel's true labels ----------
+
+def tunnel_frame(world: np.ndarray) -> np.ndarray:
+    """Tunnel-frame coordinates (s, x, z; m) of a cloud, by the run's own axis fit."""
+    cl = fit_centreline(world[::axis_sample_step(len(world))], "auto")
+    return cl.to_local(world)
+
+
+def ring_removed(local: np.ndarray, codes: np.ndarray, start: float, length: float = 4.0,
+                 share: float = 0.95, seed: int = 0) -> np.ndarray:
+    """``codes`` with ``share`` of every point of the chainage stretch [start, start + length)
+    (m) relabelled ancillary: a model that takes the whole ring for clutter over metres."""
+    rng = np.random.default_rng(seed)
+    s = local[:, 0]
+    hit = (s >= start) & (s < start + length) & (rng.random(len(s)) < share)
+    return np.where(hit, ANCILLARY, codes)
+
+
+def patches_removed(local: np.ndarray, codes: np.ndarray, quantile: float = 0.75,
+                    recess: float = 0.05, seed: int = 0) -> np.ndarray:
+    """``codes`` with the lining relabelled ancillary in patches of several metres (where a
+    smooth random field over chainage and arc exceeds its ``quantile``) and wherever the rock
+    lies more than ``recess`` (m) inside its 1 m slab's envelope: a metro-only model on a rough
+    horseshoe, which takes the rock's recesses and whole patches of its surface for clutter."""
+    rng = np.random.default_rng(seed)
+    th = np.arctan2(local[:, 2], local[:, 1])
+    arc = th * np.median(np.hypot(local[:, 1], local[:, 2]))
+    k = rng.normal(size=(12, 2)) / 1.5
+    field = np.cos(local[:, :1] * k[:, 0] + arc[:, None] * k[:, 1]
+                   + rng.uniform(0, 2 * np.pi, 12)).sum(axis=1)
+    depth = np.zeros(len(local))
+    for part in label_groups(np.floor(local[:, 0]).astype(np.int64)):
+        depth[part] = section_envelope(local[part, 1:], close_deg=45.0)[0]
+    lining = codes == LINING
+    gone = lining & ((field > np.quantile(field[lining], quantile)) | (depth > recess))
+    return np.where(gone, ANCILLARY, codes)
+
+
+def synthetic_table(n: int, seed: int) -> None:
+    """The guard on ``n`` synthetic tunnels of each preset: their true labels (all must be ok),
+    everything labelled lining (suspect where clutter hangs inside), 95 % of a 4 m ring
+    relabelled ancillary near the start and in the middle, and, on rough horseshoes, about half
+    the lining removed in patches (all suspect)."""
+    from tunnelclean.synth import generate
+    from tunnelclean_schemas.synth import apply_overrides, load_preset
+
+    scheme = get_scheme("full")
+    cases = {"truth": [], "everything lining": [], "ring at start": [], "ring in middle": [],
+             "half the lining": []}
+    ov = {"length": 30.0, "resolution": 0.05}
+    base = load_preset("any-rough")
+    horseshoes = [v for v in base.variants if v.name.startswith("horseshoe")]
+    rows = []
+    for preset in ("wuxi", "dpt", "any", "any-rough", "horseshoe"):
+        for i in range(n):
+            if preset == "horseshoe":
+                p = base.with_variant(horseshoes[i % len(horseshoes)],
+                                      base.sensors[i % len(base.sensors)])
+            else:
+                p = load_preset(preset)
+            t = generate(apply_overrides(p, ov), np.random.SeedSequence([seed, i, len(rows)]))
+            local = tunnel_frame(t.xyz)
+            truth = np.asarray(t.classification)
+            s0 = float(np.percentile(local[:, 0], 0.1))
+            runs = {"truth": truth, "everything lining": np.full(len(truth), LINING),
+                    "ring at start": ring_removed(local, truth, s0 + 0.5),
+                    "ring in middle": ring_removed(local, truth, 13.0)}
+            if preset == "horseshoe":
+                runs["half the lining"] = patches_removed(local, truth)
+            for name, codes in runs.items():
+                qa = qa_of_labels(t.xyz, codes, scheme)
+                lining = truth == LINING
+                lost = float((codes[lining] != LINING).mean())
+                cases[name].append(qa["status"])
+                rows.append((preset, i, name, qa, lost))
+    print("| preset | # | labels | lining removed | guard | surface removed | in patches | "
+          "longest stretch (m) | clutter kept | reasons |")
+    print("|---|---:|---|---:|---|---:|---:|---:|---:|---|")
+    for preset, i, name, qa, lost in rows:
+        print(f"| {preset} | {i} | {name} | {100 * lost:.0f} % | {qa['status']} | "
+              f"{100 * qa['surface_removed']:.1f} % | "
+              f"{100 * qa['surface_removed_in_patches']:.1f} % "
+              f"| {qa['longest_removed_stretch_m']:.1f} | {100 * qa['clutter_kept']:.0f} % of "
+              f"{100 * qa['clutter_share']:.1f} % | {'; '.join(r[:60] for r in qa['reasons'])} |")
+    print("\n| labels | clouds | suspect |")
+    print("|---|---:|---:|")
+    for name, st in cases.items():
+        print(f"| {name} | {len(st)} | {st.count('suspect')} |")
 
 
 def rolled(world: np.ndarray, deg: float) -> np.ndarray:
@@ -96,7 +178,13 @@ def main():
     ap.add_argument("--root", type=Path, default=ROOT / "out" / "generalise")
     ap.add_argument("--sizes", type=Path, default=None)
     ap.add_argument("--roll", default=None, help="comma list of roll angles (degrees)")
+    ap.add_argument("--synthetic", type=int, default=0,
+                    help="instead score N synthetic tunnels per preset: truths and stand-ins")
+    ap.add_argument("--seed", type=int, default=23)
     args = ap.parse_args()
+    if args.synthetic:
+        synthetic_table(args.synthetic, args.seed)
+        return
     if args.roll:
         roll_table(args)
         return

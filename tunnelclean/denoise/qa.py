@@ -1,4 +1,4 @@
-"""The label-free guard of a denoise run: did the method remove the tunnel's own surface?
+"""The label-free guard of a denoise run: did it remove the tunnel's surface or keep the clutter?
 
 A scanner sees the tunnel's surface as the outer envelope of each cross-section; clutter hangs
 inside it. Per station (a 5 m slab of chainage), the check finds the envelope voxels (within
@@ -17,12 +17,31 @@ included, which a lining / other scheme removes by design) and measures
   wall deleted whole shows here even when the rest is fine; cables, bolt pockets and brackets on
   the lining are removed rightly but are a few degrees wide).
 
-and over the run, the predicted class shares against those of the model's training data, and
-whether the floor is at the bottom: every tunnel's flattest stretch of section is its floor
-(pavement, track bed, invert fill; gravity), so a section whose walls or roof are much flatter
-than its bottom was framed with the wrong up axis (``--up``), which no label can show.
-``status`` is ``"suspect"`` when the surface removed, the coverage lost or the class shares
-cross the thresholds of :class:`QAThresholds`, with the stations concerned; else ``"ok"``.
+and, wherever it happens however long the run, ``removed_stretches``: contiguous 1 m slabs
+(2 m or more) that each lost most of their surface or a wide arc of it (the whole ring taken for
+clutter over metres; a station fraction misses one such stretch among 47 stations, and a stretch
+across two stations' boundary flags neither). Over the run:
+
+- ``surface_removed_in_patches``: the share of the surface removed in pieces at least 0.75 m
+  across both along the chainage and round the section, on a grid of 0.25 m by 2.5 degree cells
+  (a cell is lost when none of its surface was kept; cells without surface, such as the gaps
+  between a profile scanner's lines, neither break nor make a piece). Fittings, cables and bolt
+  pockets removed rightly are narrow; a model that fails on a tunnel unlike its training data
+  removes patches of metres, and the recesses of rough rock with them, which the envelope band
+  does not see (a metro-only model on a rough horseshoe: half the lining gone, under 30 % of the
+  band).
+- ``clutter_kept``: of the voxels far inside the section above the floor band (more than
+  ``inside_depth`` and ``inside_scale`` of the radius inside the open envelope of each 1 m slab,
+  deeper than rough rock's recesses: pipes, walkways, racks, noise), the share the method kept: a
+  method that removes nothing keeps all of it. Judged where such clutter is at least 1 % of the
+  voxels: on a clean tunnel, keeping everything is right.
+- the predicted class shares against those of the model's training data, and whether the floor
+  is at the bottom: every tunnel's flattest stretch of section is its floor (pavement, track
+  bed, invert fill; gravity), so a section whose walls or roof are much flatter than its bottom
+  was framed with the wrong up axis (``--up``), which no label can show.
+
+``status`` is ``"suspect"`` when any of these crosses the thresholds of :class:`QAThresholds`,
+with the stations and stretches concerned and a reason each; else ``"ok"``.
 """
 from __future__ import annotations
 
@@ -30,12 +49,13 @@ import logging
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from tunnelclean.geometry.tiling import TileSpec, core_tile
 from tunnelclean.model.patches import section_envelope
 
 __all__ = ["QAThresholds", "SurfaceCheck", "training_shares", "surface_check", "check_file",
-           "qa_from_files", "surface_band", "label_groups"]
+           "qa_from_files", "qa_of_labels", "surface_band", "label_groups"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +84,24 @@ class QAThresholds:
     flat_ratio: float = 0.3         # suspect if a wall or the roof is flatter than this x the
                                     # bottom (median over slabs): the up axis is wrong
     flat_min_points: int = 500      # slabs with fewer voxels do not judge the flatness
+    stretch_removed: float = 0.8    # a slab that lost more than this share of its surface ...
+    stretch_arc_deg: float = 90.0   # ... or a contiguous arc of it this wide (1 m slabs) ...
+    stretch_length: float = 2.0     # ... over this much contiguous chainage (m): suspect wherever
+                                    # it is, however long the run (the whole ring over metres)
+    min_slab_envelope: int = 20     # slabs with fewer envelope voxels (or under
+                                    # min_envelope_share of the median slab's) are not judged
+    patch_cell: float = 0.25        # the surface grid: cells this long (m) along the chainage ...
+    patch_bins: int = 144           # ... by this many angle sectors (2.5 degrees)
+    patch_size: float = 0.75        # surface removed in pieces at least this across (m, both ways)
+    patch_min_measured: float = 0.3  # ... of which at least this share of cells hold surface
+    run_patch_removed: float = 0.15  # suspect above this share of the surface removed in such
+                                    # pieces: fittings removed from the lining are narrower
+    inside_depth: float = 0.35      # voxels this far inside the section's surface (m; rough
+                                    # rock's recesses lie up to 0.3 m inside its slab's) ...
+    inside_scale: float = 0.08      # ... and this share of the envelope's radius, are clutter
+    inside_min_share: float = 0.01  # clutter is judged when at least this share of the voxels
+                                    # above the floor band
+    inside_kept: float = 0.5        # suspect when more than this share of the clutter was kept
 
 
 def training_shares(record: dict | None, scheme) -> dict | None:
@@ -95,6 +133,13 @@ class SurfaceCheck:
         self.measured: dict[int, np.ndarray] = {}   # index -> sectors with envelope voxels
         self.kept: dict[int, np.ndarray] = {}       # index -> sectors with kept envelope voxels
         self.flatness: dict[str, list[float]] = {q: [] for q in QUADRANTS}
+        self.slabs: dict[int, np.ndarray] = {}      # slab id -> [env, removed]
+        self.slab_span: dict[int, tuple] = {}       # slab id -> (from, to) chainage (m)
+        self.slab_measured: dict[int, np.ndarray] = {}
+        self.slab_kept: dict[int, np.ndarray] = {}
+        self.cells: list[np.ndarray] = []           # surface grid: [key, env, kept] per add
+        self.scales: list[float] = []               # section scale of each slab (m)
+        self.clutter = np.zeros(3, np.int64)        # voxels above the floor, far inside, kept
 
     def add(self, tile_index: int, local: np.ndarray, probs: np.ndarray) -> None:
         """One tile's voxels: tunnel-frame coordinates (s, x, z) and class probabilities. Only
@@ -111,22 +156,25 @@ class SurfaceCheck:
         first = np.floor(st * self.th.station / length).astype(np.int64)
         slab = st * per + (np.floor(local[:, 0] / length).astype(np.int64) - first)
         env_all = np.zeros(len(local), bool)
+        kept_all = self.keep[cls]
+        th_all = np.arctan2(local[:, 2], local[:, 1])
         for part in label_groups(slab):
             if len(part) >= 10:
-                depth, env_all[part], _ = surface_band(local[part], self.th)
+                depth, env_all[part], above, scale = _surface_band(local[part], self.th)
+                self._slab(int(slab[part[0]]), local[part], env_all[part], kept_all[part],
+                           th_all[part], above, scale)
                 if len(part) >= self.th.flat_min_points:
                     near = np.abs(depth) <= self.th.depth
                     for q, v in quadrant_flatness(local[part, 1:], near).items():
                         self.flatness[q].append(v)
+        self._cells(local[env_all, 0], th_all[env_all], kept_all[env_all])
         for grp in label_groups(st):
             if len(grp) < 10:
                 continue
             k = int(st[grp[0]])
             env = env_all[grp]
             kept = self.keep[cls[grp]]
-            th = np.arctan2(local[grp, 2], local[grp, 1])
-            sector = np.minimum(((th + np.pi) / (2 * np.pi) * self.th.bins).astype(np.int64),
-                                self.th.bins - 1)
+            sector = _sectors(th_all[grp], self.th.bins)
             acc = self.stations.setdefault(k, np.zeros(2, np.int64))
             acc += [int(env.sum()), int((env & ~kept).sum())]
             m = self.measured.setdefault(k, np.zeros(self.th.bins, bool))
@@ -134,11 +182,105 @@ class SurfaceCheck:
             kk = self.kept.setdefault(k, np.zeros(self.th.bins, bool))
             kk[sector[env & kept]] = True
 
+    def _slab(self, key: int, local, env, kept, theta, above, scale: float) -> None:
+        """One slab's part of a tile: its surface counts and sectors (the removed stretches),
+        and the voxels far inside its open envelope above the floor band (the clutter kept)."""
+        th = self.th
+        length = min(th.slab, th.station)
+        g, st = np.floor(local[0, 0] / length), np.floor(local[0, 0] / th.station)
+        self.slab_span[key] = (max(g * length, st * th.station),
+                               min((g + 1) * length, (st + 1) * th.station))
+        acc = self.slabs.setdefault(key, np.zeros(2, np.int64))
+        acc += [int(env.sum()), int((env & ~kept).sum())]
+        sector = _sectors(theta, th.bins)
+        self.slab_measured.setdefault(key, np.zeros(th.bins, bool))[sector[env]] = True
+        self.slab_kept.setdefault(key, np.zeros(th.bins, bool))[sector[env & kept]] = True
+        self.scales.append(scale)
+        # the open envelope (a closed one lies inside a flat wall's middle), and depth against
+        # the envelope's own radius there: a wide box's roof near its corner is seen at a
+        # grazing angle, where the sectors' envelope lies a little off the surface
+        depth = section_envelope(local[:, 1:])[0]
+        radius = depth + np.hypot(local[:, 1], local[:, 2])
+        inside = above & (depth > np.maximum(th.inside_depth, th.inside_scale * radius))
+        self.clutter += [int(above.sum()), int(inside.sum()), int((inside & kept).sum())]
+
+    def _cells(self, s, theta, kept) -> None:
+        """Envelope voxels into the surface grid (chainage cells by angle sectors)."""
+        if not len(s):
+            return
+        key = (np.floor(s / self.th.patch_cell).astype(np.int64) * self.th.patch_bins
+               + _sectors(theta, self.th.patch_bins))
+        u, inv = np.unique(key, return_inverse=True)
+        self.cells.append(np.stack([u, np.bincount(inv), np.bincount(inv, weights=kept)
+                                    .astype(np.int64)]))
+
+    def patch_removed(self) -> tuple[float, int]:
+        """The share of the surface removed in pieces at least ``patch_size`` across, both
+        along the chainage and round the section (cables, brackets and bolt pockets removed
+        rightly are narrower), and the envelope voxels of the grid."""
+        th = self.th
+        if not self.cells:
+            return 0.0, 0
+        key, env, kept = np.concatenate(self.cells, axis=1)
+        u, inv = np.unique(key, return_inverse=True)
+        env, kept = np.bincount(inv, weights=env), np.bincount(inv, weights=kept)
+        row, col = u // th.patch_bins, u % th.patch_bins
+        row -= row.min()
+        grid_env = np.zeros((int(row.max()) + 1, th.patch_bins))
+        grid_kept = np.zeros_like(grid_env)
+        grid_env[row, col], grid_kept[row, col] = env, kept
+        measured = grid_env > 0
+        lost = measured & (grid_kept == 0)
+        scale = float(np.median(self.scales)) if self.scales else 1.0
+        size = (max(1, int(round(th.patch_size / th.patch_cell))),
+                max(1, int(round(th.patch_size / (scale * 2 * np.pi / th.patch_bins)))))
+        size = (size[0], min(size[1], th.patch_bins))
+        mode = ("constant", "wrap")
+        # a window is a lost piece when every cell holding surface in it lost all of it (cells
+        # without surface, gaps between scan lines, neither break nor make one)
+        whole = ndimage.minimum_filter((lost | ~measured).astype(np.int8), size, mode=mode,
+                                       cval=0)
+        cover = ndimage.uniform_filter(measured.astype(np.float64), size, mode=mode, cval=0.0)
+        core = (whole > 0) & (cover >= th.patch_min_measured - 1e-9)
+        piece = ndimage.maximum_filter(core.astype(np.int8), size, mode=mode, cval=0) > 0
+        total = float(grid_env.sum())
+        return (float((grid_env - grid_kept)[piece & lost].sum() / total) if total else 0.0,
+                int(total))
+
+    def stretches(self) -> list[dict]:
+        """Contiguous stretches of judged slabs that lost more than ``stretch_removed`` of their
+        surface or an arc wider than ``stretch_arc_deg``: from, to (m), length (m), removed."""
+        th = self.th
+        keys = sorted(self.slabs, key=lambda k: self.slab_span[k])
+        sizes = [int(self.slabs[k][0]) for k in keys]
+        floor = max(th.min_slab_envelope, th.min_envelope_share * float(np.median(sizes))) \
+            if sizes else 0
+        out, cur = [], None
+        for k in keys:
+            env, rem = (int(v) for v in self.slabs[k])
+            lo, hi = self.slab_span[k]
+            lost = _longest_lost_run(self.slab_measured[k], self.slab_kept[k]) * 360.0 / th.bins
+            bad = env >= floor and (rem / env > th.stretch_removed or lost > th.stretch_arc_deg)
+            if bad and cur is not None and lo <= cur["to"] + 1e-6:
+                cur["to"] = hi
+                cur["env"] += env
+                cur["rem"] += rem
+            elif bad:
+                cur = {"from": lo, "to": hi, "env": env, "rem": rem}
+                out.append(cur)
+            else:
+                cur = None
+        return [{"from": round(float(c["from"]), 3), "to": round(float(c["to"]), 3),
+                 "length": round(float(c["to"] - c["from"]), 3),
+                 "removed": round(c["rem"] / c["env"], 4)} for c in out]
+
     def result(self) -> dict:
         th = self.th
         rows = []
         sizes = [int(v[0]) for v in self.stations.values()]
         floor = max(th.min_envelope, th.min_envelope_share * float(np.median(sizes))) if sizes else 0
+        stretches = self.stretches()
+        long = [r for r in stretches if r["length"] >= th.stretch_length - 1e-6]
         for k in sorted(self.stations):
             env, rem = (int(v) for v in self.stations[k])
             meas = int(self.measured[k].sum())
@@ -146,14 +288,20 @@ class SurfaceCheck:
             lost = _longest_lost_run(self.measured[k], self.kept[k]) * 360.0 / th.bins
             judged = env >= floor
             share = rem / env if env else 0.0
-            flagged = judged and (share > th.station_removed or lost > th.lost_arc_deg)
+            lo, hi = k * th.station, (k + 1) * th.station
+            in_stretch = any(r["from"] < hi and r["to"] > lo for r in long)
+            own = judged and (share > th.station_removed or lost > th.lost_arc_deg)
             rows.append({"station": k, "chainage": k * th.station, "envelope": env,
                          "removed": round(share, 4), "coverage": round(cov, 4),
-                         "lost_arc_deg": lost, "judged": bool(judged), "flagged": bool(flagged)})
+                         "lost_arc_deg": lost, "judged": bool(judged),
+                         "flagged": bool(own or (judged and in_stretch)), "own": bool(own)})
         judged = [r for r in rows if r["judged"]]
         env_total = sum(r["envelope"] for r in judged)
         removed_total = sum(int(self.stations[r["station"]][1]) for r in judged)
         flagged = [r for r in judged if r["flagged"]]
+        own = [r for r in judged if r["own"]]        # flagged by their own share or arc
+        for r in rows:
+            del r["own"]
         run_removed = removed_total / env_total if env_total else 0.0
         total = max(int(self.counts.sum()), 1)
         shares = {c: float(n / total) for c, n in zip(self.scheme.classes, self.counts)}
@@ -161,10 +309,41 @@ class SurfaceCheck:
         if run_removed > th.run_removed:
             reasons.append(f"{100 * run_removed:.1f} % of the tunnel's surface was removed "
                            f"(limit {100 * th.run_removed:.0f} %)")
-        if judged and len(flagged) > th.station_share * len(judged):
-            reasons.append(f"{len(flagged)} of {len(judged)} stations lost more than "
+        if judged and len(own) > th.station_share * len(judged):
+            reasons.append(f"{len(own)} of {len(judged)} stations lost more than "
                            f"{100 * th.station_removed:.0f} % of their surface or an arc of it "
                            f"wider than {th.lost_arc_deg:g} degrees")
+        if long:
+            where = ", ".join(f"{r['from']:.1f} to {r['to']:.1f} m ({100 * r['removed']:.0f} % "
+                              "removed)" for r in long[:3])
+            more = f" and {len(long) - 3} more" if len(long) > 3 else ""
+            reasons.append(f"the whole ring or a wide arc of it was removed over "
+                           f"{sum(r['length'] for r in long):.1f} m of chainage in "
+                           f"{len(long)} stretch{'es' if len(long) > 1 else ''} of "
+                           f"{th.stretch_length:g} m or more (every 1 m slab lost more than "
+                           f"{100 * th.stretch_removed:.0f} % of its surface or an arc wider "
+                           f"than {th.stretch_arc_deg:g} degrees): chainage {where}{more}")
+        patch, _ = self.patch_removed()
+        if patch > th.run_patch_removed:
+            reasons.append(f"{100 * patch:.1f} % of the tunnel's surface was removed in pieces "
+                           f"at least {th.patch_size:g} m across (limit "
+                           f"{100 * th.run_patch_removed:.0f} %; fittings removed from the "
+                           "lining are narrower)")
+        above, inside, inside_kept = (int(v) for v in self.clutter)
+        clutter = inside / above if above else 0.0
+        clutter_kept = inside_kept / inside if inside else 0.0
+        removed_share = float(sum(v for c, v in shares.items() if c not in self.scheme.keep))
+        if clutter >= th.inside_min_share and clutter_kept > th.inside_kept:
+            train = ""
+            if self.train_shares:
+                t = sum(v for c, v in self.train_shares.items() if c not in self.scheme.keep)
+                train = f", against {100 * t:.1f} % in the model's training data"
+            reasons.append(
+                f"{100 * clutter_kept:.0f} % of the clutter far inside the section (voxels more "
+                f"than {th.inside_depth:g} m and {100 * th.inside_scale:g} % of its radius "
+                f"inside its surface, {100 * clutter:.1f} % of those above the floor) was kept: "
+                f"the method removed little of it (classes removed: "
+                f"{100 * removed_share:.1f} % of the voxels{train})")
         if self.train_shares and "lining" in shares and self.train_shares.get("lining"):
             if shares["lining"] < th.lining_share_ratio * self.train_shares["lining"]:
                 reasons.append(f"lining is {100 * shares['lining']:.1f} % of the voxels, against "
@@ -192,6 +371,11 @@ class SurfaceCheck:
             "stations_judged": len(judged),
             "stations_flagged": len(flagged),
             "suspect_stations": [r["chainage"] for r in flagged],
+            "surface_removed_in_patches": round(patch, 4),
+            "removed_stretches": long,
+            "longest_removed_stretch_m": max((r["length"] for r in stretches), default=0.0),
+            "clutter_share": round(clutter, 4),
+            "clutter_kept": round(clutter_kept, 4),
             "class_shares": {c: round(v, 4) for c, v in shares.items()},
             "flatness": {q: (None if v is None else float(f"{v:.3g}")) for q, v in flat.items()},
             "training_class_shares": ({c: round(v, 4) for c, v in self.train_shares.items()}
@@ -206,13 +390,23 @@ def surface_band(local: np.ndarray, th: QAThresholds):
     the guard judges (within ``th.depth`` of the envelope and above the floor band: pavement,
     track bed and invert fill are not the lining, and a scheme without a pavement class removes
     them by design), and the mask of points above the floor band."""
+    return _surface_band(local, th)[:3]
+
+
+def _surface_band(local: np.ndarray, th: QAThresholds):
+    """:func:`surface_band` and the section's scale (m)."""
     depth, scale = section_envelope(local[:, 1:], close_deg=th.close_deg)
     env = np.abs(depth) <= th.depth
     z = local[:, 2]
     above = np.ones(len(z), bool)
     if env.any():
         above = z > np.percentile(z[env], 2) + max(th.floor_band, th.floor_share * scale)
-    return depth, env & above, above
+    return depth, env & above, above, scale
+
+
+def _sectors(theta: np.ndarray, bins: int) -> np.ndarray:
+    """Angle sector (0 .. bins - 1) of each angle about the axis (radians, -pi .. pi)."""
+    return np.minimum(((theta + np.pi) / (2 * np.pi) * bins).astype(np.int64), bins - 1)
 
 
 #: Quadrants of a section about its axis, by the angle at their middle (degrees; x across, z up).
@@ -264,6 +458,31 @@ def check_file(check: SurfaceCheck, tile_index: int, voxel_record: dict, prob_re
     """Feed one tile's voxel file and probability file (the streamed and flow routes)."""
     loc = np.load(voxel_record["path"])["loc"]
     check.add(tile_index, loc, np.load(prob_record["path"]))
+
+
+def qa_of_labels(world: np.ndarray, codes: np.ndarray, scheme, voxel: float | None = 0.04,
+                 train_shares: dict | None = None, thresholds: QAThresholds | None = None,
+                 up: str = "z") -> dict:
+    """The guard of a labelled cloud (world coordinates, m; LAS class codes per point) as a run
+    computes it, without the network: axis, 40 m tiles, voxels on the run's grid, and the label
+    of each voxel's representative point as the voxel's. Scores a finished run's labelled output
+    again, or labels made by hand (the truth, or a stand-in of a failure)."""
+    from tunnelclean.denoise.ops import (axis_sample_step, fit_centreline, plan, sample_range,
+                                         tiles_for, voxelize_tile)
+
+    world = np.asarray(world, np.float64)
+    sample = world[::axis_sample_step(len(world))]
+    cl = fit_centreline(sample, "auto", up=up)
+    tiles = plan(*sample_range(cl, sample), 40.0, 2.0)
+    local = cl.to_local(world)
+    cls = scheme.codes_to_index(np.asarray(codes))
+    check = SurfaceCheck(scheme, tiles, train_shares, thresholds)
+    origin = np.floor(world.min(axis=0))
+    onehot = np.eye(scheme.num_classes, dtype=np.float32)
+    for t, members, _ in tiles_for(local[:, 0], tiles):
+        rep = members[voxelize_tile(world[members], voxel, origin).index]
+        check.add(t.index, local[rep], onehot[cls[rep]])
+    return check.result()
 
 
 def qa_from_files(method, plan: list[dict], tiles: list[dict], voxels: list[dict],
