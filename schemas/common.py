@@ -42,6 +42,7 @@ def up_axis_vector(spec) -> tuple[float, float, float]:
     or three numbers ("0,1,0" or a sequence)."""
     if spec is None:
         return _NAMED_UP["z"]
+    given = spec
     if isinstance(spec, str):
         key = spec.strip().lower().replace("+", "")
         if key in _NAMED_UP:
@@ -51,9 +52,15 @@ def up_axis_vector(spec) -> tuple[float, float, float]:
         except ValueError:
             raise ValueError(f"up axis {spec!r}: give x, y, z, -x, -y, -z or three numbers "
                              "such as 0,1,0") from None
-    v = np.asarray(spec, dtype=np.float64).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
-        raise ValueError(f"up axis {spec!r}: need three finite numbers, not all zero")
+    try:
+        v = np.asarray(spec, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    big = float(np.max(np.abs(v))) if v.shape == (3,) and np.all(np.isfinite(v)) else 0.0
+    if big == 0.0:
+        raise ValueError(f"up axis {given!r}: need three finite numbers, not all zero")
+    # scale by the largest component first: 1e200 would overflow the norm, 1e-10 is a direction too
+    v = v / big
     return tuple(float(c) for c in v / np.linalg.norm(v))
 
 

@@ -8,7 +8,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from tunnelclean.geometry.axis import Centreline, fit_axis
+from tunnelclean.geometry.axis import Centreline, fit_axis, near_bulk
 from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
 from tunnelclean.geometry.voxel import voxel_downsample
 
@@ -36,26 +36,52 @@ def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[
 
 
 def sample_range(cl: Centreline, sample_xyz: np.ndarray) -> tuple[float, float]:
-    """Chainage range of the axis sample: the tile plan's ends (points beyond them belong to
-    the end tiles, whose cores are open-ended), known before the full cloud is read."""
-    s = cl.to_local(sample_xyz)[:, 0]
+    """Chainage range of the axis sample's points near the tunnel (:func:`near_bulk`): the tile
+    plan's ends (points beyond them, a stray point kilometres away included, belong to the end
+    tiles, whose cores are open-ended), known before the full cloud is read; no tile is planned
+    through the empty space between the tunnel and a far stray point."""
+    s = cl.to_local(np.asarray(sample_xyz)[near_bulk(sample_xyz)])[:, 0]
     return float(s.min()), float(s.max())
 
 
 def voxelize_tile(world: np.ndarray, voxel: float | None, grid_origin: np.ndarray):
     """The tile's voxels on the global grid (so neighbouring tiles' voxels line up); ``None``
-    keeps every point (identity grid)."""
-    if voxel is None:
-        from tunnelclean.geometry.voxel import VoxelGrid
+    keeps every point (identity grid). A stray point far from the tile's bulk
+    (:func:`tunnelclean.geometry.axis.near_bulk`) is a voxel of its own, after the others: the
+    grid does not span the empty space to it (10,000 km of 1 cm cells overflow its keys)."""
+    from tunnelclean.geometry.voxel import VoxelGrid
 
+    if voxel is None:
         ident = np.arange(len(world), dtype=np.int64)
         return VoxelGrid(ident, ident, np.ones(len(world), np.int64), 0.0)
-    return voxel_downsample(world, voxel, origin=grid_origin)
+    near = near_bulk(world)
+    if near.all():
+        return voxel_downsample(world, voxel, origin=grid_origin)
+    inner, far = np.flatnonzero(near), np.flatnonzero(~near)
+    g = voxel_downsample(world[inner], voxel, origin=grid_origin)
+    inverse = np.empty(len(world), dtype=np.int64)
+    inverse[inner] = g.inverse
+    inverse[far] = len(g) + np.arange(len(far))
+    return VoxelGrid(np.r_[inner[g.index], far], inverse,
+                     np.r_[g.counts, np.ones(len(far), np.int64)], g.size)
 
 
 def predict_voxels(method, local: np.ndarray, world: np.ndarray, extra: dict, seed: int):
-    """Class probabilities of a tile's voxel representatives."""
-    return method.predict(local, world, extra, seed=seed)
+    """Class probabilities of a tile's voxel representatives. Voxels far from the tile's bulk
+    (:func:`tunnelclean.geometry.axis.near_bulk`: a stray point hundreds of metres off) are
+    noise, with certainty; the method never sees them."""
+    near = near_bulk(local)
+    if near.all() and len(near):
+        return method.predict(local, world, extra, seed=seed)
+    sch = method.scheme
+    out = np.zeros((len(local), sch.num_classes), dtype=np.float32)
+    out[:, sch.index(sch.fold["noise"])] = 1.0
+    if near.any():
+        p = method.predict(local[near], world[near], {k: v[near] for k, v in extra.items()},
+                           seed=seed)
+        out = out.astype(p.dtype)
+        out[near] = p
+    return out
 
 
 def segment_points(method, world: np.ndarray, local: np.ndarray, extra: dict, voxel: float,

@@ -19,7 +19,7 @@ import numpy as np
 from tunnelclean.errors import NotATunnelError
 
 __all__ = ["Centreline", "fit_axis", "surface_normals", "across_axis_vectors", "slice_centres",
-           "up_vector"]
+           "up_vector", "near_bulk"]
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +32,34 @@ def up_vector(spec=None) -> np.ndarray:
     from tunnelclean_schemas.common import up_axis_vector
 
     return np.asarray(up_axis_vector(spec), dtype=np.float64)
+
+
+#: At most this share of a cloud's points (and at least one) is taken for stray points
+#: (:func:`near_bulk`); a larger group far off is data, such as a second scanned stretch.
+STRAY_SHARE = 0.002
+
+
+def near_bulk(xyz: np.ndarray, share: float = STRAY_SHARE) -> np.ndarray:
+    """Mask of the points near the cloud's bulk: False only for a few stray points (at most
+    ``share`` of them) beyond an empty shell about the coordinate-wise median that is wider
+    than the bulk itself (the 90th percentile of the distances, at least 1 m). A stray point
+    hundreds of metres (or 10,000 km) away must not steer the axis, stretch the tile plan or
+    reach the network; a sparse but continuous tail (one scanner station at a tunnel's end)
+    has no such gap and is kept whole."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    n = len(xyz)
+    keep = np.ones(n, dtype=bool)
+    if n < 3:
+        return keep
+    d = np.linalg.norm(xyz - np.median(xyz, axis=0), axis=1)
+    ds = np.sort(d)
+    width = max(1.0, float(ds[int(0.9 * (n - 1))]))
+    half = n // 2
+    limit = max(1, int(share * n))
+    for i in np.flatnonzero(np.diff(ds[half:]) > width) + half:
+        if n - 1 - i <= limit:          # the points beyond this gap are few: strays
+            return d <= ds[i]
+    return keep
 
 
 def _rotation_to_z(up: np.ndarray) -> np.ndarray:
@@ -141,7 +169,7 @@ class Centreline:
             o, t, l, u = self.centre[0], self.tangent[0], self.left[0], self.up[0]
             for a in range(0, len(xyz), chunk):
                 rel = xyz[a:a + chunk].astype(np.float64) - o
-                out[a:a + chunk] = np.stack([rel @ t, rel @ l, rel @ u], axis=1)
+                out[a:a + chunk] = np.stack([rel @ t + self.s[0], rel @ l, rel @ u], axis=1)
             return out
         from scipy.spatial import cKDTree
 
@@ -244,12 +272,13 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
         raise NotATunnelError(f"only {n} points: too few to find a tunnel axis (need {min_points})")
     rng = np.random.default_rng(seed)
     sub = xyz[rng.choice(n, size=min(sample, n), replace=False)].astype(np.float64)
+    sub = sub[near_bulk(sub)]         # stray points far away are noise, not tunnel
     mean = sub.mean(axis=0)
     sub_c = sub - mean
     normals = across_axis_vectors(sub_c)
     evals, axis = _axis_of(normals, sub_c)
     # a tunnel's normals span a plane: one eigenvalue near 0, two large
-    if evals[0] > 0.15 or evals[1] < 0.1:
+    if not _tunnel_like(evals):
         raise NotATunnelError(
             f"the surface normals do not look like a tunnel's (eigenvalues {np.round(evals, 3).tolist()}): "
             "the cloud is a plane, a ball or scattered points, not a tunnel")
@@ -298,6 +327,12 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
     return cl
 
 
+def _tunnel_like(evals: np.ndarray) -> bool:
+    """Whether across-axis vectors' eigenvalues are a tunnel's: one near 0, two large (the test
+    :func:`fit_axis` refuses a cloud by)."""
+    return not (evals[0] > 0.15 or evals[1] < 0.1)
+
+
 def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: int = 5):
     """Eigenvalues of the across-axis vectors' scatter and the axis (its smallest eigenvector).
 
@@ -305,27 +340,43 @@ def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: i
     neighbourhoods of a profile scan, whose PCA normal is the axis itself): a cloud clearly
     longer than wide starts from its longest extent, any other from whichever eigenvector of the
     scatter within 30 degrees of horizontal has most vectors perpendicular to it; then vectors
-    within 60 degrees of the estimate are dropped and the scatter recomputed. The eigenvalues
-    returned are of the kept vectors; if too few are kept, or they are not perpendicular to the
-    axis found (as a ball's are not), the unweighted result stands and fails the tunnel check.
+    within 60 degrees of the estimate are dropped and the scatter recomputed. If that start
+    does not end at a tunnel's scatter (a short wide tunnel: its longest extent runs across it,
+    and from there only the floor and roof are kept), the other near-horizontal eigenvectors
+    are tried, best score first. The eigenvalues returned are of the kept vectors; if too few
+    are kept, or they are not perpendicular to the axis found (as a ball's are not), the
+    unweighted result of the first start stands and fails the tunnel check.
     """
     evals, evecs = np.linalg.eigh(across.T @ across / len(across))
-    axis = evecs[:, 0]
-    start = None
+    # tunnels run within 30 degrees of horizontal (fit_axis refuses steeper axes)
+    score = [np.mean(np.abs(across @ evecs[:, k]) < 0.25) if abs(evecs[2, k]) < 0.5
+             else -1.0 for k in range(3)]
+    starts = [evecs[:, k] for k in sorted(range(3), key=lambda k: -score[k]) if score[k] >= 0]
     if points is not None and len(points) > 3:
         pc = points - points.mean(axis=0)
         pv, pvec = np.linalg.eigh(pc.T @ pc)
         if pv[2] > 4.0 * pv[1] and abs(pvec[2, 2]) < 0.5:   # length > twice the width
-            start = pvec[:, 2]
-    if start is None:
-        # tunnels run within 30 degrees of horizontal (fit_axis refuses steeper axes)
-        score = [np.mean(np.abs(across @ evecs[:, k]) < 0.25) if abs(evecs[2, k]) < 0.5
-                 else -1.0 for k in range(3)]
-        start = evecs[:, int(np.argmax(score))]
-    axis, evals0, axis0 = start, evals, evecs[:, 0]
+            starts.insert(0, pvec[:, 2])
+    if not starts:
+        starts = [evecs[:, int(np.argmax(score))]]
+    first = None
+    for k, start in enumerate(starts):
+        res = _refine(across, start, evals, evecs[:, 0], iterations)
+        if first is None:
+            first = res
+        if _tunnel_like(res[0]) and (k == 0 or res[2] >= 0.5):
+            return res[0], res[1]
+    return first[0], first[1]
+
+
+def _refine(across: np.ndarray, start: np.ndarray, evals0: np.ndarray, axis0: np.ndarray,
+            iterations: int):
+    """Eigenvalues, axis and kept fraction of :func:`_axis_of`'s iteration from ``start``."""
+    axis, evals, kept_share = start, evals0, 1.0
     for _ in range(iterations):
         keep = np.abs(across @ axis) < 0.5
-        if keep.mean() < 0.3:
+        kept_share = float(keep.mean())
+        if kept_share < 0.3:
             break
         kept = across[keep]
         ev, vec = np.linalg.eigh(kept.T @ kept / len(kept))
@@ -336,8 +387,8 @@ def _axis_of(across: np.ndarray, points: np.ndarray | None = None, iterations: i
     if evals[0] > 0.04:
         # the kept vectors of a tunnel are perpendicular to its axis; within the 60 degree band
         # a ball's average cos^2 is ~0.08: not a tunnel, judged on the unweighted scatter
-        return evals0, axis0
-    return evals, axis
+        return evals0, axis0, kept_share
+    return evals, axis, kept_share
 
 
 def _looks_curved(rows: np.ndarray, sagitta: float = 0.1) -> bool:
