@@ -26,6 +26,7 @@ __all__ = [
     "OutputExistsError",
     "OutputLocationError",
     "OutputBusyError",
+    "DiskFullError",
 ]
 
 
@@ -111,6 +112,11 @@ class OutputExistsError(TunnelcleanError):
 class OutputLocationError(TunnelcleanError):
     """An output folder cannot be used where it was asked for: a file is in the way, it is not
     writable, or its disk has too little room for the outputs."""
+
+
+class DiskFullError(OutputLocationError):
+    """The disk (or the user's quota) filled while an output was written; the partial file is
+    removed."""
 
 
 class OutputBusyError(TunnelcleanError):

@@ -28,12 +28,12 @@ def build_baseline(spec):
     if spec.method == "ensemble":
         from pathlib import Path
 
-        from tunnelclean.baselines.ensemble import FILE, EnsembleMethod
+        from tunnelclean.baselines.ensemble import EnsembleMethod, is_ensemble_dir
         from tunnelclean.model.store import resolve_model_dir
 
         name = o.get("ensemble_model")
         if not name:   # --model: an ensemble's own folder, or the scheme of a shipped one
             own = Path(str(spec.model))
-            name = str(own) if (own / FILE).is_file() else f"ensemble-{spec.model}"
-        return EnsembleMethod(resolve_model_dir(name))
+            name = str(own) if is_ensemble_dir(own) else f"ensemble-{spec.model}"
+        return EnsembleMethod(resolve_model_dir(name), trust_pickle=bool(o.get("trust_pickle")))
     raise ConfigError(f"unknown method {spec.method!r}")

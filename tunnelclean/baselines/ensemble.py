@@ -3,8 +3,11 @@ chainage, and normals from the 10 nearest neighbours), base models KNN, gradient
 extra trees, random forest and bagging tuned by grid search, a logistic-regression meta model
 (scikit-learn stacking). Trained on the same synthetic tiles as the network.
 
-The fitted model is a scikit-learn pickle (the only format scikit-learn offers); its SHA-256 is
-recorded beside it and checked before loading, so a corrupt or swapped file is refused.
+The fitted model is stored as JSON + NPZ (:mod:`tunnelclean.baselines.safe_estimators`), a
+format that cannot run code when loaded; the files' SHA-256 are recorded beside them and checked,
+so a corrupt or swapped file is refused. A folder from before holds a joblib pickle, which runs
+whatever it contains: it is refused unless the caller trusts it (``--trust-pickle``), and
+:func:`convert_pickle` turns it into the safe format once.
 """
 from __future__ import annotations
 
@@ -17,14 +20,79 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean._version import code_version
-from tunnelclean.errors import ModelFileError
+from tunnelclean.baselines.safe_estimators import FORMAT
+from tunnelclean.errors import ConfigError, ModelFileError
 from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
 
-__all__ = ["features", "train_ensemble", "EnsembleMethod"]
+__all__ = ["features", "train_ensemble", "EnsembleMethod", "convert_pickle", "is_ensemble_dir",
+           "FILE", "DOC", "PICKLE"]
 
 log = logging.getLogger(__name__)
-FILE = "ensemble.joblib"
+#: the estimators' arrays (NPZ, no pickled objects) and their object graph (JSON)
+FILE, DOC = "ensemble.npz", "ensemble.json"
+#: the pickle of folders written before the safe format
+PICKLE = "ensemble.joblib"
+#: record.json key: SHA-256 (hex) of each model file
+FILES_SHA256 = "files_sha256"
+TRUST_HINT = ("pass --trust-pickle only if you trust whoever made this folder, or retrain it "
+              "with tunnelclean train-ensemble, which writes the safe JSON + NPZ format")
+
+
+def is_ensemble_dir(path: Path) -> bool:
+    """Whether ``path`` is an ensemble model folder (safe format or an older pickle)."""
+    p = Path(path)
+    return (p / FILE).is_file() or (p / PICKLE).is_file()
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _save(out: Path, estimator) -> dict:
+    """Write the safe-format files of ``estimator`` into ``out``; their SHA-256 by name."""
+    from tunnelclean.baselines.safe_estimators import save_estimator
+
+    with atomic_path(out / DOC) as doc, atomic_path(out / FILE) as npz:
+        save_estimator(estimator, doc, npz)
+        digests = {DOC: _sha256(doc), FILE: _sha256(npz)}
+    return digests
+
+
+def convert_pickle(model_dir: Path) -> Path:
+    """Rewrite an older ensemble folder's pickle (``ensemble.joblib``) in the safe format and
+    remove the pickle. Loading the pickle runs its code: call this only on a folder you trust.
+    Predictions are unchanged (the same estimators, the same arrays)."""
+    from tunnelclean.model.store import read_json_record
+
+    d = Path(model_dir)
+    rec = read_json_record(d)
+    blob = (d / PICKLE).read_bytes()
+    model = EnsembleMethod._load_pickle(d, rec, blob)
+    digests = _save(d, model)
+    rec = {k: v for k, v in rec.items() if k != "sha256"}
+    rec.update({"format": FORMAT, FILES_SHA256: digests,
+                "converted_from": {"file": PICKLE, "sha256": hashlib.sha256(blob).hexdigest(),
+                                   "probe_labels_sha256": probe_labels_sha256(model)}})
+    with atomic_path(d / "record.json") as tmp:
+        tmp.write_text(json.dumps(rec, indent=1, default=str))
+    (d / PICKLE).unlink()
+    return d
+
+
+def probe_labels_sha256(estimator, n: int = 4000) -> str:
+    """SHA-256 of the classes ``estimator`` predicts for ``n`` fixed feature rows (seed 0): the
+    conversion records it, so a check can show the converted model predicts as the pickle did."""
+    rng = np.random.default_rng(0)
+    xz = rng.uniform(-4, 4, size=(n, 2))
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    f = np.column_stack([xz, np.hypot(xz[:, 0], xz[:, 1]), nrm]).astype(np.float32)
+    from joblib import parallel_config
+
+    with parallel_config(backend="sequential"):     # no worker processes for a small probe
+        labels = estimator.predict(f)
+    return hashlib.sha256(np.asarray(labels, dtype=np.int64).tobytes()).hexdigest()
 
 
 def features(local: np.ndarray, k: int = 10) -> np.ndarray:
@@ -57,7 +125,6 @@ def train_ensemble(data: list[Path], val: list[Path], out: Path, scheme: str | N
                    voxel: float | None = None, n_train: int = 20_000, n_search: int = 6_000,
                    seed: int = 0) -> dict:
     """Grid-search each base model on a subsample, stack them, save model and record."""
-    import joblib
     from sklearn.ensemble import (BaggingClassifier, ExtraTreesClassifier,
                                   HistGradientBoostingClassifier, RandomForestClassifier,
                                   StackingClassifier)
@@ -109,14 +176,15 @@ def train_ensemble(data: list[Path], val: list[Path], out: Path, scheme: str | N
     va = scores(cm, list(sch.classes))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / FILE) as tmp:
-        joblib.dump(stack, tmp, compress=3)
+    digests = _save(out, stack)
+    if (out / PICKLE).exists():           # an older pickle would describe another model
+        (out / PICKLE).unlink()
     record = {"name": out.name, "method": "ensemble", "scheme": sch.name, "voxel": voxel,
               "features": "x, z, radius, normal (10 NN), tunnel frame", "base_models": searched,
               "meta_model": "LogisticRegression", "n_train": int(len(X)), "n_search": int(len(Xs)),
               "seed": seed, "train_data": info, "val_data": dataset_info(val),
               "val_oa": va["oa"], "val_miou": va["miou"], "val_iou": va["iou"],
-              "val_confusion": cm.tolist(), "sha256": hashlib.sha256((out / FILE).read_bytes()).hexdigest(),
+              "val_confusion": cm.tolist(), "format": FORMAT, FILES_SHA256: digests,
               "wall_s": time.perf_counter() - t0, "code_version": code_version(),
               "trained_on": "synthetic data only"}
     with atomic_path(out / "record.json") as tmp:
@@ -130,26 +198,71 @@ class EnsembleMethod:
 
     features = ("xyz",)
 
-    def __init__(self, model_dir: Path):
-        import joblib
+    def __init__(self, model_dir: Path, trust_pickle: bool = False):
+        from tunnelclean.model.store import read_json_record, record_voxel
 
         d = Path(model_dir)
+        rec = read_json_record(d)
         try:
-            rec = json.loads((d / "record.json").read_text())
-            blob = (d / FILE).read_bytes()
-        except FileNotFoundError as exc:
-            raise ModelFileError(d, f"ensemble model incomplete ({exc.filename} missing)",
-                                 "train it with tunnelclean train-ensemble") from None
-        if hashlib.sha256(blob).hexdigest() != rec.get("sha256"):
-            raise ModelFileError(d / FILE, "checksum does not match its record: corrupt or replaced")
-        import io
-
-        self.model = joblib.load(io.BytesIO(blob))
+            self.scheme = get_scheme(rec["scheme"])
+        except (KeyError, TypeError, ValueError, ConfigError) as exc:
+            raise ModelFileError(d / "record.json", f"no usable class scheme ({exc})") from None
+        self.voxel = record_voxel(d / "record.json", rec)
+        if (d / FILE).exists() or (d / DOC).exists():
+            self.model = self._load_safe(d, rec)
+        elif (d / PICKLE).exists():
+            if not trust_pickle:
+                raise ModelFileError(d / PICKLE, "a model pickle, refused: loading it would run "
+                                     "whatever code it holds", TRUST_HINT)
+            self.model = self._load_pickle(d, rec)
+        else:
+            raise ModelFileError(d, f"ensemble model incomplete ({FILE} and {DOC} missing)",
+                                 "train it with tunnelclean train-ensemble")
+        classes = getattr(self.model, "classes_", None)
+        if not hasattr(self.model, "predict_proba") or classes is None or \
+                not np.array_equal(classes, np.arange(self.scheme.num_classes)):
+            raise ModelFileError(d, f"the ensemble does not predict the {self.scheme.num_classes} "
+                                 f"classes of scheme {self.scheme.name!r}",
+                                 "train it again with tunnelclean train-ensemble")
         self.record = rec
-        self.scheme = get_scheme(rec["scheme"])
-        self.voxel = float(rec["voxel"])
         self.model_dir = d
         self.name = "stacked ensemble"
+
+    @staticmethod
+    def _load_safe(d: Path, rec: dict):
+        from tunnelclean.baselines.safe_estimators import UnsafeModelError, load_estimator
+
+        want = rec.get(FILES_SHA256) or {}
+        for name in (DOC, FILE):
+            path = d / name
+            if not path.is_file():
+                raise ModelFileError(d, f"ensemble model incomplete ({name} missing)",
+                                     "train it with tunnelclean train-ensemble")
+            if not isinstance(want, dict) or _sha256(path) != want.get(name):
+                raise ModelFileError(path, "checksum does not match its record: corrupt or replaced")
+        try:
+            return load_estimator(d / DOC, d / FILE)
+        except UnsafeModelError as exc:
+            raise ModelFileError(d / DOC, f"refused: {exc}",
+                                 "only scikit-learn estimators of the stacked ensemble load") from None
+        except (OSError, ValueError, EOFError) as exc:
+            raise ModelFileError(d, f"cannot read the ensemble files ({type(exc).__name__}: {exc})",
+                                 "the files are damaged; train it again") from None
+
+    @staticmethod
+    def _load_pickle(d: Path, rec: dict, blob: bytes | None = None):
+        """The pickle's estimator, after its SHA-256 is checked against the record (this runs
+        the pickle's code: only for a folder the user trusts)."""
+        import io
+
+        import joblib
+
+        blob = (d / PICKLE).read_bytes() if blob is None else blob
+        if hashlib.sha256(blob).hexdigest() != rec.get("sha256"):
+            raise ModelFileError(d / PICKLE, "checksum does not match its record: corrupt or replaced")
+        log.warning("%s: loading a pickle, trusted as asked; convert it once with "
+                    "tunnelclean.baselines.ensemble.convert_pickle", d / PICKLE)
+        return joblib.load(io.BytesIO(blob))
 
     def describe(self) -> dict:
         return {"method": "ensemble", "model_dir": str(self.model_dir), "scheme": self.scheme.name,

@@ -80,6 +80,8 @@ def method_spec(p) -> MethodSpec:
     opts = {"sor_k": p.sor_k, "sor_sigma": p.sor_sigma, "radius_nb": p.radius_nb,
             "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
             "ensemble_model": p.ensemble_model}
+    if p.trust_pickle:          # only when asked, so other runs keep their stage-cache keys
+        opts["trust_pickle"] = True
     # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
     return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
                       slabs=p.slabs, options=json.dumps(opts, sort_keys=True))

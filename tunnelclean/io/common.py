@@ -10,11 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.errors import (InputFileError, InvalidCoordinatesError, MissingFileError,
-                                OutputLocationError)
+from tunnelclean.errors import (DiskFullError, InputFileError, InvalidCoordinatesError,
+                                MissingFileError, OutputLocationError)
 
-__all__ = ["atomic_path", "check_coordinates", "file_hash", "check_input_file", "check_not_a_directory",
-           "check_output_dir", "check_writable", "check_room", "nearest_existing"]
+__all__ = ["atomic_path", "disk_full_as_error", "is_disk_full", "check_coordinates", "check_origin",
+           "file_hash", "check_input_file",
+           "check_not_a_directory", "check_output_dir", "check_writable", "check_room",
+           "nearest_existing", "MAX_COORDINATE"]
+
+#: Largest coordinate magnitude (m) a cloud may hold: ten times the Earth's circumference. Larger
+#: ones come from a damaged scale, offset or origin, and overflow the float32 tile frames.
+MAX_COORDINATE = 1e8
 
 
 @contextlib.contextmanager
@@ -22,7 +28,8 @@ def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
 
     A crash or error inside the block leaves no file that looks complete, and an existing file at
-    ``path`` is untouched until the new one is whole.
+    ``path`` is untouched until the new one is whole. A disk that fills in the block raises
+    :class:`DiskFullError` naming ``path``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -31,11 +38,44 @@ def atomic_path(path: Path) -> Iterator[Path]:
     tmp = Path(tmp)
     os.chmod(tmp, 0o666 & ~_umask())
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with disk_full_as_error(path):
+            yield tmp
+            os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+@contextlib.contextmanager
+def disk_full_as_error(path: Path, what: str = "it") -> Iterator[None]:
+    """Re-raise a full disk inside the block (:func:`is_disk_full`) as :class:`DiskFullError`
+    naming ``path``: one line for the user instead of a traceback from the writer."""
+    try:
+        yield
+    except Exception as exc:
+        if is_disk_full(exc):
+            raise DiskFullError(
+                f"{path}: no space left on its disk while writing {what}; free some space or "
+                "choose an output folder on another disk") from None
+        raise
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` (or an exception it wraps) says the disk or the user's quota is full:
+    an OSError with ENOSPC / EDQUOT, or a library error that quotes the system's message
+    (lazrs, pyarrow)."""
+    import errno
+
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", -1)):
+            return True
+        text = str(exc)
+        if "No space left on device" in text or "Disk quota exceeded" in text:
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _umask() -> int:
@@ -44,8 +84,9 @@ def _umask() -> int:
     return mask
 
 
-def check_coordinates(path: Path, xyz: np.ndarray) -> None:
-    """Raise :class:`InvalidCoordinatesError` naming the first NaN/Inf point of ``path``."""
+def check_coordinates(path: Path, xyz: np.ndarray, origin=None) -> None:
+    """Raise :class:`InvalidCoordinatesError` naming the first NaN/Inf point of ``path``, or the
+    first beyond :data:`MAX_COORDINATE` metres (``xyz + origin``, the world coordinates)."""
     finite = np.isfinite(xyz).all(axis=1)
     if not finite.all():
         bad = np.flatnonzero(~finite)
@@ -53,6 +94,39 @@ def check_coordinates(path: Path, xyz: np.ndarray) -> None:
             path, f"{len(bad)} point(s) have NaN or infinite coordinates (first at index {bad[0]})",
             "remove or repair those points before processing",
         )
+    if not len(xyz):
+        return
+    shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    lo = xyz.min(axis=0).astype(np.float64) + shift
+    hi = xyz.max(axis=0).astype(np.float64) + shift
+    if max(np.abs(lo).max(), np.abs(hi).max()) > MAX_COORDINATE:
+        far = np.zeros(len(xyz), dtype=bool)
+        for i in range(3):
+            far |= np.abs(xyz[:, i].astype(np.float64) + shift[i]) > MAX_COORDINATE
+        bad = np.flatnonzero(far)
+        raise InvalidCoordinatesError(
+            path, f"{len(bad)} point(s) lie more than {MAX_COORDINATE:g} m from the coordinate "
+            f"origin (first at index {bad[0]})",
+            "coordinates that large come from a damaged scale, offset or origin; repair the file")
+
+
+def check_origin(path: Path, origin) -> np.ndarray:
+    """A file's recorded local origin as three finite float64 numbers (metres), else
+    :class:`CorruptFileError` naming the file: a NaN origin would turn every point into NaN."""
+    from tunnelclean.errors import CorruptFileError
+
+    try:
+        o = np.asarray(origin, dtype=np.float64)
+    except (TypeError, ValueError):
+        o = None
+    if o is None or o.shape != (3,) or not np.isfinite(o).all() or \
+            (np.abs(o) > MAX_COORDINATE).any():
+        shown = np.array2string(o, precision=6) if o is not None and o.size <= 6 else \
+            (f"shape {o.shape}" if o is not None else "not numbers")
+        raise CorruptFileError(path, f"its origin {shown} is not three finite coordinates "
+                               f"within {MAX_COORDINATE:g} m",
+                               "the file is damaged; write it again")
+    return o
 
 
 def file_hash(path: Path, algorithm: str = "sha256", chunk: int = 1 << 22) -> str:

@@ -4,8 +4,11 @@ with copclib, the optional ``[copc]`` extra.
 The points are the LAS records of a labelled cloud, bit for bit (scale and offset kept), arranged
 in a level-of-detail octree: a node keeps one point per cell of a ``grid``-cubed lattice and
 passes the rest to its children, until a node holds at most ``max_node_points``. The order of the
-points therefore differs from the input's (the labelled LAZ keeps the input order). Extra bytes
-(``noise_prob``) and VLRs other than the CRS are not carried: copclib cannot describe them.
+points therefore differs from the input's (the labelled LAZ keeps the input order). Every extra
+dimension (``noise_prob`` and any the input carried) and every VLR other than the CRS (the class
+names) is left out: copclib's Python binding cannot describe extra bytes. The run names them in
+a warning (:func:`dropped_by_copc`). :func:`check_copc` refuses ``--copc`` before any work when
+copclib is missing or the input does not give LAS/LAZ output.
 """
 from __future__ import annotations
 
@@ -14,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.errors import UnsupportedFormatError
+from tunnelclean.errors import ConfigError, UnsupportedFormatError
 from tunnelclean.io.common import atomic_path
 
-__all__ = ["write_copc", "octree_keys", "COPC_INSTALL_HINT"]
+__all__ = ["write_copc", "octree_keys", "check_copc", "dropped_by_copc", "COPC_INSTALL_HINT"]
 
 log = logging.getLogger(__name__)
 
@@ -25,6 +28,40 @@ COPC_INSTALL_HINT = "pip install 'tunnelclean[copc]' (or: pip install copclib)"
 
 #: COPC holds point formats 6, 7 and 8; 9 and 10 lose their wave packets.
 _COPC_FORMAT = {6: 6, 7: 7, 8: 8, 9: 6, 10: 8}
+
+
+def check_copc(input_path: Path) -> None:
+    """Refuse ``--copc`` before a run writes anything: copclib must be installed, and the input
+    must give a LAS/LAZ labelled output (LAS, LAZ or E57 input)."""
+    from tunnelclean.io import format_of
+
+    try:
+        import copclib  # noqa: F401
+    except ImportError:
+        raise ConfigError(f"--copc needs the copclib package, which is not installed: "
+                          f"{COPC_INSTALL_HINT}; or leave out --copc") from None
+    path = Path(input_path)
+    if format_of(path) not in ("las", "e57"):
+        raise UnsupportedFormatError(path, f"--copc is written from a LAS/LAZ labelled output, and "
+                                     f"{path.suffix or 'this'} input gives a "
+                                     f"{path.suffix or 'non-LAS'} one",
+                                     "give LAS/LAZ or E57 input, or leave out --copc")
+
+
+def dropped_by_copc(header) -> dict[str, list[str]]:
+    """What a COPC file written from a LAS with ``header`` leaves out: its extra dimensions by
+    name, its VLRs other than the CRS (by description), and wave packets (formats 9, 10)."""
+    fmt = header.point_format
+    vlrs = [(getattr(v, "description", "") or f"{getattr(v, 'user_id', '')} "
+             f"{getattr(v, 'record_id', '')}").strip()
+            for v in header.vlrs if getattr(v, "record_id", None) != 2112      # the CRS: kept
+            and not (getattr(v, "record_id", None) == 4                      # extra bytes: above
+                     and getattr(v, "user_id", "").rstrip("\0") == "LASF_Spec")]
+    dropped = {"extra dimensions": list(fmt.extra_dimension_names), "VLRs": vlrs}
+    if fmt.id in (4, 5, 9, 10):
+        dropped["wave packets"] = ["wavepacket_index", "wavepacket_offset", "wavepacket_size",
+                                   "return_point_wave_location", "x_t", "y_t", "z_t"]
+    return {k: v for k, v in dropped.items() if v}
 
 
 def octree_keys(xyz: np.ndarray, center: np.ndarray, halfsize: float, grid: int = 128,
@@ -76,6 +113,11 @@ def write_copc(path: Path, las, *, grid: int = 128, max_node_points: int = 100_0
     import laspy
     from numpy.lib import recfunctions
 
+    dropped = dropped_by_copc(las.header)
+    if dropped:
+        log.warning("%s: COPC leaves out %s (copclib cannot write them; the labelled LAS/LAZ "
+                    "keeps them)", path,
+                    "; ".join(f"{k} {', '.join(v)}" for k, v in dropped.items()))
     fmt = las.header.point_format.id
     if fmt not in _COPC_FORMAT:
         las = laspy.convert(las, point_format_id=7 if las.header.point_format.id in (2, 3, 5)

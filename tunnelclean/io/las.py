@@ -10,9 +10,9 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates
+from tunnelclean.io.common import MAX_COORDINATE, atomic_path, check_coordinates
 
-__all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header",
+__all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header", "check_header",
            "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format",
            "class_lookup_vlr", "add_class_lookup", "read_class_lookup"]
 
@@ -55,6 +55,29 @@ def _xyz_of(rec, header, dtype, origin):
     return (xyz - origin).astype(dtype)
 
 
+def check_header(path: Path, header) -> None:
+    """Refuse a header whose scales or offsets are not usable numbers, or whose point count is
+    more than an uncompressed file holds (a truncated copy: laspy would log an error and return
+    the points present), before any point is read."""
+    scales = np.asarray(header.scales, dtype=np.float64)
+    offsets = np.asarray(header.offsets, dtype=np.float64)
+    if not (np.isfinite(scales).all() and (scales > 0).all() and (scales <= 1e3).all()):
+        raise CorruptFileError(path, f"the header's scale factors {scales.tolist()} are not "
+                               "positive numbers up to 1000 (typical: 0.001)",
+                               "the header is damaged; re-export the file")
+    if not (np.isfinite(offsets).all() and (np.abs(offsets) <= MAX_COORDINATE).all()):
+        raise CorruptFileError(path, f"the header's offsets {offsets.tolist()} are not finite "
+                               f"coordinates within {MAX_COORDINATE:g} m",
+                               "the header is damaged; re-export the file")
+    if getattr(header, "are_points_compressed", False):
+        return            # LAZ: a truncated file fails to decompress (CorruptFileError)
+    size = Path(path).stat().st_size
+    record = header.point_format.size
+    held = max(0, size - int(header.offset_to_point_data)) // record if record else 0
+    if header.point_count > held:
+        raise _truncated(path, header.point_count, held)
+
+
 def read_header(path: Path):
     """The LAS/LAZ header alone (no points read); a damaged file raises CorruptFileError."""
     import laspy
@@ -78,18 +101,21 @@ def read_las(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> 
     """Read a whole LAS/LAZ file. float32 coordinates are relative to ``origin`` (default: bbox min)."""
     import laspy
 
+    check_header(path, read_header(path))
     try:
         las = laspy.read(path, laz_backend=_laz_backend())
     except Exception as exc:  # laspy/lazrs raise many unrelated types for damaged files
         raise _open_error(path, exc) from exc
     if las.header.point_count == 0 or len(las.points) == 0:
         raise EmptyCloudError(path, "the file holds zero points")
+    if len(las.points) < las.header.point_count:
+        raise _truncated(path, las.header.point_count, len(las.points))
     if np.dtype(dtype) == np.float32:
         origin = default_origin(las.header) if origin is None else np.asarray(origin, float)
     else:
         origin = np.zeros(3) if origin is None else np.asarray(origin, float)
     xyz = _xyz_of(las.points, las.header, dtype, origin)
-    check_coordinates(path, xyz)
+    check_coordinates(path, xyz, origin)
     return PointCloud(xyz=xyz, origin=origin, attributes=_attributes_of(las), path=Path(path), las=las)
 
 
@@ -106,13 +132,18 @@ def iter_las_chunks(path: Path, chunk_size: int = 2_000_000, dtype=np.float64,
         header = reader.header
         if header.point_count == 0:
             raise EmptyCloudError(path, "the file holds zero points")
+        check_header(path, header)
         if origin is None:
             origin = default_origin(header) if np.dtype(dtype) == np.float32 else np.zeros(3)
         origin = np.asarray(origin, dtype=np.float64)
+        seen = 0
         try:
             for rec in reader.chunk_iterator(chunk_size):
+                seen += len(rec)
+                if not len(rec):
+                    break
                 xyz = _xyz_of(rec, header, dtype, origin)
-                check_coordinates(path, xyz)
+                check_coordinates(path, xyz, origin)
                 las = laspy.LasData(header=copy.deepcopy(header), points=rec)
                 yield PointCloud(xyz=xyz, origin=origin, attributes=_attributes_of(las),
                                  path=Path(path), las=las)
@@ -120,6 +151,15 @@ def iter_las_chunks(path: Path, chunk_size: int = 2_000_000, dtype=np.float64,
             raise
         except Exception as exc:
             raise _open_error(path, exc) from exc
+        if seen < header.point_count:
+            raise _truncated(path, header.point_count, seen)
+
+
+def _truncated(path: Path, claimed: int, held: int) -> CorruptFileError:
+    return CorruptFileError(
+        path, f"truncated: the header says {claimed:,} points, the file holds {held:,} "
+        f"({claimed - held:,} missing)",
+        "copy or export the file again; the points present cannot be told complete")
 
 
 def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 0.001):

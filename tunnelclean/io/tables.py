@@ -9,13 +9,14 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates
+from tunnelclean.io.common import atomic_path, check_coordinates, check_origin
 
 __all__ = ["read_npz", "write_npz", "read_parquet", "write_parquet"]
 
 
 def _local(path, xyz, origin, dtype):
-    check_coordinates(path, xyz)
+    origin = check_origin(path, origin)
+    check_coordinates(path, xyz, origin)
     if np.dtype(dtype) == np.float32:
         new_origin = np.floor(xyz.min(axis=0)) + origin
         return (xyz - (new_origin - origin)).astype(np.float32), new_origin
@@ -40,11 +41,12 @@ def read_npz(path: Path, dtype=np.float64, origin=None) -> PointCloud:
         raise CorruptFileError(path, f"'xyz' has shape {xyz.shape}, expected (n, 3)")
     if len(xyz) == 0:
         raise EmptyCloudError(path, "the file holds zero points")
-    org = np.asarray(data.pop("origin", np.zeros(3)), dtype=np.float64)
-    xyz, org = _local(path, xyz, org, dtype)
-    bad = [k for k, v in data.items() if len(v) != len(xyz)]
+    xyz, org = _local(path, xyz, data.pop("origin", np.zeros(3)), dtype)
+    bad = [k for k, v in data.items() if np.ndim(v) == 0 or len(v) != len(xyz)]
     if bad:
-        raise CorruptFileError(path, f"arrays {bad} do not have one value per point")
+        raise CorruptFileError(path, f"arrays {bad} do not have one value per point "
+                               f"({len(xyz):,} points)", "write the file again with one value "
+                               "per point in every array but xyz and origin")
     return PointCloud(xyz=xyz, origin=org, attributes=data, path=path)
 
 
@@ -74,7 +76,11 @@ def read_parquet(path: Path, dtype=np.float64, origin=None) -> PointCloud:
     if table.num_rows == 0:
         raise EmptyCloudError(path, "the file holds zero points")
     meta = table.schema.metadata or {}
-    org = np.asarray(json.loads(meta.get(b"tunnelclean.origin", b"[0,0,0]")), dtype=np.float64)
+    try:
+        org = json.loads(meta.get(b"tunnelclean.origin", b"[0,0,0]"))
+    except (ValueError, UnicodeDecodeError):
+        raise CorruptFileError(path, "its tunnelclean.origin metadata is not JSON",
+                               "the file is damaged; write it again") from None
     xyz = np.stack([table.column(c).to_numpy() for c in "xyz"], axis=1).astype(np.float64)
     xyz, org = _local(path, xyz, org, dtype)
     attrs = {c: table.column(c).to_numpy() for c in cols if c not in ("x", "y", "z")}

@@ -17,7 +17,7 @@ from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record",
-           "write_record", "weights_sha256", "WEIGHTS_SHA256"]
+           "read_json_record", "record_voxel", "write_record", "weights_sha256", "WEIGHTS_SHA256"]
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,9 @@ def resolve_model_dir(name_or_path: str | Path) -> Path:
     return p
 
 
-def read_record(model_dir: Path) -> dict:
+def read_json_record(model_dir: Path) -> dict:
+    """A model folder's ``record.json`` as a dict; a missing or unreadable one is a
+    :class:`ModelFileError` naming it."""
     path = Path(model_dir) / RECORD
     try:
         rec = json.loads(path.read_text())
@@ -84,9 +86,37 @@ def read_record(model_dir: Path) -> dict:
         raise ModelFileError(path, "the model's training record is missing") from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise ModelFileError(path, f"the training record is not valid JSON ({exc})") from exc
+    except OSError as exc:
+        raise ModelFileError(path, f"cannot read the training record ({exc.strerror or exc})") from None
+    if not isinstance(rec, dict):
+        raise ModelFileError(path, "the training record is not a JSON object")
+    return rec
+
+
+def record_voxel(path: Path, rec: dict) -> float:
+    """The voxel size (m) a record says its model was trained at, refused (naming ``path``)
+    outside the range a run accepts: a damaged 1e-9 would explode the voxel grid."""
+    from tunnelclean_schemas.common import VOXEL_RANGE
+
+    lo, hi = VOXEL_RANGE
+    v = rec.get("voxel")
+    try:
+        ok = not isinstance(v, bool) and lo <= float(v) <= hi      # NaN fails too
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ModelFileError(path, f"the training record's voxel size {v!r} is outside {lo:g} to "
+                             f"{hi:g} m", "the record is damaged: re-install or retrain the model")
+    return float(v)
+
+
+def read_record(model_dir: Path) -> dict:
+    path = Path(model_dir) / RECORD
+    rec = read_json_record(model_dir)
     for key in ("model", "scheme", "voxel"):
         if key not in rec:
             raise ModelFileError(path, f"the training record lacks {key!r}")
+    record_voxel(path, rec)
     return rec
 
 
