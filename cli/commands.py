@@ -59,12 +59,25 @@ def friendly(fn):
         from pydantic import ValidationError
 
         try:
+            if "engine" in kwargs:          # every command's --engine: refused unless it exists
+                from tunnelclean_schemas.denoise import check_engine
+
+                check_engine(kwargs["engine"])
             return fn(*args, **kwargs)
         except TunnelcleanError as exc:
             typer.secho(f"error: {_one_line(exc)}", err=True, fg="red")
             raise typer.Exit(2) from None
         except ValidationError as exc:
             typer.secho(f"error: invalid parameters: {_validation_text(exc)}", err=True, fg="red")
+            raise typer.Exit(2) from None
+        except Exception as exc:        # a disk that fills in a writer outside atomic_path
+            from tunnelclean.io.common import is_disk_full
+
+            if not is_disk_full(exc):
+                raise
+            where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+            typer.secho(f"error: no space left on the disk while writing{where}; free some space "
+                        "or choose an output folder on another disk", err=True, fg="red")
             raise typer.Exit(2) from None
 
     return wrapper
@@ -201,7 +214,7 @@ DENOISE_PANELS = {
     "Tiles and streaming": ("tile_length", "margin", "curved", "up", "stream", "chunk_size", "workers",
                             "dask_address"),
     "Baselines": ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold",
-                  "ensemble_model"),
+                  "ensemble_model", "trust_pickle"),
 }
 
 
@@ -226,6 +239,10 @@ def denoise(
     if copc and "labelled" not in params.outputs:
         raise TunnelcleanError("--copc is written from the labelled cloud: add labelled to "
                                f"--outputs (given: {','.join(params.outputs)})")
+    if copc:                    # copclib and a LAS-giving input, before any output is written
+        from tunnelclean.io.copc import check_copc
+
+        check_copc(params.input)
     if engine == "prefect":
         with _orchestrator(verbose, log_level):
             from tunnelclean_flows.denoise import run_denoise
@@ -450,13 +467,17 @@ def inspect(
 @friendly
 @from_model(RerunParams, arguments=["stage"],
             options={"from_run": {"decls": ("--from",)}, "sets": {"decls": ("--set",)}})
-def run_stage(params: RerunParams):
+def run_stage(
+    params: RerunParams,
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="Prefect / Dask INFO lines "
+                                 "and the tracebacks of failed tasks"),
+    log_level: Optional[str] = LOG_LEVEL,
+):
     """Re-run one stage on the outputs of an earlier run: the earlier run's parameters (with any
     --set changes) go through the inspect flow again; every other stage comes from the cache."""
-    from tunnelclean_flows.inspection import run_inspect
-    from tunnelclean_flows.server import api_server
     from tunnelclean.errors import InputFileError
 
+    _setup_logging(verbose)
     rj = Path(params.from_run) / "run.json"
     if not rj.exists():
         raise InputFileError(rj, "no run record here", "point --from at a run folder")
@@ -466,8 +487,14 @@ def run_stage(params: RerunParams):
     inspect_params["refresh"] = sorted(set(inspect_params.get("refresh", [])) | {params.stage})
     inspect_params["epoch"] = params.epoch or rec["epoch"]
     params = InspectParams.model_validate(inspect_params)
-    with api_server():
-        res = run_inspect(params)
+    with _quiet_flow(verbose, log_level):
+        from tunnelclean_flows.inspection import run_inspect
+        from tunnelclean_flows.server import api_server
+
+        with api_server():
+            res = run_inspect(params)
+    _qa_exit(res, strict=False)          # Prefect's warning lines are hidden: say it here
+    _cache_line(Path(params.runs))       # stderr, before the record (stdout is the JSON alone)
     typer.echo(json.dumps(res, indent=1, default=str))
 
 
@@ -503,6 +530,115 @@ def demo(params):
                f"mIoU {sc['miou']:.2%} (IoU {iou})")
     kept = np.isin(pred, [scheme.index(c) for c in scheme.keep])
     typer.echo(f"  kept {kept.sum():,} of {len(pred):,} points in the clean cloud")
+
+
+# --- quiet flow runs, and the stage cache (tunnelclean cache info / prune) ---------------------
+
+
+def _quiet_flow(verbose: bool, log_level: str | None):
+    """The block a flow runs in for a command that reports its own result and errors (``run``):
+    none of Prefect's or Dask's console lines, not even a failed task's ERROR line and
+    traceback (the command's one-line error says it), unless -v or --log-level asks for them."""
+    from tunnelclean.console import orchestrator_logging
+
+    if verbose or log_level:
+        return _orchestrator(verbose, log_level)
+    return orchestrator_logging("CRITICAL")
+
+
+def _cache_line(runs: Path) -> None:
+    """Say where the stage cache of a run is, its size and how to prune it (stderr)."""
+    try:
+        from tunnelclean_tasks.cached_stages import cache_note, find_cache
+
+        typer.echo(cache_note(find_cache(runs), runs), err=True)
+    except TunnelcleanError:         # no cache there (nothing was cached): nothing to say
+        pass
+
+
+cache_app = typer.Typer(no_args_is_help=True, help="The stage cache of the Prefect flows "
+                        "(inspect, run, denoise --engine prefect): what it holds, and pruning it.")
+app.add_typer(cache_app, name="cache")
+
+CACHE_RUNS = typer.Option(Path("runs"), "--runs", help="the runs folder of `tunnelclean inspect` "
+                          "(its .cache), a cache folder, or a `denoise --engine prefect` output "
+                          "folder (the cache beside it)")
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.2f} GB"
+
+
+def _when(t: float | None) -> str:
+    import datetime as dt
+
+    return "-" if t is None else dt.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M")
+
+
+def _non_negative(value: float | None, option: str) -> float | None:
+    import math
+
+    if value is not None and not (math.isfinite(value) and value >= 0):
+        raise TunnelcleanError(f"{option} {value:g}: give a number of at least 0")
+    return value
+
+
+@cache_app.command("info")
+@friendly
+def cache_info(runs: Path = CACHE_RUNS,
+               json_: bool = typer.Option(False, "--json", help="print the summary as JSON")):
+    """The stage cache's size, its entries by stage, what run folders share with it, and when
+    its entries were last used."""
+    from tunnelclean_tasks.cached_stages import cache_summary, find_cache
+
+    info = cache_summary(find_cache(runs))
+    if json_:
+        typer.echo(json.dumps(info, indent=1))
+        return
+    stages = ", ".join(f"{k} {v}" for k, v in info["by_stage"].items()) or "none"
+    typer.echo(f"stage cache: {info['root']}")
+    typer.echo(f"  size:      {_gb(info['bytes'])} in {info['entries']} entries ({stages})")
+    typer.echo(f"  shared:    {_gb(info['linked_bytes'])} hard-linked from run folders (kept by "
+               "prune)")
+    typer.echo(f"  state:     {info['damaged']} damaged, {info['abandoned']} abandoned builds, "
+               f"{info['building']} being built")
+    typer.echo(f"  last used: oldest {_when(info['oldest_use'])}, newest "
+               f"{_when(info['newest_use'])}")
+    typer.echo(f"  prune:     tunnelclean cache prune --runs {runs} --max-gb N | --older-than DAYS")
+
+
+@cache_app.command("prune")
+@friendly
+def cache_prune(
+    runs: Path = CACHE_RUNS,
+    max_gb: Optional[float] = typer.Option(None, "--max-gb", help="remove the least recently "
+                                           "used entries until the cache holds at most this"),
+    older_than: Optional[float] = typer.Option(None, "--older-than", help="remove the entries "
+                                               "not used for this many days"),
+    keep_recent: float = typer.Option(60.0, "--keep-recent", help="minutes: entries used this "
+                                      "recently are kept (a run may be reading them)"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="list what would be removed"),
+):
+    """Free the stage cache: always what can never be reused (damaged entries, builds of dead
+    processes); with --older-than or --max-gb, the entries least recently used. Never the files
+    of a run folder (an entry they hard-link is kept). A removed entry is recomputed when a run
+    needs it."""
+    from tunnelclean_tasks.cached_stages import find_cache, prune_cache
+
+    _non_negative(max_gb, "--max-gb")
+    _non_negative(older_than, "--older-than")
+    _non_negative(keep_recent, "--keep-recent")
+    res = prune_cache(find_cache(runs), max_bytes=None if max_gb is None else max_gb * 1e9,
+                      older_than_s=None if older_than is None else older_than * 86400,
+                      keep_recent_s=keep_recent * 60, dry_run=dry_run)
+    for path in res["removed_paths"] if dry_run else []:
+        typer.echo(f"  would remove {path}")
+    kept = res["kept"]
+    typer.echo(f"{'would remove' if dry_run else 'removed'} {res['removed']} entries "
+               f"({_gb(res['freed_bytes'])}) from {res['root']}; {res['entries_left']} entries "
+               f"({_gb(res['bytes_left'])}) left: {kept['linked']} linked from run folders, "
+               f"{kept['recent']} used in the last {keep_recent:g} min, {kept['building']} being "
+               "built")
 
 
 if __name__ == "__main__":  # pragma: no cover

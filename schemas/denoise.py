@@ -10,11 +10,28 @@ from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean_schemas.common import (UP_HELP, InputFile, OutputDir, SlabStride, Strict, UpAxis,
                                         VoxelSize, check_tiling)
 
-__all__ = ["DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS"]
+__all__ = ["DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS",
+           "Engine", "ENGINES", "check_engine"]
 
 #: The segmentation methods a run can use.
 MethodName = Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"]
 METHODS: tuple[str, ...] = get_args(MethodName)
+
+#: Where a command runs: ``local`` (this process, no server) or ``prefect`` (the flow, with a
+#: Prefect server and a Dask task runner). Every command's ``--engine`` takes one of these.
+Engine = Literal["local", "prefect"]
+ENGINES: tuple[str, ...] = get_args(Engine)
+
+
+def check_engine(engine: str) -> str:
+    """``engine`` when it is one of :data:`ENGINES`, else ConfigError saying which exist."""
+    if engine not in ENGINES:
+        from tunnelclean.errors import ConfigError
+
+        raise ConfigError(f"--engine {engine!r}: no such engine; choose local (this process, no "
+                          "server) or prefect (the Prefect flow)")
+    return engine
+
 
 #: Default voxel size (m) by sensor when the method has no training record to say.
 SENSOR_VOXEL = {"photogrammetry": 0.01, "tls": 0.04}
@@ -65,6 +82,8 @@ class DenoiseParams(Strict):
     geometric_threshold: float = Field(0.05, gt=0,
                                        description="geometric: residual threshold (m)")
     ensemble_model: str | None = Field(None, description="ensemble: model file")
+    trust_pickle: bool = Field(False, description="ensemble: load an older model folder's pickle "
+                               "(ensemble.joblib), which runs whatever code it holds")
 
     @model_validator(mode="after")
     def _tiles(self):

@@ -6,9 +6,9 @@ each sample (domain randomisation); a plain number is the same for every sample.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal, Union
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
 from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.classes import SchemeName
@@ -20,10 +20,30 @@ __all__ = [
     "NoiseParams", "JointParams", "TrackParams", "WalkwayParams", "CableParams", "PipeParams",
     "FixtureParams", "AncillaryParams", "DeformationParams", "RockParams", "CatenaryParams",
     "HangingParams", "Variant", "SynthParams", "SynthesizeParams",
-    "load_preset", "apply_overrides", "PRESET_DIR",
+    "load_preset", "apply_overrides", "PRESET_DIR", "RESOLUTION_RANGE", "Resolution",
 ]
 
 PRESET_DIR = DATA_DIR / "configs"
+
+#: Sampling steps (m) a sample accepts: below 1 mm no scanner resolves more and a 40 m tunnel
+#: holds billions of points; above 0.5 m a 2.75 m tunnel is a few dozen points round.
+RESOLUTION_RANGE = (0.001, 0.5)
+
+
+def _resolution(v):
+    lo, hi = RESOLUTION_RANGE
+    for x in (v if isinstance(v, tuple) else (v,)):
+        if not lo <= x <= hi:           # also refuses NaN
+            raise ValueError(f"resolution {x:g} m is outside {lo:g} to {hi:g} m (1 mm to 50 cm): "
+                             "the point count grows with 1 / resolution squared (0.01 m over a "
+                             "40 m metro tunnel: about 9 million points)")
+    return v
+
+
+#: A sampling step in metres within RESOLUTION_RANGE.
+Resolution = Annotated[float, AfterValidator(_resolution)]
+#: The same, or a [lo, hi] range of them (one error, at the field, for either form).
+ResolutionRange = Annotated[Union[float, tuple[float, float]], AfterValidator(_resolution)]
 
 
 class Arc(Strict):
@@ -111,7 +131,7 @@ class NoiseParams(Strict):
 
     ratio_lining: NonNegRange = 0.05    # added noise points / lining points
     ratio_pavement: NonNegRange = 0.01
-    resolution: Positive = 0.05       # sampling of each cluster
+    resolution: Resolution = 0.05     # sampling of each cluster
     max_side: NonNeg = 0.5            # sides ~ U(0, max_side)
     max_offset: NonNeg = 0.3          # centre displaced along the normal ~ U(-max_offset/4, max_offset)
     max_tilt_deg: float = Field(90.0, ge=0, le=90)
@@ -272,7 +292,7 @@ class SynthParams(Strict):
     name: str = "custom"
     scheme: SchemeName = "full"
     length: PositiveRange = 40.0
-    resolution: PositiveRange = 0.01   # surface sampling step (m)
+    resolution: ResolutionRange = 0.01   # surface sampling step (m), RESOLUTION_RANGE
     roughness: NonNegRange = 0.002     # sigma of normal jitter (m)
     tangential_jitter: Fraction = 1.0  # fraction of a grid step of uniform in-surface jitter
     profile: ProfileParams = ProfileParams()

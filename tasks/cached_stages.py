@@ -15,6 +15,12 @@ files. An entry is reused only while every file is intact (same size, and the sa
 where the time changed, the same content hash); a damaged entry, such as a run's hard-linked
 output edited in place, is recomputed. Building folders of processes that died are removed by
 the next build of the same key.
+
+The cache grows with every input, model and parameter set (a denoise run keeps about 30 times
+its input's size): ``.complete``'s modification time is the entry's last use (built, or found
+intact by a run), and :func:`prune_cache` (``tunnelclean cache prune``) removes entries by age
+or down to a size, never one whose files a run folder hard-links, one being built, or one
+used in the last hour; :func:`cache_summary` (``tunnelclean cache info``) says what it holds.
 """
 from __future__ import annotations
 
@@ -24,6 +30,7 @@ import os
 import re
 import shutil
 import socket
+import time
 import uuid
 from pathlib import Path
 
@@ -39,7 +46,8 @@ from tunnelclean.errors import naming
 
 __all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
-           "ingest_task", "hash_file_cached"]
+           "ingest_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
+           "cache_summary", "cache_note", "prune_cache", "KEEP_RECENT_S"]
 
 COMPLETE = ".complete"
 
@@ -64,10 +72,19 @@ def _manifest(folder: Path) -> dict:
 
 def damage(cache_dir: str | Path) -> str | None:
     """Why a stage's folder cannot be reused (missing, incomplete, a file changed or gone), or
-    None when it is intact."""
+    None when it is intact (then its ``.complete`` is touched: the entry's last use)."""
+    why = _damage(Path(cache_dir))
+    if why is None:
+        try:
+            os.utime(Path(cache_dir) / COMPLETE)
+        except OSError:       # a read-only cache is still usable
+            pass
+    return why
+
+
+def _damage(folder: Path) -> str | None:
     from tunnelclean.io import file_hash
 
-    folder = Path(cache_dir)
     try:
         files = json.loads((folder / COMPLETE).read_text())["files"]
     except FileNotFoundError:
@@ -92,6 +109,11 @@ def is_built(cache_dir: str | Path) -> bool:
     return damage(cache_dir) is None
 
 
+def _host() -> str:
+    """This machine's name as building folders carry it."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())
+
+
 def _pid_alive(pid: int) -> bool:
     from tunnelclean.io.publish import pid_alive
 
@@ -103,7 +125,7 @@ class _Building:
 
     def __init__(self, cache_dir: str):
         self.final = Path(cache_dir)
-        self.host = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname())
+        self.host = _host()
         self.tmp = self.final.parent / (f".{self.final.name}.tmp-{self.host}-{os.getpid()}-"
                                         f"{uuid.uuid4().hex[:8]}")
 
@@ -254,3 +276,164 @@ def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
 STAGE_TASKS = {"axis": axis_stage, "tile": tile_stage, "voxel": voxel_stage,
                "inference": inference_stage, "merge": merge_stage, "outputs": outputs_stage,
                "sections": sections_stage}
+
+
+# --- the cache as a whole: what it holds, and pruning it (tunnelclean cache info / prune) ---
+
+#: Entries used this recently (s) are kept by :func:`prune_cache`: a run may be reading them.
+KEEP_RECENT_S = 3600.0
+_BUILDING = re.compile(r"^\.(?P<key>.+)\.tmp-(?P<host>[A-Za-z0-9_-]+)-(?P<pid>\d+)-[0-9a-f]+$")
+
+
+@dataclasses.dataclass(frozen=True)
+class CacheEntry:
+    """One folder of a stage cache. ``state``: complete, damaged (why), building (a live
+    process's, or another machine's) or abandoned (a dead process's build); ``free_bytes``: what
+    removing it frees (its files no run folder links); ``last_used``: seconds since the epoch."""
+
+    path: Path
+    stage: str
+    state: str
+    bytes: int
+    free_bytes: int
+    linked: bool
+    last_used: float
+
+
+def find_cache(path: str | Path) -> Path:
+    """The stage cache a path names: a runs folder (``tunnelclean inspect --runs``: its
+    ``.cache``), a cache folder itself, or a ``denoise --engine prefect`` output folder (the
+    cache beside it)."""
+    from tunnelclean.denoise.run import flow_cache_dir
+    from tunnelclean.errors import InputFileError
+
+    p = Path(path)
+    if (p / ".cache").is_dir():
+        return p / ".cache"
+    if p.is_dir() and ((p / "hashes.json").is_file() or any((p / s).is_dir() for s in STAGE_TASKS)):
+        return p
+    if flow_cache_dir(p).is_dir():
+        return flow_cache_dir(p)
+    raise InputFileError(p, "holds no stage cache", "give the runs folder of `tunnelclean "
+                         "inspect` (--runs), or the output folder of `denoise --engine prefect`")
+
+
+def _usage(folder: Path) -> tuple[int, int, bool]:
+    """Bytes of a folder's files, bytes only it holds (no other hard link), whether any file
+    is linked elsewhere."""
+    total = free = 0
+    linked = False
+    for dirpath, _, files in os.walk(folder):
+        for name in files:
+            try:
+                st = os.lstat(os.path.join(dirpath, name))
+            except OSError:
+                continue
+            total += st.st_size
+            if st.st_nlink > 1:
+                linked = True
+            else:
+                free += st.st_size
+    return total, free, linked
+
+
+def cache_entries(root: str | Path) -> list[CacheEntry]:
+    """Every entry of a stage cache (no side effect: nothing is touched)."""
+    root, host = Path(root), _host()
+    out = []
+    for stage in STAGE_TASKS:
+        d = root / stage
+        if not d.is_dir():
+            continue
+        for p in sorted(d.iterdir()):
+            if not p.is_dir():
+                continue
+            m = _BUILDING.match(p.name)
+            if m:
+                live = m["host"] != host or _pid_alive(int(m["pid"]))
+                state = "building" if live else "abandoned"
+            elif p.name.startswith("."):
+                continue
+            else:
+                why = _damage(p)
+                state = "complete" if why is None else f"damaged ({why})"
+            size, free, linked = _usage(p)
+            try:
+                last = (p / COMPLETE).stat().st_mtime
+            except OSError:
+                last = p.stat().st_mtime
+            out.append(CacheEntry(p, stage, state, size, free, linked, last))
+    return out
+
+
+def cache_summary(root: str | Path, entries: list[CacheEntry] | None = None) -> dict:
+    """What a stage cache holds: its size, its entries by stage and state, how much run folders
+    share with it, and when its entries were last used."""
+    root = Path(root)
+    entries = cache_entries(root) if entries is None else entries
+    by_stage: dict[str, int] = {}
+    for e in entries:
+        by_stage[e.stage] = by_stage.get(e.stage, 0) + 1
+    memo = root / "hashes.json"
+    uses = [e.last_used for e in entries]
+    return {"root": str(root), "entries": len(entries),
+            "bytes": sum(e.bytes for e in entries) + (memo.stat().st_size if memo.exists() else 0),
+            "linked_bytes": sum(e.bytes - e.free_bytes for e in entries),
+            "by_stage": by_stage,
+            "damaged": sum(e.state.startswith("damaged") for e in entries),
+            "building": sum(e.state == "building" for e in entries),
+            "abandoned": sum(e.state == "abandoned" for e in entries),
+            "oldest_use": min(uses) if uses else None, "newest_use": max(uses) if uses else None}
+
+
+def cache_note(root: str | Path, runs: str | Path | None = None) -> str:
+    """One line for the end of a run: where the stage cache is, its size, how to prune it."""
+    info = cache_summary(root)
+    arg = f" --runs {runs if runs is not None else root}"
+    return (f"stage cache: {root} ({info['bytes'] / 1e9:.2f} GB in {info['entries']} entries); "
+            f"see `tunnelclean cache info{arg}`, free it with `tunnelclean cache prune{arg} "
+            "--max-gb N` or `--older-than DAYS`")
+
+
+def prune_cache(root: str | Path, *, max_bytes: float | None = None,
+                older_than_s: float | None = None, keep_recent_s: float = KEEP_RECENT_S,
+                dry_run: bool = False, now: float | None = None) -> dict:
+    """Remove stage-cache entries: always those that can never be reused (damaged ones, the
+    builds of dead processes); with ``older_than_s``, those last used longer ago; with
+    ``max_bytes``, the least recently used until the cache holds at most that many bytes.
+    Never an entry whose files a run folder hard-links (a run's outputs), one being built, or
+    one used within ``keep_recent_s`` (a run may be reading it). The next run that needs a
+    removed entry recomputes it. ``dry_run``: say what would go, remove nothing."""
+    now = time.time() if now is None else now
+    entries = cache_entries(root)
+    kept = {"linked": 0, "building": 0, "recent": 0}
+    remove, candidates = [], []
+    for e in entries:
+        if e.linked:
+            kept["linked"] += 1
+        elif e.state == "building":
+            kept["building"] += 1
+        elif e.state == "abandoned" or e.state.startswith("damaged"):
+            remove.append(e)
+        elif now - e.last_used < keep_recent_s:
+            kept["recent"] += 1
+        elif older_than_s is not None and now - e.last_used > older_than_s:
+            remove.append(e)
+        else:
+            candidates.append(e)
+    if max_bytes is not None:
+        total = cache_summary(root, entries)["bytes"] - sum(e.free_bytes for e in remove)
+        for e in sorted(candidates, key=lambda e: e.last_used):
+            if total <= max_bytes:
+                break
+            remove.append(e)
+            total -= e.free_bytes
+    if not dry_run:
+        for e in remove:
+            shutil.rmtree(e.path, ignore_errors=True)
+    left = [e for e in entries if e not in remove]
+    return {"root": str(root), "dry_run": dry_run, "removed": len(remove),
+            "freed_bytes": sum(e.free_bytes for e in remove),
+            "removed_paths": [str(e.path) for e in remove], "kept": kept,
+            "entries_left": len(left),
+            "bytes_left": cache_summary(root, left)["bytes"]}

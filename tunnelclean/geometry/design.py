@@ -20,7 +20,7 @@ import pandas as pd
 from tunnelclean.errors import ConfigError
 
 __all__ = ["DesignCurve", "design_curve", "deviations", "clearance", "align_design",
-           "ANGLES_DEG", "MIN_BIN_POINTS", "polygon_inside"]
+           "ANGLES_DEG", "MIN_BIN_POINTS", "polygon_inside", "MAX_VERTICES"]
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +30,19 @@ ANGLES_DEG = np.arange(-180, 180)
 #: A degree with fewer points than this has no deviation value.
 MIN_BIN_POINTS = 3
 _STEP = 0.002     # m between polyline vertices
+#: Most polyline vertices of one design curve (2,000 m of curve at 2 mm): the schema's bounds
+#: (tunnelclean_schemas.design) keep a design far below; a design built around them is refused
+#: here instead of allocating billions of vertices.
+MAX_VERTICES = 1_000_000
+
+
+def _vertices(n: float, name: str) -> int:
+    """A vertex count within MAX_VERTICES (ConfigError naming the design otherwise)."""
+    if not n <= MAX_VERTICES:           # also NaN
+        raise ConfigError(f"design profile {name!r}: its curve would need {n:,.0f} vertices "
+                          f"at {1000 * _STEP:g} mm (at most {MAX_VERTICES:,}); check the radii, "
+                          "angles and line ends")
+    return int(n)
 
 
 @dataclass
@@ -76,17 +89,23 @@ class DesignCurve:
 
 
 def _chain(elements, tol: float, what: str, name: str) -> np.ndarray:
+    def count(el) -> float:
+        if el.arc is not None:
+            return abs(np.radians(el.arc.end_deg - el.arc.start_deg)) * el.arc.radius / _STEP
+        return float(np.hypot(el.line.x1 - el.line.x0, el.line.y1 - el.line.y0)) / _STEP
+
+    _vertices(sum(count(el) + 2 for el in elements), name)
     parts = []
     for i, el in enumerate(elements):
         if el.arc is not None:
             a = el.arc
             t0, t1 = np.radians(a.start_deg), np.radians(a.end_deg)
-            n = max(2, int(np.ceil(abs(t1 - t0) * a.radius / _STEP)) + 1)
+            n = max(2, int(np.ceil(count(el))) + 1)
             t = np.linspace(t0, t1, n)
             seg = np.stack([a.cx + a.radius * np.cos(t), a.cy + a.radius * np.sin(t)], 1)
         else:
             ln = el.line
-            n = max(2, int(np.ceil(np.hypot(ln.x1 - ln.x0, ln.y1 - ln.y0) / _STEP)) + 1)
+            n = max(2, int(np.ceil(count(el))) + 1)
             t = np.linspace(0.0, 1.0, n)[:, None]
             seg = np.array([ln.x0, ln.y0]) + t * np.array([ln.x1 - ln.x0, ln.y1 - ln.y0])
         if parts:
@@ -105,8 +124,12 @@ def _chain(elements, tol: float, what: str, name: str) -> np.ndarray:
 def design_curve(d) -> DesignCurve:
     """The polyline of a :class:`tunnelclean_schemas.design.DesignProfile`."""
     pole = np.asarray(d.centre, float)
+    if not np.isfinite(pole).all():
+        raise ConfigError(f"design profile {d.name!r}: its centre {tuple(d.centre)} is not a "
+                          "point (give two finite numbers)")
     if d.circle is not None:
-        t = np.linspace(-np.pi, np.pi, max(64, int(2 * np.pi * d.circle / _STEP)) + 1)
+        t = np.linspace(-np.pi, np.pi, max(64, _vertices(2 * np.pi * d.circle / _STEP,
+                                                         d.name)) + 1)
         xy = pole + d.circle * np.stack([np.cos(t), np.sin(t)], 1)
     else:
         xy = _chain(d.profile, d.join_tolerance, "profile", d.name)

@@ -18,9 +18,16 @@ from tunnelclean.io.common import atomic_path, file_hash
 from tunnelclean.synth.writer import generate_sample, sample_name
 from tunnelclean_schemas.synth import SynthesizeParams, SynthParams, apply_overrides, load_preset
 
-__all__ = ["resolve_config", "prepare_output", "synthesize_local", "write_manifest"]
+__all__ = ["resolve_config", "prepare_output", "synthesize_local", "write_manifest",
+           "check_plan", "MAX_SAMPLE_POINTS"]
 
 log = logging.getLogger(__name__)
+
+#: Most surface points one sample may plan: a sample is generated in memory, about 150 bytes a
+#: point at its peak (40 million: about 6 GB). The presets plan 1 to 13 million.
+MAX_SAMPLE_POINTS = 40_000_000
+#: Samples whose plan is drawn before a run (spread over its indices; each takes ~20 ms).
+PLANNED_SAMPLES = 16
 
 
 def resolve_config(params: SynthesizeParams) -> SynthParams:
@@ -39,11 +46,45 @@ def resolve_config(params: SynthesizeParams) -> SynthParams:
         raise ConfigError(f"invalid override {params.overrides}: {exc}") from exc
 
 
+def check_plan(params: SynthesizeParams, cfg: SynthParams, indices: list[int]) -> int:
+    """Refuse a run whose samples would plan more than MAX_SAMPLE_POINTS surface points (their
+    grids at the drawn resolution and length, and at the ends of the recipe's ranges), before
+    anything is written; returns the largest plan."""
+    from tunnelclean.synth.generator import planned_points
+    from tunnelclean.synth.writer import sample_seed
+
+    step = max(1, len(indices) // PLANNED_SAMPLES)
+    worst = (0, None, None)
+    for i in indices[::step][:PLANNED_SAMPLES]:
+        cells, drawn = planned_points(cfg, sample_seed(params.seed, i))
+        if cells > worst[0]:
+            worst = (cells, i, drawn)
+    cells, i, drawn = worst
+    if drawn is None:
+        return 0
+    res, length = drawn["resolution"], drawn["length"]
+    if not cfg.variants and not cfg.sensors:
+        # a draw at the recipe's finest resolution and longest length (its ranges' ends)
+        res = min(cfg.resolution) if isinstance(cfg.resolution, tuple) else cfg.resolution
+        length = max(max(cfg.length) if isinstance(cfg.length, tuple) else cfg.length, length)
+        cells = int(cells * (drawn["resolution"] / res) ** 2 * (length / drawn["length"]))
+    if cells > MAX_SAMPLE_POINTS:
+        raise ConfigError(
+            f"sample {i} would hold up to about {cells:,} points (resolution {res:g} m over "
+            f"{length:g} m; at most "
+            f"{MAX_SAMPLE_POINTS:,} per sample, about {MAX_SAMPLE_POINTS * 150 / 1e9:.0f} GB "
+            f"of memory to generate); use a coarser resolution or a shorter length, e.g. "
+            f"--set resolution=0.01 --set length=40 (about 9 million points)")
+    return cells
+
+
 def prepare_output(params: SynthesizeParams, cfg: SynthParams) -> list[int]:
-    """Create the output folder; refuse to overwrite samples unless asked. Returns the indices."""
+    """Check the plan (:func:`check_plan`), create the output folder; refuse to overwrite
+    samples unless asked. Returns the indices."""
     out = Path(params.out)
-    out.mkdir(parents=True, exist_ok=True)
     indices = list(range(params.start_index, params.start_index + params.n))
+    check_plan(params, cfg, indices)
+    out.mkdir(parents=True, exist_ok=True)
     if not params.overwrite:
         clash = [i for i in indices if (out / f"{sample_name(cfg.name, i)}.laz").exists()]
         if clash:

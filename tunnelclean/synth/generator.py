@@ -22,7 +22,7 @@ from tunnelclean_schemas.classes import COMPONENTS
 from tunnelclean_schemas.common import sample
 from tunnelclean_schemas.synth import SynthParams
 
-__all__ = ["SyntheticTunnel", "generate", "resolve"]
+__all__ = ["SyntheticTunnel", "generate", "resolve", "planned_points"]
 
 log = logging.getLogger(__name__)
 
@@ -376,6 +376,21 @@ class _Rock:
         for (ks, ku), ph, w in zip(self.k, self.phase, self.weight):
             out += w * np.cos(ks * s + ku * u + ph)
         return out * self.amplitude
+
+
+def planned_points(params: SynthParams, seed) -> tuple[int, dict]:
+    """The surface grid cells one sample's generation allocates (lining and pavement, before
+    holes and thinning: an upper bound of its surface points), and its drawn length and
+    resolution; from the same random stream as :func:`generate`, without generating."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    params, _ = pick_variant(params, rng)
+    rec = resolve(params, rng)
+    L, res, pr = rec["length"], rec["resolution"], dict(rec["profile"])
+    profile = Profile.build(pr["kind"], pr, pr["pavement_z"], pr["crown_z"])
+    ns = max(1, int(round(L / res)))
+    cells = ns * (sum(max(1, int(round(p.length / res))) for p in profile.pieces)
+                  + max(1, int(round(profile.pavement_width / res))))
+    return cells, {"length": L, "resolution": res}
 
 
 def generate(params: SynthParams, seed) -> SyntheticTunnel:
