@@ -91,6 +91,16 @@ class DenoiseParams(Strict):
         return self
 
     @model_validator(mode="after")
+    def _input_outside_out(self):
+        """Refuse an output folder that holds the input: --overwrite replaces the folder's
+        contents, and the input would be among them."""
+        inp, out = Path(self.input).resolve(), Path(self.out).resolve()
+        if inp.is_relative_to(out):
+            raise ValueError(f"the output folder {self.out} holds the input {self.input}; "
+                             "choose another --out (outputs replace what the folder holds)")
+        return self
+
+    @model_validator(mode="after")
     def _room(self):
         """Refuse an output disk that cannot hold the outputs, before any work."""
         from tunnelclean.io.common import check_room

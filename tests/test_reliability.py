@@ -492,3 +492,32 @@ def test_inspect_cli_and_the_event_deployment_refuse_unsafe_names(tube, tmp_path
     assert params["tunnel"] == "../../etc"
     with pytest.raises(ValidationError, match="tunnel"):
         InspectParams.model_validate(params)
+
+
+def test_an_output_folder_that_holds_the_input_is_refused(tube, tmp_path):
+    """``denoise DIR/X.labelled.laz --out DIR --overwrite`` deleted its own input."""
+    import shutil
+
+    d = tmp_path / "out"
+    d.mkdir()
+    inp = Path(shutil.copy(tube, d / "x.labelled.laz"))
+    for out in (d, tmp_path):
+        r = CliRunner().invoke(app, ["denoise", str(inp), "--out", str(out), "--overwrite"])
+        assert r.exit_code == 2 and "holds the input" in r.output, r.output
+    assert inp.exists() and inp.stat().st_size > 0
+
+
+def test_report_markdown_keeps_paths_with_backticks_inside_their_code_span():
+    """report.md and the Prefect Markdown artifact: a file name with backticks must not end its
+    code span and let raw HTML through."""
+    import re
+
+    from tunnelclean.report.markdown import code
+
+    name = "scan`<img src=x onerror=alert(1)>``.laz"
+    span = code(name)
+    fence = re.match(r"`+", span).group(0)
+    assert span.endswith(fence) and len(fence) == 3           # longer than any run inside
+    inner = span[len(fence):-len(fence)]
+    assert inner.strip() == name and fence not in inner
+    assert code("a`b\nc") == "``a`b c``"                      # one line, one span

@@ -2,7 +2,6 @@
 method's Table 3), design deviation, and the change between two inspection epochs."""
 from __future__ import annotations
 
-import json
 import logging
 import uuid
 from pathlib import Path
@@ -299,7 +298,6 @@ def _se_ovalisation(m: pd.DataFrame, sfx: str):
 
 def compare_epochs(p: CompareParams) -> dict:
     """Per-station change between two inspection runs, combined uncertainty, alerts."""
-    import pyarrow.parquet as pq
 
     out = Path(p.out)
     old = _read_sections(p.old)
