@@ -43,10 +43,10 @@ demo: setup
 	$(BIN)/tunnelclean demo
 
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 test-all: setup
-	$(BIN)/python -m pytest -q -m "slow or not slow"
+	$(BIN)/python -m pytest -q --durations=15 -m "slow or not slow"
 
 bench: setup
 	$(BIN)/python -m pip install -q -e ".[bench]"

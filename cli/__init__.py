@@ -2,6 +2,14 @@
 the package and may import the flows, so it lives outside the core package ``tunnelclean``."""
 from __future__ import annotations
 
-from tunnelclean_cli.commands import app
+import os
+
+# A quiet, offline console wherever the command is run from (not only through make): no
+# anonymous usage data from Prefect's client or the local server it starts. Set before any
+# import of Prefect; a user's own setting wins.
+os.environ.setdefault("DO_NOT_TRACK", "1")
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+
+from tunnelclean_cli.commands import app  # noqa: E402
 
 __all__ = ["app"]

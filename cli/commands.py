@@ -251,17 +251,18 @@ def denoise(
             with api_server():
                 summary = run_denoise(params)
     else:
-        from tunnelclean.console import progress
+        from tunnelclean.console import stage_progress
         from tunnelclean.denoise import denoise as run
 
-        with progress("tiles", "tiles", fallback=lambda i, n, text: typer.echo(
-                f"  tile {i}/{n}", err=True)) as step:
-            summary = run(params, progress=lambda event: step(event.total))
+        with stage_progress() as on_event:
+            summary = run(params, progress=on_event)
     if copc:
         from tunnelclean.denoise.outputs import add_copc
 
         add_copc(out, summary)
     _print_denoise(summary, out)
+    if engine == "prefect":
+        _cache_line(out)                 # where the flow's stage cache is, and how to prune it
     _qa_exit(summary, strict)
 
 
@@ -448,19 +449,43 @@ def inspect(
 
     _setup_logging(verbose)
     t0 = time.perf_counter()
-    with _orchestrator(verbose, log_level):
+    _check_inspection(params)            # bad input: one line, before any server starts
+    with _quiet_flow(verbose, log_level):
         from tunnelclean_flows.inspection import run_inspect
         from tunnelclean_flows.server import api_server
 
-        with api_server():
-            res = run_inspect(params)
+        from tunnelclean.console import stage_progress
+
+        with api_server(), stage_progress() as on_event:
+            res = run_inspect(params, progress=on_event)
     if json_:
         typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
                               {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
                               indent=1, default=str))
     else:
         typer.echo("\n".join(inspect_summary(res, t0)))
+        _cache_line(Path(params.runs))
     _qa_exit(res, strict)
+
+
+def _check_inspection(params: InspectParams) -> None:
+    """What an inspection's inputs can be checked for before a server starts: the scan (a file
+    a reader takes, or a folder holding one), the LAS header, the design and the alignment."""
+    from tunnelclean.io import format_of, resolve_scan
+
+    scan = resolve_scan(params.input)
+    if format_of(scan) == "las":
+        from tunnelclean.io.las import check_header, read_header
+
+        check_header(scan, read_header(scan))
+    if params.design is not None:
+        from tunnelclean_schemas.design import load_design
+
+        load_design(params.design)
+    if params.alignment is not None:
+        from tunnelclean.geometry.frame import load_alignment
+
+        load_alignment(params.alignment)
 
 
 @app.command("run")

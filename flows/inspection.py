@@ -29,7 +29,7 @@ from tunnelclean_flows.runners import dask_runner, deployment_runner
 from tunnelclean_schemas.inspect import InspectParams
 from tunnelclean_tasks.cached_stages import key_of
 from tunnelclean.denoise.sequence import RunRequest
-from tunnelclean.io import file_hash
+from tunnelclean.io import file_hash, resolve_scan
 from tunnelclean.io.common import check_room
 from tunnelclean.io.publish import space_needed
 from tunnelclean.report.html import (primary_fit, sections_headline, write_report,
@@ -37,19 +37,6 @@ from tunnelclean.report.html import (primary_fit, sections_headline, write_repor
 from tunnelclean.report.markdown import inspection_markdown, read_sections, section_rows
 
 __all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan"]
-
-
-def resolve_scan(path: Path) -> Path:
-    from tunnelclean.errors import InputFileError
-    from tunnelclean.io import READ_FORMATS
-
-    path = Path(path)
-    if path.is_dir():
-        scans = sorted(p for p in path.iterdir() if p.suffix.lower() in READ_FORMATS)
-        if len(scans) != 1:
-            raise InputFileError(path, f"holds {len(scans)} point clouds; an inspection takes one")
-        return scans[0]
-    return path
 
 
 def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
@@ -123,6 +110,24 @@ def compare_stage(old_sections: str, new_sections: str, out: str, threshold: flo
 
     return compare_epochs(CompareParams(old=old_sections, new=new_sections, out=out,
                                         threshold=threshold, fit=fit if fit != "both" else "circle"))
+
+
+def _record_failure(run: Path, record: dict, exc: BaseException, t0: float) -> None:
+    """A failed run says so: ``run.json`` gets ``failed`` and the error's one line, and the
+    tunnel's index lists it (a record left at ``running`` would look alive forever)."""
+    from tunnelclean.report.html import write_tunnel_index
+
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    record.update(status="failed", error=f"{type(exc).__name__}: {text}"[:2000],
+                  total_s=time.perf_counter() - t0,
+                  finished=dt.datetime.now(dt.timezone.utc).isoformat())
+    try:
+        tmp = run / ".run.json.tmp"
+        tmp.write_text(json.dumps(record, indent=1, default=str))
+        os.replace(tmp, run / "run.json")
+        write_tunnel_index(run.parent.parent)
+    except Exception as err:   # the original error is the one to report
+        get_run_logger().warning("could not record the failure in %s: %s", run, err)
 
 
 def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str) -> dict:
@@ -221,108 +226,141 @@ def inspect_flow(params: InspectParams) -> dict:
               "params": params.model_dump(mode="json"), "status": "running",
               "code_version": code_version()}
     (run / "run.json").write_text(json.dumps(record, indent=1))
-    timings = {}
-
-    from prefect.artifacts import create_progress_artifact, update_progress_artifact
-
     try:
-        progress_id = create_progress_artifact(0.0, description="tiles segmented")
-    except Exception:
-        progress_id = None
+        timings = {}
 
-    def progress(event):
-        if progress_id is not None:
-            try:
-                update_progress_artifact(progress_id, 100.0 * event.done / event.total)
-            except Exception:
-                pass
+        from prefect.artifacts import create_progress_artifact, update_progress_artifact
 
-    ts = time.perf_counter()
-    res = denoise_stages(RunRequest.of_inspection(params, scan), cache, params.refresh,
-                         progress=progress)
-    timings["denoise"] = time.perf_counter() - ts
-    outs = res.outputs
-    names = _names_for(scan, outs.names)
-    for kind, path in outs.paths.items():
-        _place(Path(path), run / names[kind])
-    ts = time.perf_counter()
-    frame = reference_frame(params, runs / params.tunnel, res.axis.centreline)
-    sec_params = {"input": str(run / names["clean"]), "source": "clean",
-                  "compare_with": str(scan), "compare_source": "raw",
-                  "spacing": params.section_spacing, "thickness": params.section_thickness,
-                  "by_ring": params.by_ring, "fit": frame["fit"],
-                  "design_radius": params.design_radius,
-                  "centreline": frame["centreline"]}
-    lining = _lining_codes(res.method.scheme)
-    if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
-        sec_params.update(lining_only=True, lining_codes=lining)
-    if params.n_arcs is not None:
-        sec_params["n_arcs"] = params.n_arcs
-    if params.design is not None:       # the key holds the design file's content
-        sec_params["design"] = str(params.design)
-    k_sec = key_of("sections", res.keys["outputs"], res.ingest.sha256,
-                   {**{k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
-                       if k not in ("input", "compare_with", "centreline")},
-                    "frame_id": frame["frame_id"]})
-    secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
-        k_sec, str(cache / "sections" / k_sec),
-                                             {**sec_params, "run_id": k_sec})
-    timings["sections"] = time.perf_counter() - ts
-    for f in Path(secs["out"]).iterdir():
-        if not f.name.startswith("."):
-            _place(f, run / f.name)
-    if frame["new"]:
-        from tunnelclean.geometry.frame import load_alignment, write_reference
+        try:
+            progress_id = create_progress_artifact(0.0, description="tiles segmented")
+        except Exception:
+            progress_id = None
 
-        made = {"made_from": f"epoch {epoch}, run {run_id}", "source": frame["source"],
-                "fit": secs["fit"]}
-        ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made)
-        if ref["frame_id"] != frame["frame_id"]:
-            log.warning("another run made the tunnel's reference first; this epoch was cut in "
-                        "its own frame and will not compare with the others")
-    log.info("sections cut in %s (frame %s), %s fits: %s", frame["source"], frame["frame_id"],
-             secs["fit"], secs.get("fit_reason", ""))
-    from tunnelclean.labels import get_scheme
-    from tunnelclean.denoise.run import class_counts
+        def progress(event):
+            if _PROGRESS_SINK is not None:
+                _PROGRESS_SINK(event)
+            if progress_id is not None and event.stage == "inference" and event.total:
+                try:
+                    update_progress_artifact(progress_id, 100.0 * event.done / event.total)
+                except Exception:
+                    pass
 
-    record.update(
-        points=res.tiles.n, input_sha256=res.ingest.sha256, method=res.method.describe,
-        **class_counts(get_scheme(res.method.scheme), outs.counts),
-        outputs=names, sections="sections.parquet", qa=res.qa,
-        frame={"frame_id": frame["frame_id"], "source": frame["source"],
-               "reference": str(runs / params.tunnel / "reference")},
-        sections_fit=secs["fit"], sections_fit_reason=secs.get("fit_reason"),
-        stage_keys={**res.keys, "sections": k_sec})
-    if res.qa["status"] == "suspect":
-        log.warning("the result is suspect: %s", "; ".join(res.qa["reasons"]))
-    prev = find_previous(runs, params.tunnel, epoch)
-    if prev is not None and (prev / "sections.parquet").exists():
         ts = time.perf_counter()
-        cmp = compare_stage(str(prev / "sections.parquet"), str(run / "sections.parquet"),
-                            str(run / "comparison"), params.alert_threshold, secs["fit"])
-        timings["compare"] = time.perf_counter() - ts
-        record["comparison"] = {**cmp, "previous_run": str(prev),
-                                "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}
-    record["timings_s"] = timings
-    ts = time.perf_counter()
-    scheme = get_scheme(res.method.scheme)
-    rep = report_stage(str(run), record, dict(zip(scheme.codes, scheme.classes)),
-                       [scheme.codes[scheme.index(c)] for c in scheme.keep], params.report_points)
-    timings["report"] = time.perf_counter() - ts
-    record.update(reports={"html": Path(rep["report"]).name, "md": Path(rep["report_md"]).name},
-                  sections_summary=rep["sections_summary"])
-    record.update(status="complete", total_s=time.perf_counter() - t0, peak_rss_mb=peak_rss_mb(),
-                  finished=dt.datetime.now(dt.timezone.utc).isoformat())
-    tmp = run / ".run.json.tmp"
-    tmp.write_text(json.dumps(record, indent=1, default=str))
-    os.replace(tmp, run / "run.json")
-    index = index_stage(str(runs / params.tunnel))
-    log.info("inspection %s/%s done in %.1f s: %s", params.tunnel, epoch, record["total_s"], run)
-    return {"run_dir": str(run), **{k: record[k] for k in ("tunnel", "epoch", "run_id", "points",
-                                                            "counts_by_class", "total_s")},
-            "comparison": record.get("comparison"), "timings_s": timings, "qa": record["qa"],
-            "report": rep["report"], "index": index}
+        res = denoise_stages(RunRequest.of_inspection(params, scan), cache, params.refresh,
+                             progress=progress)
+        timings["denoise"] = time.perf_counter() - ts
+        outs = res.outputs
+        names = _names_for(scan, outs.names)
+        for kind, path in outs.paths.items():
+            _place(Path(path), run / names[kind])
+        ts = time.perf_counter()
+        frame = reference_frame(params, runs / params.tunnel, res.axis.centreline)
+        sec_params = {"input": str(run / names["clean"]), "source": "clean",
+                      "compare_with": str(scan), "compare_source": "raw",
+                      "spacing": params.section_spacing, "thickness": params.section_thickness,
+                      "by_ring": params.by_ring, "fit": frame["fit"],
+                      "design_radius": params.design_radius,
+                      "centreline": frame["centreline"]}
+        lining = _lining_codes(res.method.scheme)
+        if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
+            sec_params.update(lining_only=True, lining_codes=lining)
+        if params.n_arcs is not None:
+            sec_params["n_arcs"] = params.n_arcs
+        if params.design is not None:       # the key holds the design file's content
+            sec_params["design"] = str(params.design)
+        k_sec = key_of("sections", res.keys["outputs"], res.ingest.sha256,
+                       {**{k: file_hash(v) if k == "design" else v for k, v in sec_params.items()
+                           if k not in ("input", "compare_with", "centreline")},
+                        "frame_id": frame["frame_id"]})
+        _say("sections", 0)
+        secs = stage("sections", params.refresh, str(cache / "sections" / k_sec))(
+            k_sec, str(cache / "sections" / k_sec),
+                                                 {**sec_params, "run_id": k_sec})
+        timings["sections"] = time.perf_counter() - ts
+        _say("sections", 1)
+        for f in Path(secs["out"]).iterdir():
+            if not f.name.startswith("."):
+                _place(f, run / f.name)
+        if frame["new"]:
+            from tunnelclean.geometry.frame import load_alignment, write_reference
+
+            made = {"made_from": f"epoch {epoch}, run {run_id}", "source": frame["source"],
+                    "fit": secs["fit"]}
+            ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made)
+            if ref["frame_id"] != frame["frame_id"]:
+                log.warning("another run made the tunnel's reference first; this epoch was cut in "
+                            "its own frame and will not compare with the others")
+        log.info("sections cut in %s (frame %s), %s fits: %s", frame["source"], frame["frame_id"],
+                 secs["fit"], secs.get("fit_reason", ""))
+        from tunnelclean.labels import get_scheme
+        from tunnelclean.denoise.run import class_counts
+
+        record.update(
+            points=res.tiles.n, input_sha256=res.ingest.sha256, method=res.method.describe,
+            **class_counts(get_scheme(res.method.scheme), outs.counts),
+            outputs=names, sections="sections.parquet", qa=res.qa,
+            frame={"frame_id": frame["frame_id"], "source": frame["source"],
+                   "reference": str(runs / params.tunnel / "reference")},
+            sections_fit=secs["fit"], sections_fit_reason=secs.get("fit_reason"),
+            stage_keys={**res.keys, "sections": k_sec})
+        if res.qa["status"] == "suspect":
+            log.warning("the result is suspect: %s", "; ".join(res.qa["reasons"]))
+        prev = find_previous(runs, params.tunnel, epoch)
+        if prev is not None and (prev / "sections.parquet").exists():
+            ts = time.perf_counter()
+            _say("compare", 0)
+            cmp = compare_stage(str(prev / "sections.parquet"), str(run / "sections.parquet"),
+                                str(run / "comparison"), params.alert_threshold, secs["fit"])
+            timings["compare"] = time.perf_counter() - ts
+            _say("compare", 1)
+            record["comparison"] = {**cmp, "previous_run": str(prev),
+                                    "previous_epoch": json.loads((prev / "run.json").read_text())["epoch"]}
+        record["timings_s"] = timings
+        ts = time.perf_counter()
+        _say("report", 0)
+        scheme = get_scheme(res.method.scheme)
+        rep = report_stage(str(run), record, dict(zip(scheme.codes, scheme.classes)),
+                           [scheme.codes[scheme.index(c)] for c in scheme.keep], params.report_points)
+        timings["report"] = time.perf_counter() - ts
+        _say("report", 1)
+        record.update(reports={"html": Path(rep["report"]).name, "md": Path(rep["report_md"]).name},
+                      sections_summary=rep["sections_summary"])
+        record.update(status="complete", total_s=time.perf_counter() - t0, peak_rss_mb=peak_rss_mb(),
+                      finished=dt.datetime.now(dt.timezone.utc).isoformat())
+        tmp = run / ".run.json.tmp"
+        tmp.write_text(json.dumps(record, indent=1, default=str))
+        os.replace(tmp, run / "run.json")
+        index = index_stage(str(runs / params.tunnel))
+        log.info("inspection %s/%s done in %.1f s: %s", params.tunnel, epoch, record["total_s"], run)
+        return {"run_dir": str(run), **{k: record[k] for k in ("tunnel", "epoch", "run_id", "points",
+                                                                "counts_by_class", "total_s")},
+                "comparison": record.get("comparison"), "timings_s": timings, "qa": record["qa"],
+                "report": rep["report"], "index": index}
+    except BaseException as exc:
+        _record_failure(run, record, exc, t0)
+        raise
 
 
-def run_inspect(params: InspectParams) -> dict:
-    return inspect_flow.with_options(task_runner=dask_runner(params.workers, params.dask_address))(params)
+#: Where this process's inspection reports its stages (the CLI's progress display); a flow's
+#: parameters cannot carry a callable, and the flow runs in the process that calls it.
+_PROGRESS_SINK = None
+
+
+def _say(stage: str, done: int) -> None:
+    if _PROGRESS_SINK is not None:
+        from tunnelclean.denoise.sequence import Progress
+
+        _PROGRESS_SINK(Progress(stage, done))
+
+
+def run_inspect(params: InspectParams, progress=None) -> dict:
+    """Run the inspect flow here; ``progress`` gets each stage's
+    :class:`tunnelclean.denoise.sequence.Progress` events (the denoise stages, then sections,
+    compare and report)."""
+    global _PROGRESS_SINK
+    _PROGRESS_SINK = progress
+    try:
+        runner = dask_runner(params.workers, params.dask_address)
+        return inspect_flow.with_options(task_runner=runner)(params)
+    finally:
+        _PROGRESS_SINK = None

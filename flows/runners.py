@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["dask_runner", "deployment_runner", "local_workers"]
+__all__ = ["dask_runner", "deployment_runner", "local_workers", "local_cluster_kwargs"]
 
 
 def local_workers(requested: int | None = None) -> int:
@@ -22,10 +22,14 @@ def dask_runner(workers: int | None = None, address: str | None = None):
 
     if address:
         return DaskTaskRunner(address=address)
-    return DaskTaskRunner(cluster_kwargs={
-        "n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
-        "dashboard_address": None,
-    })
+    return DaskTaskRunner(cluster_kwargs=local_cluster_kwargs(workers))
+
+
+def local_cluster_kwargs(workers: int | None = None) -> dict:
+    """A local Dask cluster without a dashboard: its scheduler's HTTP server (health, metrics)
+    on a free port, not on 8787 (where a busy machine's other cluster warns on the console)."""
+    return {"n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
+            "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": ":0"}}
 
 
 def deployment_runner():

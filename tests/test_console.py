@@ -159,3 +159,97 @@ def test_inspect_summary_lists_the_run_folder(tmp_path):
                    "guard:     suspect (surface removed 40.0 %, 3 of 9 stations flagged)",
                    "with epoch d: 2 alert(s)", "time:      2.0 s"):
         assert needle in text, text
+
+
+@pytest.mark.server
+def test_inspect_errors_are_one_line_and_a_failed_run_says_failed(tmp_path, prefect_server):
+    """A missing scan: one line, exit 2, before any server starts (no run folder). A cloud that
+    is no tunnel fails inside the flow: still one line, and its run.json says failed with the
+    error, which the tunnel's index shows."""
+    runs = tmp_path / "runs"
+    base = [sys.executable, "-m", "tunnelclean_cli", "inspect", "--tunnel", "t1", "--epoch",
+            "2026-01", "--runs", str(runs)]
+    env = dict(os.environ, PREFECT_API_URL=prefect_server)
+    missing = subprocess.run(base + [str(tmp_path / "nope.laz")], cwd=REPO, env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert missing.returncode == 2 and "nope.laz" in missing.stderr
+    assert len((missing.stdout + missing.stderr).strip().splitlines()) == 1, missing.stderr
+    assert not runs.exists()
+    import numpy as np
+
+    from tunnelclean.io import PointCloud, write
+
+    rng = np.random.default_rng(0)
+    blob = write(tmp_path / "blob.laz", PointCloud(xyz=rng.normal(0, 3, (20_000, 3))
+                                                  + [512000.0, 5402000.0, 80.0]))
+    bad = subprocess.run(base + [str(blob)], cwd=REPO, env=env, capture_output=True, text=True,
+                         timeout=600)
+    lines = [ln for ln in (bad.stdout + bad.stderr).splitlines() if ln.strip()]
+    assert bad.returncode == 2 and "blob.laz" in bad.stderr and "Traceback" not in bad.stderr
+    # the stages' progress lines up to the one that failed, then the error's one line
+    assert lines[-1].startswith("error: ") and "blob.laz" in lines[-1], bad.stderr[-3000:]
+    assert all(ln.startswith("  ") for ln in lines[:-1]), bad.stderr[-3000:]
+    assert lines[:2] == ["  ingest ...", lines[1]] and "axis ..." in lines[-2]
+    rec = json.loads(next(runs.glob("t1/2026-01/*/run.json")).read_text())
+    assert rec["status"] == "failed" and "tunnel" in rec["error"]
+    assert "failed" in (runs / "t1" / "index.html").read_text()
+
+
+def test_the_command_line_turns_telemetry_off_wherever_it_is_run_from():
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DO_NOT_TRACK", "PREFECT_SERVER_ANALYTICS_ENABLED")}
+    code = ("import os, tunnelclean_cli; print(os.environ['DO_NOT_TRACK'], "
+            "os.environ['PREFECT_SERVER_ANALYTICS_ENABLED'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.stdout.split() == ["1", "false"], out.stderr
+
+
+def test_stage_progress_shows_each_stage_from_its_start():
+    from tunnelclean.console import stage_progress
+    from tunnelclean.denoise.sequence import Progress
+
+    buf = io.StringIO()
+    with stage_progress(stream=buf) as on:
+        on(Progress("ingest", 0))
+        assert buf.getvalue() == "  ingest ...\n"          # said when it starts, not at the end
+        on(Progress("ingest", 1))
+        on(Progress("inference", 0, 2))
+        on(Progress("inference", 1, 2))
+    text = buf.getvalue()
+    assert "ingest: done in" in text and "inference of 2 tiles ..." in text
+    assert "inference: tile 1/2" in text
+    tty = io.StringIO()
+    tty.isatty = lambda: True
+    with stage_progress(stream=tty) as on:
+        for ev in (Progress("axis", 0), Progress("axis", 1), Progress("inference", 0, 3),
+                   Progress("inference", 3, 3)):
+            on(ev)
+    out = tty.getvalue()
+    assert "axis" in out and "inference" in out and "3/3" in out and "ETA" in out
+
+
+def test_the_local_dask_cluster_takes_no_dashboard_port():
+    """A busy machine's other cluster holds 8787: ours must not warn about it on the console."""
+    import socket
+    import warnings
+
+    import distributed
+
+    from tunnelclean_flows.runners import local_cluster_kwargs
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen(1)
+    except OSError:
+        pass                                   # already held by someone: the same situation
+    try:
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            kw = {**local_cluster_kwargs(1), "processes": False}
+            with distributed.LocalCluster(**kw):
+                pass
+        assert not [w for w in seen if "8787" in str(w.message)]
+    finally:
+        holder.close()

@@ -82,8 +82,10 @@ def test_streamed_equals_in_memory_without_a_header_and_both_report_progress(
                           np.asarray(b.attributes["classification"]))
     assert runs["no"]["counts_by_code"] == runs["yes"]["counts_by_code"]
     n = len(runs["no"]["tiles"])
-    for s in ("no", "yes"):
-        assert seen[s] == [Progress("inference", i, n) for i in range(1, n + 1)], s
+    stages = [Progress(name, k) for name in ("ingest", "axis", "tiles") for k in (0, 1)]
+    tail = [Progress(name, k) for name in ("guard", "merge", "outputs") for k in (0, 1)]
+    for s in ("no", "yes"):      # every stage from its start, each tile's inference as it ends
+        assert seen[s] == stages + [Progress("inference", i, n) for i in range(0, n + 1)] + tail, s
 
 
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):

@@ -11,7 +11,8 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["LOG_LEVELS", "console_level", "orchestrator_logging", "progress", "inspect_summary"]
+__all__ = ["LOG_LEVELS", "console_level", "orchestrator_logging", "progress", "stage_progress",
+           "inspect_summary"]
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
@@ -138,6 +139,52 @@ def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | 
             yield step
     else:
         yield step
+
+
+@contextlib.contextmanager
+def stage_progress(stream=None) -> Iterator[Callable]:
+    """Progress of a run's stages from its first second: on a terminal a bar per stage (ingest,
+    axis, tiles, inference per tile, guard, merge, outputs, and an inspection's sections,
+    comparison and report) with count, rate, elapsed time and ETA; elsewhere one line as each
+    stage starts and ends (the inference: one per tile). Yields the callback for
+    :class:`tunnelclean.denoise.sequence.Progress` events."""
+    stream = stream or sys.stderr
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    started: dict[str, float] = {}
+    if tty:
+        from rich.console import Console
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        bar = Progress(TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(),
+                       TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                       console=Console(file=stream), transient=False)
+        tasks: dict[str, int] = {}
+
+        def on_event(ev) -> None:
+            if ev.stage not in tasks:
+                tasks[ev.stage] = bar.add_task(ev.stage, total=max(ev.total, 1))
+            bar.update(tasks[ev.stage], completed=ev.done, total=max(ev.total, 1))
+
+        with bar:
+            yield on_event
+        return
+
+    def on_event(ev) -> None:
+        now = time.perf_counter()
+        if ev.done == 0:
+            started[ev.stage] = now
+            text = f"{ev.stage} of {ev.total} tiles" if ev.total > 1 else ev.stage
+            print(f"  {text} ...", file=stream, flush=True)
+        elif ev.total > 1 or ev.stage == "inference":
+            took = now - started.get(ev.stage, now)
+            print(f"  {ev.stage}: tile {ev.done}/{ev.total} ({took:.0f} s)", file=stream,
+                  flush=True)
+        else:
+            print(f"  {ev.stage}: done in {now - started.get(ev.stage, now):.1f} s", file=stream,
+                  flush=True)
+
+    yield on_event
 
 
 def inspect_summary(res: dict, started: float | None = None) -> list[str]:

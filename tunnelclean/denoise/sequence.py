@@ -46,7 +46,7 @@ class Progress:
 
     stage: str
     done: int
-    total: int
+    total: int = 1
 
 
 #: What every route's ``progress`` callback receives.
@@ -448,15 +448,26 @@ class StageRunner(Protocol):
 def run_sequence(req: RunRequest, runner: StageRunner, progress: ProgressFn | None = None
                  ) -> DenoiseRun:
     """The denoise stages in order, each executed by ``runner``; ``progress`` gets a
-    :class:`Progress` as each tile's inference finishes."""
+    :class:`Progress` as each stage starts (done 0 of 1) and ends (1 of 1), and for the
+    inference 0 of N when the tiles are known, then one more as each tile's inference finishes."""
+    def say(stage: str, done: int, total: int = 1) -> None:
+        if progress:
+            progress(Progress(stage, done, total))
+
+    def staged(name: str, stage, *upstream):
+        say(name, 0)
+        res = runner.run(stage, *upstream)
+        say(name, 1)
+        return res
+
     method = runner.method(req.spec)
-    ingest = runner.run(IngestStage(req.input))
+    ingest = staged("ingest", IngestStage(req.input))
     voxel = decide_voxel(req.voxel, req.spec.method, method.voxel, req.sensor)
     axis_stage = AxisStage(req.input, ingest.sha256, req.curved, req.chunk_size, req.up)
-    axis = runner.run(axis_stage)
+    axis = staged("axis", axis_stage)
     tile_stage = TileStage(req.input, axis_stage.key, req.tile_length, req.margin, req.chunk_size,
                            method.features)
-    tiles = runner.run(tile_stage, axis)
+    tiles = staged("tiles", tile_stage, axis)
     origin = grid_origin(req.input, axis.world_min)
     jobs = []
     for t in tiles.tiles:
@@ -464,16 +475,16 @@ def run_sequence(req: RunRequest, runner: StageRunner, progress: ProgressFn | No
         jobs.append(TileJob(t, vs, InferenceStage(vs.key, t.index, req.spec, method.weights,
                                                   req.seed + t.index)))
     voxels, probs = [], []
+    say("inference", 0, len(jobs))
     for v, p in runner.run_tiles(jobs):
         voxels.append(v)
         probs.append(p)
-        if progress:
-            progress(Progress("inference", len(probs), len(jobs)))
-    qa = runner.run(QAStage(req.spec), tiles, voxels, probs)
+        say("inference", len(probs), len(jobs))
+    qa = staged("guard", QAStage(req.spec), tiles, voxels, probs)
     merge_stage = MergeStage([j.inference.key for j in jobs], method.scheme)
-    merged = runner.run(merge_stage, tiles, voxels, probs)
+    merged = staged("merge", merge_stage, tiles, voxels, probs)
     outputs_stage = OutputsStage(req.input, merge_stage.key, req.chunk_size, tuple(req.outputs))
-    outputs = runner.run(outputs_stage, merged)
+    outputs = staged("outputs", outputs_stage, merged)
     return DenoiseRun(request=req, method=method, ingest=ingest, voxel=voxel, grid_origin=origin,
                       axis=axis, tiles=tiles, voxels=voxels, probs=probs, qa=qa, merge=merged,
                       outputs=outputs, keys={"axis": axis_stage.key, "tile": tile_stage.key,

@@ -20,7 +20,7 @@ from tunnelclean.io.las import iter_las_chunks, read_las, write_las
 __all__ = [
     "PointCloud", "read", "write", "iter_chunks", "file_hash", "atomic_path", "check_coordinates",
     "check_input_file", "check_output_dir",
-    "READ_FORMATS", "format_of", "read_las", "write_las", "iter_las_chunks",
+    "READ_FORMATS", "format_of", "read_las", "write_las", "iter_las_chunks", "resolve_scan",
 ]
 
 READ_FORMATS = {
@@ -28,6 +28,23 @@ READ_FORMATS = {
     ".xyz": "text", ".txt": "text", ".csv": "text", ".pts": "text",
     ".npz": "npz", ".parquet": "parquet", ".pq": "parquet", ".e57": "e57",
 }
+
+
+def resolve_scan(path: str | Path) -> Path:
+    """The scan an inspection takes: ``path`` itself, or the one point cloud a folder holds; a
+    one-line error where there is no such file, no cloud or more than one, or a format no reader
+    takes."""
+    from tunnelclean.errors import InputFileError
+
+    path = Path(path)
+    if path.is_dir():
+        scans = sorted(p for p in path.iterdir() if p.suffix.lower() in READ_FORMATS)
+        if len(scans) != 1:
+            raise InputFileError(path, f"holds {len(scans)} point clouds; an inspection takes one")
+        path = scans[0]
+    check_input_file(path)
+    format_of(path)
+    return path
 
 
 def format_of(path: str | Path) -> str:

@@ -387,8 +387,11 @@ def _outputs(run: Path, record: dict) -> str:
     for name in ("run.json", "report.md", "table3.md", "centreline.json"):
         if (run / name).exists():
             items.append(("record", run / name))
+    # run.json is written again when the run completes, after this page: no size that would be
+    # the running record's
     lis = "".join(f"<li>{_e(kind)}: <a href='{_href(p, run)}'>{_e(p.relative_to(run).as_posix())}"
-                  f"</a> ({_size(p.stat().st_size)})</li>" for kind, p in items)
+                  f"</a>{'' if p.name == 'run.json' else f' ({_size(p.stat().st_size)})'}</li>"
+                  for kind, p in items)
     return f"<ul id='outputs'>{lis}</ul>"
 
 
@@ -628,7 +631,8 @@ def write_report(run_dir: str | Path, record: dict, class_names: dict[int, str],
 
 
 def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
-    """The complete runs under ``runs/<tunnel>/`` (folder, record) and the unreadable records."""
+    """The complete and failed runs under ``runs/<tunnel>/`` (folder, record) and the unreadable
+    records."""
     runs, bad = [], []
     for rj in sorted(tunnel_dir.glob("*/*/run.json")):
         try:
@@ -637,7 +641,7 @@ def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
             log.warning("%s: unreadable run record, left out of the index", rj)
             bad.append(rj)
             continue
-        if isinstance(rec, dict) and rec.get("status") == "complete":
+        if isinstance(rec, dict) and rec.get("status") in ("complete", "failed"):
             runs.append((rj.parent, rec))
     runs.sort(key=lambda r: (str(r[1].get("epoch", "")), str(r[1].get("finished", ""))),
               reverse=True)
@@ -651,6 +655,15 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
     runs, bad = _runs_of(base)
     rows = []
     for run, rec in runs:
+        if rec.get("status") == "failed":
+            finished = str(rec.get("finished", ""))[:19].replace("T", " ")
+            rows.append(f"<tr class='failed' data-epoch='{_e(rec.get('epoch'))}'>"
+                        f"<td class='nowrap'>{_e(rec.get('epoch'))}</td>"
+                        f"<td class='nowrap'>{_e(rec.get('run_id'))}</td>"
+                        f"<td class='nowrap'>{_e(finished)}</td><td></td>"
+                        f"<td class='status-suspect'>failed</td>"
+                        f"<td colspan='2'>{_e(rec.get('error', ''))}</td></tr>")
+            continue
         report = run / REPORT_NAME if (run / REPORT_NAME).is_file() else run / "report.md"
         qa = (rec.get("qa") or {}).get("status", "")
         cmp = rec.get("comparison") or {}
@@ -684,13 +697,13 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
     table = ("<table id='epochs'><tr><th>epoch</th><th>run (report)</th><th>finished (UTC)</th>"
              "<th>points</th><th>guard</th><th>good fits of stations, median radius</th>"
              "<th>headline change</th></tr>" + "".join(rows) + "</table>") if rows else \
-        "<p class='note'>No complete inspection run yet.</p>"
+        "<p class='note'>No inspection run yet.</p>"
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>Inspections of {_e(name)}</title>
 <style>{_CSS}</style></head><body>
 <header><h1>Inspections of {_e(name)}</h1></header>
 <main><section><h2>Epochs, newest first</h2>{table}{f"<ul class='note'>{note}</ul>" if note else ""}
-<p class="note">Rows with alerts are highlighted. Written
+<p class="note">Rows with alerts are highlighted; failed runs say why. Written
 {dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}.</p></section></main>
 </body></html>
 """
