@@ -3,4 +3,5 @@ import sys
 
 from tunnelclean_cli.commands import app
 
-sys.exit(app())
+if __name__ == "__main__":    # not when a spawned worker process imports this as __mp_main__
+    sys.exit(app())

@@ -231,3 +231,24 @@ def test_invert_arc_closes_the_chain(rng):
     chain = chain_from_row(closed.to_row())
     assert chain.closed
     assert np.sqrt(np.mean(chain.distance(xy)[0] ** 2)) == pytest.approx(closed.rmse, rel=1e-3)
+
+
+def test_many_arcs_fits_run_in_worker_processes_with_the_same_rows(monkeypatch):
+    """Chains of arcs take seconds each on a rough lining: 24 or more go to worker processes,
+    and give exactly the rows of the fits in this process."""
+    from tunnelclean.geometry.sections import Section
+    from tunnelclean.synth.deformed import deformed_profile, ring_points
+
+    rng = np.random.default_rng(8)
+    prof = deformed_profile("horseshoe")
+    secs = [Section(float(k), None, ring_points(prof, 0.03, 0.001, rng), np.zeros(3),
+                    np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), 0.1) for k in range(24)]
+    monkeypatch.setenv("TUNNELCLEAN_FIT_WORKERS", "1")
+    serial = fit_sections(secs, fit="arcs", n_arcs=3)
+    monkeypatch.setenv("TUNNELCLEAN_FIT_WORKERS", "2")
+    from tunnelclean.geometry import sections as mod
+
+    assert mod._fit_workers("arcs", len(secs)) == 2
+    parallel = fit_sections(secs, fit="arcs", n_arcs=3)
+    assert [r["station"] for r in parallel] == [r["station"] for r in serial]
+    assert pd.DataFrame(parallel).equals(pd.DataFrame(serial))

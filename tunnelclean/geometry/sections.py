@@ -8,7 +8,7 @@ station (left / up axes of the centreline frame) before fitting.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -106,9 +106,40 @@ def fit_sections(sections: list[Section], fit: str = "circle", robust: str | Non
     """One row per section (see :data:`tunnelclean_schemas.tables.SECTIONS`). A fit whose RMSE
     exceeds ``poor_rmse`` (m) keeps its numbers but is flagged ``poor_fit``: the shape is not a
     circle (or ellipse, or chain of ``n_arcs`` arcs), or clutter remains."""
+    if mask_fn is not None:          # masked once here: the fits see only the kept points
+        sections = [replace(sec, xy=sec.xy[mask_fn(sec)]) for sec in sections]
+    args = (fit, robust, design_radius, None, min_points, poor_rmse, n_arcs, invert)
+    n = _fit_workers(fit, len(sections))
+    if n > 1:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        parts = [sections[k::n] for k in range(n)]
+        # spawn, not fork: the caller may hold threads (a Prefect flow, a Dask client)
+        with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+            done = list(pool.map(_fit_rows, parts, [args] * n))
+        rows = [None] * len(sections)
+        for k, part in enumerate(done):
+            rows[k::n] = part
+        return rows
+    return _fit_rows(sections, args)
+
+
+def _fit_rows(sections: list[Section], args: tuple) -> list[dict]:
     with one_blas_thread():
-        return [_fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse,
-                         n_arcs, invert) for sec in sections]
+        return [_fit_row(sec, *args) for sec in sections]
+
+
+def _fit_workers(fit: str, n_sections: int) -> int:
+    """Processes for the fits: chains of arcs take seconds each on a rough lining, so many of
+    them go to the machine's cores (``TUNNELCLEAN_FIT_WORKERS`` caps it; 1: in this process);
+    circles and ellipses take milliseconds and stay here."""
+    import os
+
+    if fit != "arcs" or n_sections < 24:
+        return 1
+    cap = int(os.environ.get("TUNNELCLEAN_FIT_WORKERS", "4") or 1)
+    return max(1, min(cap, os.cpu_count() or 1, n_sections // 12))
 
 
 def choose_fit(sections: list[Section], mask_fn=None, min_points: int = 20, sample: int = 9,
