@@ -543,7 +543,11 @@ def demo(params):
                                             workers=1, overwrite=True))
     laz = src / man["samples"][0]["laz"]
     typer.echo(f"generated {laz} ({man['total_points']:,} points, curved, known truth)")
-    summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=params.model, overwrite=True))
+    from tunnelclean.console import stage_progress
+
+    with stage_progress() as on_event:
+        summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=params.model,
+                                    overwrite=True), progress=on_event)
     _print_denoise(summary, out / "cleaned")
     scheme = get_scheme(summary["scheme"])
     truth = scheme.codes_to_index(read(laz).attributes["classification"])
