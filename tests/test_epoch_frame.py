@@ -179,34 +179,32 @@ def test_angle_windows_wrap_round_and_nonsense_is_refused(tmp_path):
         assert r.exit_code == 2, (bad, r.output)
 
 
-@pytest.mark.server
-def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, tiny_model,
-                                                                tmp_path, prefect_server):
-    """Three inspections of one tunnel: the scan; the same bytes under another name (every
-    stage from the cache); the scan moved down 5 mm as a whole. The second's outputs carry its
-    own name and are its own files; the third shows the 5 mm as a crown and centre change,
-    which each epoch's own axis (moving with the tunnel) would hide."""
-    import json
-    import os
-    import shutil
-    from pathlib import Path
-
-    import laspy
-
+def _inspections(small_tunnel, tiny_model, runs):
     from tunnelclean_flows.inspection import run_inspect
     from tunnelclean_schemas.inspect import InspectParams
-
-    renamed = shutil.copy(small_tunnel, tmp_path / "renamed.laz")
-    las = laspy.read(small_tunnel)
-    las.z = las.z - 0.005
-    las.write(tmp_path / "moved.laz")
-    runs = tmp_path / "runs"
 
     def inspect(scan, epoch):
         return run_inspect(InspectParams(input=scan, tunnel="t1", epoch=epoch, runs=runs,
                                          model=str(tiny_model), tile_length=8.0, workers=1,
                                          section_spacing=2.0))
 
+    return inspect
+
+
+@pytest.mark.server
+def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, tiny_model,
+                                                                tmp_path, prefect_server):
+    """Two inspections of one tunnel: the scan, then the same bytes under another name (every
+    stage from the cache). The first makes the tunnel's reference; the second is cut in it, and
+    its outputs carry its own name and are its own files."""
+    import json
+    import os
+    import shutil
+    from pathlib import Path
+
+    renamed = shutil.copy(small_tunnel, tmp_path / "renamed.laz")
+    runs = tmp_path / "runs"
+    inspect = _inspections(small_tunnel, tiny_model, runs)
     a = inspect(small_tunnel, "2026-01")
     ref = json.loads((runs / "t1" / "reference" / "reference.json").read_text())
     assert ref["fit"] == "circle" and "2026-01" in ref["made_from"]
@@ -217,14 +215,28 @@ def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, ti
         placed = Path(b["run_dir"]) / name
         assert not os.path.samefile(placed, next(Path(a["run_dir"]).glob(f"*{name[7:]}")))
     assert rec_b["frame"]["frame_id"] == ref["frame_id"] and "reference" in rec_b["frame"]["source"]
-    assert b["comparison"]["alerts"] == 0
-    c = inspect(tmp_path / "moved.laz", "2026-03")
-    cmp = c["comparison"]
-    assert cmp["previous_epoch"] == "2026-02" and cmp["fit"] == "circle"
+    assert b["comparison"]["alerts"] == 0 and b["comparison"]["fit"] == "circle"
+    md = (Path(b["run_dir"]) / "report.md").read_text()
+    assert "reference frame" in md and ref["frame_id"] in md
+
+
+@pytest.mark.slow       # about 60 s: a third denoise of the tunnel; in make test-all
+@pytest.mark.server
+def test_an_inspection_of_the_tunnel_moved_down_shows_the_move(small_tunnel, tiny_model,
+                                                               tmp_path, prefect_server):
+    """The scan moved down 5 mm as a whole: the inspect flow shows the 5 mm as a crown and
+    centre change, which each epoch's own axis (moving with the tunnel) would hide."""
+    import laspy
+
+    las = laspy.read(small_tunnel)
+    las.z = las.z - 0.005
+    las.write(tmp_path / "moved.laz")
+    inspect = _inspections(small_tunnel, tiny_model, tmp_path / "runs")
+    inspect(small_tunnel, "2026-01")
+    cmp = inspect(tmp_path / "moved.laz", "2026-03")["comparison"]
+    assert cmp["previous_epoch"] == "2026-01" and cmp["fit"] == "circle"
     assert cmp["median_d_crown_mm"] == pytest.approx(-5.0, abs=1.0)
     ch = pq.read_table(cmp["table"]).to_pandas()
     assert np.abs(ch.d_crown + 0.005).max() < 0.0005          # every station, absolute
     assert np.median(ch.dy_c) == pytest.approx(-0.005, abs=0.001)
     assert np.abs(np.median(ch.dr)) < 0.001
-    md = (Path(c["run_dir"]) / "report.md").read_text()
-    assert "reference frame" in md and ref["frame_id"] in md
