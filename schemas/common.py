@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 __all__ = ["Strict", "Range", "sample", "Fraction", "Positive", "NonNeg", "VoxelSize",
-           "VOXEL_RANGE", "InputFile", "OutputDir", "SlabStride", "MIN_STRIDE", "check_tiling",
+           "VOXEL_RANGE", "check_metres", "InputFile", "OutputDir", "SlabStride", "MIN_STRIDE", "check_tiling",
            "MIN_TILE_LENGTH", "MAX_TILE_OVERLAP", "UpAxis", "up_axis_vector", "UP_HELP"]
 
 Positive = Annotated[float, Field(gt=0)]
@@ -21,13 +21,18 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 VOXEL_RANGE = (0.001, 0.5)
 
 
-def _voxel_size(v: float) -> float:
-    lo, hi = VOXEL_RANGE
+def check_metres(v: float, bounds: tuple[float, float], what: str, why: str) -> float:
+    """``v`` (m) within ``bounds``, or a ValueError naming ``what`` and saying ``why``."""
+    lo, hi = bounds
     if not lo <= v <= hi:           # also refuses NaN
-        raise ValueError(f"voxel size {v:g} m is outside {lo:g} to {hi:g} m (1 mm to 50 cm): "
-                         "smaller explodes the voxel count, larger merges the lining with its "
-                         "surroundings; typical sizes are 0.01 (photogrammetry) to 0.08 m (TLS)")
+        raise ValueError(f"{what} {v:g} m is outside {lo:g} to {hi:g} m (1 mm to 50 cm): {why}")
     return v
+
+
+def _voxel_size(v: float) -> float:
+    return check_metres(v, VOXEL_RANGE, "voxel size",
+                        "smaller explodes the voxel count, larger merges the lining with its "
+                        "surroundings; typical sizes are 0.01 (photogrammetry) to 0.08 m (TLS)")
 
 
 #: A voxel size in metres, within :data:`VOXEL_RANGE`.

@@ -13,7 +13,7 @@ from pydantic import AfterValidator, Field, model_validator
 from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.classes import SchemeName
 from tunnelclean_schemas.common import (Fraction, FractionRange, NonNeg, NonNegRange, Positive,
-                            PositiveRange, Range, Strict)
+                            PositiveRange, Range, Strict, check_metres)
 
 __all__ = [
     "Arc", "ProfileParams", "AlignmentParams", "PoseParams", "DensityParams", "CavityParams",
@@ -31,12 +31,10 @@ RESOLUTION_RANGE = (0.001, 0.5)
 
 
 def _resolution(v):
-    lo, hi = RESOLUTION_RANGE
     for x in (v if isinstance(v, tuple) else (v,)):
-        if not lo <= x <= hi:           # also refuses NaN
-            raise ValueError(f"resolution {x:g} m is outside {lo:g} to {hi:g} m (1 mm to 50 cm): "
-                             "the point count grows with 1 / resolution squared (0.01 m over a "
-                             "40 m metro tunnel: about 9 million points)")
+        check_metres(x, RESOLUTION_RANGE, "resolution",
+                     "the point count grows with 1 / resolution squared (0.01 m over a 40 m "
+                     "metro tunnel: about 9 million points)")
     return v
 
 

@@ -306,10 +306,11 @@ def compare_epochs(p: CompareParams) -> dict:
     fit = p.fit or _common_fit(p, old, new)
     out.mkdir(parents=True, exist_ok=True)
     for name, df in (("old", old), ("new", new)):
+        held = sorted(set(df.fit.dropna()))
         df.drop(df[df.fit != fit].index, inplace=True)
         if df.empty:
             raise InputFileError(getattr(p, name), f"has no {fit} fits",
-                                 f"pass the --fit it holds ({', '.join(_fits_of(p, name))})")
+                                 f"pass the --fit it holds ({', '.join(held)})")
     # one source on both sides: an inspection's table holds the clean cloud's fits and the raw's
     common = [s for s in dict.fromkeys(new.source) if s in set(old.source)]
     src = p.source or (common[0] if common else None)
@@ -433,10 +434,6 @@ def _common_frame(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str
 
 
 _FIT_ORDER = ("arcs", "circle", "ellipse")
-
-
-def _fits_of(p: CompareParams, name: str) -> list[str]:
-    return sorted(set(_read_sections(getattr(p, name)).fit.dropna()))
 
 
 def _common_fit(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str:
