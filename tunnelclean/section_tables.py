@@ -15,7 +15,7 @@ from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
-from tunnelclean.io import atomic_path, file_hash, read
+from tunnelclean.io import atomic_path, check_input_file, file_hash, read
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
@@ -400,6 +400,7 @@ def _read_sections(path: Path) -> pd.DataFrame:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    check_input_file(path)
     try:
         df = pq.read_table(path).to_pandas()
     except (OSError, pa.ArrowInvalid) as exc:
