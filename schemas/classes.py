@@ -11,15 +11,12 @@ from __future__ import annotations
 
 from typing import Literal
 
+from tunnelclean.io.las import CLASS_NAMES    # LAS code -> its name in the labelled output's VLR
+
 __all__ = ["CLASS_CODES", "CLASS_NAMES", "COMPONENTS", "COMPONENT_CLASS", "SCHEME_TABLE",
            "SchemeName"]
 
 CLASS_CODES = {"lining": 64, "pavement": 2, "noise": 7, "ancillary": 65}
-
-#: What each LAS code means, as the LAS 1.4 Classification Lookup VLR names it (15 characters
-#: at most): written into every labelled LAS/LAZ so viewers show names, not numbers. Letters
-#: and spaces only: laspy's parser of this VLR drops every other character.
-CLASS_NAMES = {64: "lining", 65: "ancillary", 2: "pavement track", 7: "noise"}
 
 #: Fine-grained component ids carried by synthetic samples (extra dimension ``component``).
 COMPONENTS = {

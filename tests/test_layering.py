@@ -24,11 +24,13 @@ PACKAGES = {"tunnelclean": "tunnelclean", "tunnelclean_cli": "cli", "tunnelclean
 NOT_IN_CORE = ("prefect", "prefect_dask", "typer", "tunnelclean_flows", "tunnelclean_tasks",
                "tunnelclean_cli")
 
-#: The core modules the parameter models may use: the exception tree, the shared defaults and
+#: The core modules the parameter models may use: the exception tree, the shared defaults,
 #: the file-system checks their validators run (a folder given as a cloud, an unwritable
-#: output, a full disk). Nothing else of the core: the arrow runs from the core to schemas.
+#: output, a full disk) and the class names the LAS writer puts in its lookup VLR. Nothing else
+#: of the core: the arrow runs from the core to schemas.
 SCHEMA_FOUNDATION = {"tunnelclean", "tunnelclean.errors", "tunnelclean.defaults",
-                     "tunnelclean.io", "tunnelclean.io.common", "tunnelclean.io.publish"}
+                     "tunnelclean.io", "tunnelclean.io.common", "tunnelclean.io.publish",
+                     "tunnelclean.io.las"}
 
 #: Numerical libraries: a flow that imports one holds logic beyond wiring.
 ARRAY_LIBS = ("numpy", "scipy", "pandas", "pyarrow", "torch", "open3d", "laspy", "sklearn")
@@ -140,6 +142,27 @@ def test_no_import_cycle_runs_through_schemas():
             if m not in seen:
                 seen.add(m)
                 todo.extend(_edges(m))
+
+
+def test_the_foundation_of_schemas_imports_no_schema():
+    """Schemas build on tunnelclean.io (and the rest of their foundation), never the reverse:
+    nothing the foundation imports, directly or through other modules, at module top or inside
+    a function, is a schema module. Importing any io module runs the whole io package, so every
+    io module counts as foundation."""
+    start = SCHEMA_FOUNDATION | {m for m in MODULES if _within(m, ["tunnelclean.io"])}
+    via, todo = {m: None for m in start}, sorted(start)
+    while todo:
+        m = todo.pop()
+        for e in sorted(_edges(m)):
+            if e not in via:
+                via[e] = m
+                todo.append(e)
+
+    def chain(m):
+        return chain(via[m]) + [m] if via[m] else [m]
+
+    bad = [" -> ".join(chain(m)) for m in sorted(via) if _within(m, ["tunnelclean_schemas"])]
+    assert not bad
 
 
 def test_schemas_import_no_flows_tasks_or_cli():

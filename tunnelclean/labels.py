@@ -50,12 +50,6 @@ class ClassScheme:
     def index_to_codes(self, index: np.ndarray) -> np.ndarray:
         return np.asarray(self.codes, dtype=np.uint8)[np.asarray(index)]
 
-    def keep_mask(self, index: np.ndarray) -> np.ndarray:
-        keep = np.zeros(self.num_classes, dtype=bool)
-        for name in self.keep:
-            keep[self.index(name)] = True
-        return keep[np.asarray(index)]
-
 
 #: Every scheme of the class-code table, by name.
 SCHEMES = {name: ClassScheme(name=name, **spec) for name, spec in SCHEME_TABLE.items()}

@@ -16,7 +16,7 @@ from tunnelclean.errors import (DiskFullError, InputFileError, InvalidCoordinate
 __all__ = ["atomic_path", "disk_full_as_error", "is_disk_full", "check_coordinates", "check_origin",
            "file_hash", "check_input_file",
            "check_not_a_directory", "check_output_dir", "check_writable", "check_room",
-           "nearest_existing", "MAX_COORDINATE"]
+           "nearest_existing", "MAX_COORDINATE", "float32_origin", "to_local"]
 
 #: Largest coordinate magnitude (m) a cloud may hold: ten times the Earth's circumference. Larger
 #: ones come from a damaged scale, offset or origin, and overflow the float32 tile frames.
@@ -108,6 +108,35 @@ def check_coordinates(path: Path, xyz: np.ndarray, origin=None) -> None:
             path, f"{len(bad)} point(s) lie more than {MAX_COORDINATE:g} m from the coordinate "
             f"origin (first at index {bad[0]})",
             "coordinates that large come from a damaged scale, offset or origin; repair the file")
+
+
+def float32_origin(xyz) -> np.ndarray:
+    """The local origin float32 coordinates are stored against (metres): the minimum corner of
+    ``xyz`` (points ``(n, 3)`` or a corner ``(3,)``) rounded down to whole metres, so the offsets
+    are at most the cloud's extent and keep millimetres on georeferenced coordinates."""
+    return np.floor(np.min(np.reshape(np.asarray(xyz, dtype=np.float64), (-1, 3)), axis=0))
+
+
+def to_local(xyz: np.ndarray, dtype=np.float64, origin=None,
+             base=None) -> tuple[np.ndarray, np.ndarray]:
+    """``xyz`` (metres, relative to ``base``; default: world coordinates) re-expressed relative
+    to ``origin``, and that origin: float32 offsets when ``dtype`` is float32, float64 otherwise.
+    Without ``origin``, float32 takes :func:`float32_origin` and float64 keeps ``base``'s frame
+    (the array itself, no copy, where nothing moves)."""
+    base = np.zeros(3) if base is None else np.asarray(base, dtype=np.float64)
+    single = np.dtype(dtype) == np.float32
+    if origin is None:
+        if not single:
+            return xyz, base
+        shift = float32_origin(xyz)
+        origin = base + shift
+    else:
+        origin = np.asarray(origin, dtype=np.float64)
+        shift = origin - base
+    if not single and not np.any(shift):
+        return xyz, origin
+    out = xyz - shift
+    return (out.astype(np.float32) if single else out), origin
 
 
 def check_origin(path: Path, origin) -> np.ndarray:

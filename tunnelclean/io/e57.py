@@ -13,7 +13,7 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError, UnsupportedFormatError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import check_coordinates
+from tunnelclean.io.common import check_coordinates, to_local
 
 __all__ = ["read_e57", "INSTALL_HINT"]
 
@@ -93,12 +93,7 @@ def read_e57(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> 
     if not all(k in out for k in ("red", "green", "blue")):
         for k in ("red", "green", "blue"):
             out.pop(k, None)
-    if np.dtype(dtype) == np.float32:
-        origin = np.floor(world.min(axis=0)) if origin is None else np.asarray(origin, float)
-        xyz_out = (world - origin).astype(np.float32)
-    else:
-        origin = np.zeros(3) if origin is None else np.asarray(origin, float)
-        xyz_out = world - origin if np.any(origin) else world
+    xyz_out, origin = to_local(world, dtype, origin)
     return PointCloud(xyz=xyz_out, origin=origin, attributes=out, path=path)
 
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import copy
 import logging
+import threading
+from collections import OrderedDict
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -10,11 +12,12 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import MAX_COORDINATE, atomic_path, check_coordinates
+from tunnelclean.io.common import (MAX_COORDINATE, atomic_path, check_coordinates, float32_origin,
+                                   to_local)
 
 __all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header", "check_header",
            "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format",
-           "class_lookup_vlr", "add_class_lookup", "read_class_lookup"]
+           "CLASS_NAMES", "class_lookup_vlr", "add_class_lookup", "read_class_lookup"]
 
 log = logging.getLogger(__name__)
 
@@ -46,13 +49,11 @@ def _attributes_of(las):
 
 
 def _xyz_of(rec, header, dtype, origin):
-    """Scaled coordinates from a point record; float32 coordinates are relative to ``origin``."""
+    """Scaled coordinates from a point record, relative to ``origin`` (:func:`to_local`)."""
     xyz = np.empty((len(rec), 3), dtype=np.float64)
     for i, d in enumerate(_COORDS):
         xyz[:, i] = np.asarray(rec[d], dtype=np.float64) * header.scales[i] + header.offsets[i]
-    if np.dtype(dtype) == np.float64 and not np.any(origin):
-        return xyz
-    return (xyz - origin).astype(dtype)
+    return to_local(xyz, dtype, origin)[0]
 
 
 def check_header(path: Path, header) -> None:
@@ -79,7 +80,35 @@ def check_header(path: Path, header) -> None:
 
 
 def read_header(path: Path):
-    """The LAS/LAZ header alone (no points read); a damaged file raises CorruptFileError."""
+    """The LAS/LAZ header alone (no points read); a damaged file raises CorruptFileError.
+
+    A run asks for its input's header at several stages: the file is opened once per version of
+    it (resolved path, inode, size, modification time), and each caller gets its own copy."""
+    try:
+        st = Path(path).stat()
+        key = (str(Path(path).resolve()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    except OSError:
+        return _open_header(path)         # no such file: the reader's error names it
+    with _HEADERS_LOCK:
+        header = _HEADERS.get(key)
+        if header is not None:
+            _HEADERS.move_to_end(key)
+    if header is None:
+        header = _open_header(path)
+        with _HEADERS_LOCK:
+            _HEADERS[key] = header
+            while len(_HEADERS) > _HEADERS_KEPT:
+                _HEADERS.popitem(last=False)
+    return copy.deepcopy(header)
+
+
+#: The headers :func:`read_header` has read, by file version, the most recent last.
+_HEADERS: OrderedDict = OrderedDict()
+_HEADERS_KEPT = 32
+_HEADERS_LOCK = threading.Lock()
+
+
+def _open_header(path):
     import laspy
 
     try:
@@ -90,11 +119,20 @@ def read_header(path: Path):
 
 
 def default_origin(header) -> np.ndarray:
-    """A local origin for float32 coordinates: the header's bounding-box minimum rounded to metres."""
+    """A local origin for float32 coordinates, known before any point is read: the header's
+    bounding-box minimum (its offsets where that is not finite), :func:`float32_origin`."""
     mins = np.asarray(header.mins, dtype=np.float64)
     if not np.all(np.isfinite(mins)):
         mins = np.asarray(header.offsets, dtype=np.float64)
-    return np.floor(mins)
+    return float32_origin(mins)
+
+
+def _origin_for(header, dtype, origin) -> np.ndarray:
+    """The origin a read of this file is relative to: ``origin`` when given, else the header's
+    :func:`default_origin` for float32 and zero for float64."""
+    if origin is not None:
+        return np.asarray(origin, dtype=np.float64)
+    return default_origin(header) if np.dtype(dtype) == np.float32 else np.zeros(3)
 
 
 def read_las(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> PointCloud:
@@ -110,10 +148,7 @@ def read_las(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> 
         raise EmptyCloudError(path, "the file holds zero points")
     if len(las.points) < las.header.point_count:
         raise _truncated(path, las.header.point_count, len(las.points))
-    if np.dtype(dtype) == np.float32:
-        origin = default_origin(las.header) if origin is None else np.asarray(origin, float)
-    else:
-        origin = np.zeros(3) if origin is None else np.asarray(origin, float)
+    origin = _origin_for(las.header, dtype, origin)
     xyz = _xyz_of(las.points, las.header, dtype, origin)
     check_coordinates(path, xyz, origin)
     return PointCloud(xyz=xyz, origin=origin, attributes=_attributes_of(las), path=Path(path), las=las)
@@ -133,9 +168,7 @@ def iter_las_chunks(path: Path, chunk_size: int = 2_000_000, dtype=np.float64,
         if header.point_count == 0:
             raise EmptyCloudError(path, "the file holds zero points")
         check_header(path, header)
-        if origin is None:
-            origin = default_origin(header) if np.dtype(dtype) == np.float32 else np.zeros(3)
-        origin = np.asarray(origin, dtype=np.float64)
+        origin = _origin_for(header, dtype, origin)     # one origin for every chunk
         seen = 0
         try:
             for rec in reader.chunk_iterator(chunk_size):
@@ -178,15 +211,22 @@ def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 
 CLASS_LOOKUP_USER_ID, CLASS_LOOKUP_RECORD_ID = "LASF_Spec", 0
 _LOOKUP_ENTRY = np.dtype([("code", "u1"), ("description", "S15")])
 
+#: What each LAS code tunnelclean writes means, as the Classification Lookup VLR names it (15
+#: characters at most): written into every labelled LAS/LAZ so viewers show names, not numbers.
+#: Letters and spaces only: laspy's parser of this VLR drops every other character. The class
+#: table (tunnelclean_schemas.classes) shows it as its CLASS_NAMES; it lives with the writer
+#: because the schemas build on tunnelclean.io, never the reverse.
+CLASS_NAMES = {64: "lining", 65: "ancillary", 2: "pavement track", 7: "noise"}
+
 
 def class_lookup_vlr(names: dict[int, str] | None = None):
     """The Classification Lookup VLR naming ``names`` (code -> text of at most 15 ASCII
-    characters; default: the tunnelclean codes, tunnelclean_schemas.classes.CLASS_NAMES); unused entries
-    carry their code and an empty description."""
+    characters; default: the tunnelclean codes, :data:`CLASS_NAMES`); unused entries carry
+    their code and an empty description."""
     import laspy
 
     if names is None:
-        from tunnelclean_schemas.classes import CLASS_NAMES as names
+        names = CLASS_NAMES
     table = np.zeros(256, dtype=_LOOKUP_ENTRY)
     table["code"] = np.arange(256)
     for code, text in names.items():

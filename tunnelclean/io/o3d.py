@@ -7,7 +7,7 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates
+from tunnelclean.io.common import atomic_path, check_coordinates, to_local
 
 __all__ = ["read_o3d", "write_o3d"]
 
@@ -39,12 +39,7 @@ def read_o3d(path: Path, dtype=np.float64, origin: np.ndarray | None = None) -> 
                 attrs[c] = arr[:, i]
         else:
             attrs[key] = arr[:, 0] if arr.ndim == 2 and arr.shape[1] == 1 else arr
-    if np.dtype(dtype) == np.float32:
-        origin = np.floor(xyz.min(axis=0)) if origin is None else np.asarray(origin, float)
-        xyz = (xyz - origin).astype(np.float32)
-    else:
-        origin = np.zeros(3) if origin is None else np.asarray(origin, float)
-        xyz = xyz - origin if np.any(origin) else xyz
+    xyz, origin = to_local(xyz, dtype, origin)
     return PointCloud(xyz=xyz, origin=origin, attributes=attrs, path=path)
 
 

@@ -9,18 +9,17 @@ import numpy as np
 
 from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates, check_origin
+from tunnelclean.io.common import atomic_path, check_coordinates, check_origin, to_local
 
 __all__ = ["read_npz", "write_npz", "read_parquet", "write_parquet"]
 
 
-def _local(path, xyz, origin, dtype):
-    origin = check_origin(path, origin)
-    check_coordinates(path, xyz, origin)
-    if np.dtype(dtype) == np.float32:
-        new_origin = np.floor(xyz.min(axis=0)) + origin
-        return (xyz - (new_origin - origin)).astype(np.float32), new_origin
-    return xyz, origin
+def _local(path, xyz, recorded, dtype, origin=None):
+    """``xyz`` stored relative to the file's ``recorded`` origin, checked, then relative to
+    ``origin`` (:func:`tunnelclean.io.common.to_local`)."""
+    recorded = check_origin(path, recorded)
+    check_coordinates(path, xyz, recorded)
+    return to_local(xyz, dtype, origin, base=recorded)
 
 
 def read_npz(path: Path, dtype=np.float64, origin=None) -> PointCloud:
@@ -41,7 +40,7 @@ def read_npz(path: Path, dtype=np.float64, origin=None) -> PointCloud:
         raise CorruptFileError(path, f"'xyz' has shape {xyz.shape}, expected (n, 3)")
     if len(xyz) == 0:
         raise EmptyCloudError(path, "the file holds zero points")
-    xyz, org = _local(path, xyz, data.pop("origin", np.zeros(3)), dtype)
+    xyz, org = _local(path, xyz, data.pop("origin", np.zeros(3)), dtype, origin)
     bad = [k for k, v in data.items() if np.ndim(v) == 0 or len(v) != len(xyz)]
     if bad:
         raise CorruptFileError(path, f"arrays {bad} do not have one value per point "
@@ -82,7 +81,7 @@ def read_parquet(path: Path, dtype=np.float64, origin=None) -> PointCloud:
         raise CorruptFileError(path, "its tunnelclean.origin metadata is not JSON",
                                "the file is damaged; write it again") from None
     xyz = np.stack([table.column(c).to_numpy() for c in "xyz"], axis=1).astype(np.float64)
-    xyz, org = _local(path, xyz, org, dtype)
+    xyz, org = _local(path, xyz, org, dtype, origin)
     attrs = {c: table.column(c).to_numpy() for c in cols if c not in ("x", "y", "z")}
     return PointCloud(xyz=xyz, origin=org, attributes=attrs, path=path)
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from tunnelclean.errors import ColumnCountError, CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
-from tunnelclean.io.common import atomic_path, check_coordinates
+from tunnelclean.io.common import atomic_path, check_coordinates, to_local
 
 __all__ = ["read_text", "write_text", "default_column_names"]
 
@@ -108,12 +108,7 @@ def _xyz_columns(path: Path, cols: list[str]) -> list[str]:
 
 
 def _finish(path, xyz, attrs, dtype, origin) -> PointCloud:
-    if np.dtype(dtype) == np.float32:
-        origin = np.floor(xyz.min(axis=0)) if origin is None else np.asarray(origin, float)
-        xyz = (xyz - origin).astype(np.float32)
-    else:
-        origin = np.zeros(3) if origin is None else np.asarray(origin, float)
-        xyz = xyz - origin if np.any(origin) else xyz
+    xyz, origin = to_local(xyz, dtype, origin)
     return PointCloud(xyz=xyz, origin=origin, attributes=attrs, path=Path(path))
 
 
