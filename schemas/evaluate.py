@@ -3,10 +3,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from tunnelclean.errors import ConfigError
 from tunnelclean_schemas.classes import SchemeName
 from tunnelclean_schemas.common import OutputDir, Strict
+from tunnelclean_schemas.methods import parse_token
 
 __all__ = ["EvaluateParams", "DEFAULT_METHODS", "default_methods"]
 
@@ -43,4 +45,16 @@ class EvaluateParams(Strict):
         if self.methods is None:
             self.methods = default_methods(self.scheme)
         return self
+
+    @field_validator("methods")
+    @classmethod
+    def _registered(cls, methods):
+        """Every token names a registered method with at most the options it takes, checked
+        before any method runs."""
+        for token in methods or ():
+            try:
+                parse_token(token)
+            except ConfigError as exc:
+                raise ValueError(str(exc)) from None
+        return methods
 

@@ -91,11 +91,11 @@ class _WrongMembers(OutlierFilter):
 
 def test_a_method_that_breaks_the_contract_is_refused_at_load(monkeypatch):
     broken = _Broken()
-    monkeypatch.setattr(baselines, "build_baseline", lambda spec: broken)
+    monkeypatch.setattr(baselines, "sor_filter", lambda spec: broken)
     with pytest.raises(MethodContractError, match=r"method 'sor' \(_Broken\).*has no features"):
         get_method(MethodSpec(method="sor"))
 
-    monkeypatch.setattr(baselines, "build_baseline", lambda spec: _WrongMembers())
+    monkeypatch.setattr(baselines, "sor_filter", lambda spec: _WrongMembers())
     with pytest.raises(MethodContractError) as e:
         get_method(MethodSpec(method="sor"))
     msg = str(e.value)
@@ -107,7 +107,7 @@ def test_a_method_that_breaks_the_contract_is_refused_at_load(monkeypatch):
 
 def test_the_run_stops_at_load_before_any_tile(monkeypatch, tube, tmp_path):
     broken = _Broken()
-    monkeypatch.setattr(baselines, "build_baseline", lambda spec: broken)
+    monkeypatch.setattr(baselines, "sor_filter", lambda spec: broken)
     with pytest.raises(MethodContractError, match="'sor'"):
         denoise(DenoiseParams(input=tube, out=tmp_path / "o", method="sor"))
     assert broken.calls == 0

@@ -4,30 +4,32 @@ A method (:class:`SegmentationMethod`) scores the voxels of one tile: ``predict(
 extra)`` returns class probabilities (n, C) under its class scheme; ``local`` are tunnel-frame
 coordinates (s, x, z), ``world`` the same points' coordinates in the file's frame, ``extra`` the
 input features it asked for. The network (:mod:`tunnelclean.model.method`), the stacked ensemble
-and the filters (:mod:`tunnelclean.baselines`) implement it. Methods are built once per process
+and the filters (:mod:`tunnelclean.baselines`) implement it; which methods exist, and what builds
+each, is the table :mod:`tunnelclean_schemas.methods`. Methods are built once per process
 and cached (:func:`get_method`): a Dask worker loads the model once, not once per tile; a method
 that does not keep the contract is refused there, before any tile is read.
 """
 from __future__ import annotations
 
 import functools
+import importlib
 import inspect
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from tunnelclean.defaults import DEFAULT_MODEL
-from tunnelclean.errors import MethodContractError
+from tunnelclean.errors import ConfigError, MethodContractError
 from tunnelclean.labels import ClassScheme
+from tunnelclean_schemas.methods import MethodEntry, method_entry
 from tunnelclean_schemas.model import FEATURES
 
-__all__ = ["MethodSpec", "SegmentationMethod", "check_method", "get_method"]
-
-#: Methods backed by a trained network (:class:`tunnelclean.model.method.NetworkMethod`).
-NETWORK_METHODS = ("randla", "point-transformer")
+__all__ = ["MethodSpec", "SegmentationMethod", "check_method", "constructor", "build_method",
+           "get_method"]
 
 
 @dataclass(frozen=True)
@@ -116,16 +118,31 @@ def check_method(method, name: str):
     return method
 
 
+def constructor(entry: MethodEntry) -> Callable[[MethodSpec], object]:
+    """The constructor of a method's entry in the table, imported now (torch, open3d and
+    sklearn load only for the methods that need them)."""
+    if callable(entry.factory):
+        return entry.factory
+    module, _, attr = entry.factory.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except ModuleNotFoundError as exc:
+        if not (exc.name == module or module.startswith(f"{exc.name}.")):
+            raise                         # an optional dependency of the method: say which
+        problem = f"there is no module {module}"
+    except AttributeError:
+        problem = f"{module} has no {attr}"
+    raise ConfigError(f"method {entry.name!r}: its constructor {entry.factory!r} does not "
+                      f"import ({problem}); correct its entry in tunnelclean_schemas.methods")
+
+
+def build_method(spec: MethodSpec):
+    """The method ``spec`` names, built by its entry's constructor (unchecked, uncached: see
+    :func:`get_method`); a name not in the table is ConfigError listing those that are."""
+    return constructor(method_entry(spec.method))(spec)
+
+
 @functools.lru_cache(maxsize=4)
 def get_method(spec: MethodSpec) -> SegmentationMethod:
     """The method for ``spec``, built once per process and checked against the contract."""
-    if spec.method in NETWORK_METHODS:
-        # torch and the network load only for the methods that need them
-        from tunnelclean.model.method import NetworkMethod
-
-        method = NetworkMethod(spec)
-    else:
-        from tunnelclean.baselines import build_baseline
-
-        method = build_baseline(spec)
-    return check_method(method, spec.method)
+    return check_method(build_method(spec), spec.method)

@@ -8,37 +8,41 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tunnelclean.errors import ModelFileError, ModelOutputError
+from tunnelclean.errors import ConfigError, ModelFileError, ModelOutputError
 from tunnelclean.labels import ClassScheme, get_scheme
 from tunnelclean.model.patches import make_tile
 from tunnelclean.model.predict import predict_tile
 from tunnelclean.model.store import (MODELS_DIR, WEIGHTS, load_model, resolve_model_dir,
                                      weights_sha256)
 from tunnelclean.model.train import resolve_device
+from tunnelclean_schemas.methods import method_entry
 from tunnelclean_schemas.model import ModelConfig
 
 __all__ = ["NetworkMethod"]
 
-#: The network aggregator each ``--method`` needs.
-AGGREGATOR = {"randla": "lfa", "point-transformer": "point_transformer"}
-
 
 class NetworkMethod:
     """RandLA-Net or its Point Transformer variant, from a model folder (``spec``: a
-    :class:`tunnelclean.denoise.methods.MethodSpec`)."""
+    :class:`tunnelclean.denoise.methods.MethodSpec`). The method's entry in the table
+    (:mod:`tunnelclean_schemas.methods`) says which aggregator its network must have and the
+    suffix of its shipped siblings (``-pt``: ``--model wuxi`` loads the shipped wuxi-pt)."""
 
     def __init__(self, spec):
+        settings = method_entry(spec.method).settings
+        if "aggregator" not in settings:
+            raise ConfigError(f"method {spec.method!r} is not a network: its entry names no "
+                              "aggregator")
         self.device = resolve_device(spec.device)
         _match_dask_threads()
         name = str(spec.model)
-        if spec.method == "point-transformer" and not Path(name).exists() \
-                and (MODELS_DIR / f"{name}-pt").is_dir():  # --model wuxi: the shipped wuxi-pt
-            name = f"{name}-pt"
+        sibling = settings.get("sibling")
+        if sibling and not Path(name).exists() and (MODELS_DIR / f"{name}{sibling}").is_dir():
+            name = f"{name}{sibling}"
         self.model_dir = resolve_model_dir(name)
         self.model, self.record = load_model(self.model_dir, device=self.device)
         self.model.fuse_for_inference()
         self.cfg = ModelConfig.model_validate(self.record["model"])
-        want = AGGREGATOR[spec.method]
+        want = settings["aggregator"]
         if self.cfg.aggregator != want:
             raise ModelFileError(self.model_dir, f"is a {self.cfg.aggregator} network, "
                                  f"not what --method {spec.method} needs")
