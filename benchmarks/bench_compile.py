@@ -27,7 +27,8 @@ CHILD = r"""
 import json, sys, time
 import numpy as np, torch
 from tunnelclean.io import read
-from tunnelclean.denoise.ops import axis_sample_step, fit_centreline, voxelize_tile
+from tunnelclean.denoise.ops import voxelize_tile
+from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.model.patches import collate, make_patch, make_tile, slab_starts
 cloud, threads, repeats, nb = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])

@@ -66,7 +66,8 @@ FLOORS = r"""
 import json, sys, time
 import laspy, numpy as np, torch
 from tunnelclean.io import read
-from tunnelclean.denoise.ops import axis_sample_step, fit_centreline, voxelize_tile, grid_origin_of
+from tunnelclean.denoise.ops import voxelize_tile, grid_origin_of
+from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
 from tunnelclean.denoise.methods import MethodSpec, get_method
 path, out = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter(); las = laspy.read(path); decode = time.perf_counter() - t0

@@ -98,7 +98,6 @@ def synthetic(models: list[str], sets: dict, work: Path) -> dict:
 
 
 def moshnet(models: list[str], real: Path, work: Path) -> dict:
-    from tunnelclean.labels import get_scheme
     from tunnelclean.io import read
     from tunnelclean.metrics import confusion
 
@@ -124,7 +123,7 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     fixtures, cables, catenary) removed."""
     from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.qa import QAThresholds, label_groups, surface_band
-    from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
+    from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample
     from tunnelclean.io import read
 

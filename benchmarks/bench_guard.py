@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
+from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
 from tunnelclean.denoise.qa import label_groups, qa_of_labels
 from tunnelclean.io import read
 from tunnelclean.labels import get_scheme

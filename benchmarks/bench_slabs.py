@@ -14,7 +14,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -48,7 +47,7 @@ def main():
             pred = read(work / "real" / s["outputs"]["labelled"]).attributes["classification"] == 64
             truth = read(real).attributes["classification"] > 0
             sc = scores(confusion(truth.astype(int), pred.astype(int), 2))
-            row += [f"{100 * sc['oa']:.2f} / {100 * sc['miou']:.2f}", f"{s['timings_s']['segment']:.2f}"]
+            row += [f"{100 * sc['oa']:.2f} / {100 * sc['miou']:.2f}", f"{s['timings_s']['voxel'] + s['timings_s']['inference']:.2f}"]
         else:
             row += ["(no ../shared)", ""]
         cm = None

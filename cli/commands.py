@@ -43,7 +43,7 @@ LOG_LEVEL = typer.Option(None, "--log-level", help="console lines of Prefect / D
 def _orchestrator(verbose: bool, log_level: str | None):
     """The block a flow runs in: Prefect's and Dask's INFO lines hidden unless asked for. Enter
     it before the flows are imported, so the settings reach Prefect and every Dask worker."""
-    from tunnelclean.console import console_level, orchestrator_logging
+    from tunnelclean_cli.console import console_level, orchestrator_logging
 
     level = console_level(verbose, log_level)
     if log_level:
@@ -148,7 +148,7 @@ def synthesize(
             with api_server():
                 summary = run_synthesize(params)
     else:
-        from tunnelclean.console import progress
+        from tunnelclean_cli.console import progress
         from tunnelclean.synth.batch import synthesize_local
 
         with progress("samples", "samples", total=params.n, fallback=lambda i, total, text: typer.echo(
@@ -251,7 +251,7 @@ def denoise(
             with api_server():
                 summary = run_denoise(params)
     else:
-        from tunnelclean.console import stage_progress
+        from tunnelclean_cli.console import stage_progress
         from tunnelclean.denoise import denoise as run
 
         with stage_progress() as on_event:
@@ -425,14 +425,24 @@ def train_ensemble_cmd(params):
     typer.echo(json.dumps({k: rec[k] for k in ("val_oa", "val_miou", "wall_s")}, indent=1))
 
 
+#: Help panels of ``inspect --help``: the denoise run's (every option of denoise is one of
+#: inspect's), then the sections'.
+INSPECT_PANELS = {**DENOISE_PANELS,
+                  "Sections and comparison": ("section_spacing", "section_thickness", "by_ring",
+                                              "fit", "n_arcs", "alignment", "design",
+                                              "design_radius", "alert_threshold", "report_points")}
+
+
 @app.command()
 @friendly
-@from_model(InspectParams, arguments=["input"],
-            exclude=["margin", "curved", "section_thickness", "n_arcs", "report_points",
-                     "chunk_size", "device", "seed"],
-            options={"by_ring": {"decls": ("--by-ring",)}})
+@from_model(InspectParams, arguments=["input"], exclude=["memory_points", "seed"],
+            convert={"outputs": lambda text: _comma_list(text, "--outputs")},
+            options={"by_ring": {"decls": ("--by-ring",)}}, panels=INSPECT_PANELS)
 def inspect(
     params: InspectParams,
+    engine: str = typer.Option("prefect", help="prefect (the inspect flow: cached stages on "
+                               "Dask, a local Prefect server) or local (this process: no "
+                               "server, no stage cache)"),
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (the run folder is still complete)"),
     json_: bool = typer.Option(False, "--json", help="print the run record as JSON instead of "
@@ -440,31 +450,37 @@ def inspect(
     verbose: bool = typer.Option(False, "-v", "--verbose", help="Prefect / Dask INFO lines"),
     log_level: Optional[str] = LOG_LEVEL,
 ):
-    """One inspection campaign end to end (the inspect flow): denoise, sections, comparison
-    with the previous epoch, report. Cached stages are reused on re-runs. Ends with a summary
-    (outputs, points per class, guard, sections, time); --json prints the record instead."""
+    """One inspection campaign end to end: denoise, sections in the tunnel's reference frame,
+    comparison with the previous epoch, report. With the prefect engine (default) cached stages
+    are reused on re-runs. Ends with a summary (outputs, points per class, guard, sections,
+    time); --json prints the record instead."""
     import time
 
-    from tunnelclean.console import inspect_summary
+    from tunnelclean_cli.console import inspect_summary, stage_progress
 
     _setup_logging(verbose)
     t0 = time.perf_counter()
     _check_inspection(params)            # bad input: one line, before any server starts
-    with _quiet_flow(verbose, log_level):
-        from tunnelclean_flows.inspection import run_inspect
-        from tunnelclean_flows.server import api_server
+    if engine == "prefect":
+        with _quiet_flow(verbose, log_level):
+            from tunnelclean_flows.inspection import run_inspect
+            from tunnelclean_flows.server import api_server
 
-        from tunnelclean.console import stage_progress
+            with api_server(), stage_progress() as on_event:
+                res = run_inspect(params, progress=on_event)
+    else:
+        from tunnelclean.inspection import inspect_local
 
-        with api_server(), stage_progress() as on_event:
-            res = run_inspect(params, progress=on_event)
+        with stage_progress() as on_event:
+            res = inspect_local(params, progress=on_event)
     if json_:
         typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
                               {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
                               indent=1, default=str))
     else:
         typer.echo("\n".join(inspect_summary(res, t0)))
-        _cache_line(Path(params.runs))
+        if engine == "prefect":
+            _cache_line(Path(params.runs))
     _qa_exit(res, strict)
 
 
@@ -543,7 +559,7 @@ def demo(params):
                                             workers=1, overwrite=True))
     laz = src / man["samples"][0]["laz"]
     typer.echo(f"generated {laz} ({man['total_points']:,} points, curved, known truth)")
-    from tunnelclean.console import stage_progress
+    from tunnelclean_cli.console import stage_progress
 
     with stage_progress() as on_event:
         summary = run(DenoiseParams(input=laz, out=out / "cleaned", model=params.model,
@@ -568,7 +584,7 @@ def _quiet_flow(verbose: bool, log_level: str | None):
     """The block a flow runs in for a command that reports its own result and errors (``run``):
     none of Prefect's or Dask's console lines, not even a failed task's ERROR line and
     traceback (the command's one-line error says it), unless -v or --log-level asks for them."""
-    from tunnelclean.console import orchestrator_logging
+    from tunnelclean_cli.console import orchestrator_logging
 
     if verbose or log_level:
         return _orchestrator(verbose, log_level)

@@ -26,10 +26,11 @@ def denoise_flow(params: DenoiseParams) -> dict:
     t0 = time.perf_counter()
     stage = prepare_out_dir(params.out, params.overwrite)
     try:
-        run = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [])
+        run, timings = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [])
         for kind, path in run.outputs.paths.items():
             os.replace(path, stage / run.outputs.names[kind])
-        summary = build_summary(params, run, {"flow": time.perf_counter() - t0})
+        summary = build_summary(params, run, timings)
+        summary["total_s"] = time.perf_counter() - t0       # with the flow's own time
         summary.update(engine="prefect", stage_cache=str(flow_cache_dir(params.out)))
         write_summary(stage, summary)
         publish(stage, params.out)

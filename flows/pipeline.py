@@ -7,8 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from tunnelclean.denoise.sequence import DenoiseRun, ProgressFn, RunRequest, run_sequence
-from tunnelclean_tasks.qa import qa_task
-from tunnelclean_tasks.cached_stages import STAGE_TASKS, damage, ingest_task, method_info_task
+from tunnelclean_tasks.cached_stages import STAGE_TASKS, damage, method_info_task
 
 __all__ = ["denoise_stages", "stage", "PrefectStageRunner"]
 
@@ -38,41 +37,56 @@ def _log():
 
 
 class PrefectStageRunner:
-    """Executes each stage of the sequence in its task (the core's StageRunner)."""
+    """Executes each stage of the sequence in its task (the core's StageRunner): every stage
+    as ``task(key, folder, stage, *upstream)``, the cached ones in their cache folder; each
+    stage's wall time (the flow's wait for it) under its name, as the local runners time it."""
 
     streamed = True          # the file-based stages
 
     def __init__(self, cache_root: Path, refresh: list[str]):
+        from tunnelclean.denoise.ops import Timer
+
         self.root, self.refresh = Path(cache_root), list(refresh)
+        self.timer = Timer()
 
-    def _dir(self, key: str) -> str:
-        return str(self.root / key.split("-")[0] / key)
-
-    def _task(self, st):
-        return stage(st.name, self.refresh, self._dir(st.key))
+    def _call(self, st):
+        """The stage's task, its key (None: never cached) and its folder."""
+        key = getattr(st, "key", None)
+        folder = str(self.root / key.split("-")[0] / key) if key else str(self.root)
+        return stage(st.name, self.refresh, folder if key else None), key, folder
 
     def method(self, spec):
-        return method_info_task(spec)
+        with self.timer.stage("load_method"):
+            return method_info_task(spec)
 
     def run(self, st, *upstream):
-        if st.name == "ingest":
-            return ingest_task(st, str(self.root))
-        if st.name == "qa":
-            return qa_task(st, *upstream)
-        return self._task(st)(st.key, self._dir(st.key), st, *upstream)
+        t, key, folder = self._call(st)
+        with self.timer.stage(st.name):
+            return t(key, folder, st, *upstream)
 
     def run_tiles(self, jobs):
+        import time
+
         futures = []
+        t0 = time.perf_counter()
         for j in jobs:
-            vf = self._task(j.voxel).submit(j.voxel.key, self._dir(j.voxel.key), j.voxel, j.tile,
-                                            j.index)
-            futures.append((vf, self._task(j.inference).submit(
-                j.inference.key, self._dir(j.inference.key), j.inference, vf, j.index)))
-        for vf, inf in futures:
-            yield vf.result(), inf.result()
+            vt, vkey, vdir = self._call(j.voxel)
+            it, ikey, idir = self._call(j.inference)
+            vf = vt.submit(vkey, vdir, j.voxel, j.tile, j.index)
+            futures.append((vf, it.submit(ikey, idir, j.inference, vf, j.index)))
+        for vf, inf in futures:      # the tiles run together: the wait for each, in order
+            v = vf.result()
+            t1 = time.perf_counter()
+            self.timer.stages["voxel"] = self.timer.stages.get("voxel", 0.0) + t1 - t0
+            p = inf.result()
+            t0 = time.perf_counter()
+            self.timer.stages["inference"] = self.timer.stages.get("inference", 0.0) + t0 - t1
+            yield v, p
 
 
 def denoise_stages(request: RunRequest, cache_root: Path, refresh: list[str],
-                   progress: ProgressFn | None = None) -> DenoiseRun:
-    """Run the denoise stages as tasks; returns the sequence's record."""
-    return run_sequence(request, PrefectStageRunner(cache_root, refresh), progress)
+                   progress: ProgressFn | None = None) -> tuple[DenoiseRun, dict]:
+    """Run the denoise stages as tasks; returns the sequence's record and each stage's wall
+    time (s)."""
+    runner = PrefectStageRunner(cache_root, refresh)
+    return run_sequence(request, runner, progress), dict(runner.timer.stages)

@@ -9,13 +9,14 @@ from pydantic import Field, model_validator
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean_schemas.common import (UP_HELP, InputFile, OutputDir, SlabStride, Strict, UpAxis,
                                         VoxelSize, check_tiling)
+from tunnelclean_schemas.methods import BUILTIN, MethodName
 
-__all__ = ["DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS",
+__all__ = ["RunOptions", "DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS",
            "Engine", "ENGINES", "check_engine"]
 
-#: The segmentation methods a run can use.
-MethodName = Literal["randla", "point-transformer", "ensemble", "geometric", "sor", "radius"]
-METHODS: tuple[str, ...] = get_args(MethodName)
+#: The shipped segmentation methods (the ``--method`` help); a run may use any method of the
+#: table (:mod:`tunnelclean_schemas.methods`), one registered later included.
+METHODS: tuple[str, ...] = tuple(e.name for e in BUILTIN)
 
 #: Where a command runs: ``local`` (this process, no server) or ``prefect`` (the flow, with a
 #: Prefect server and a Dask task runner). Every command's ``--engine`` takes one of these.
@@ -37,12 +38,11 @@ def check_engine(engine: str) -> str:
 SENSOR_VOXEL = {"photogrammetry": 0.01, "tls": 0.04}
 
 
-class DenoiseParams(Strict):
-    """One denoise run. Each field's description is its ``--help`` text on the command line."""
+class RunOptions(Strict):
+    """What every run that segments a cloud takes (``denoise``, ``inspect``): the method, the
+    tiles and streaming, the outputs, the baselines' parameters. Declared once here; each
+    field's description is its ``--help`` text on the command line."""
 
-    input: InputFile = Field(description="point cloud (LAS/LAZ, E57, PLY, PCD, XYZ/TXT/CSV, NPZ, "
-                             "Parquet)")
-    out: OutputDir = Field(description="output folder")
     method: MethodName = Field("randla", description=", ".join(METHODS))
     model: str = Field(DEFAULT_MODEL, description="shipped model (tunnel: any tunnel, 4 classes; "
                        "wuxi: metro lining/other; dpt: road pavement/lining/noise, the paper's) "
@@ -72,7 +72,6 @@ class DenoiseParams(Strict):
     outputs: list[Literal["labelled", "clean", "noise"]] = Field(
         default_factory=lambda: ["labelled", "clean", "noise"], min_length=1,
         description="which clouds to write, comma list of labelled, clean, noise")
-    overwrite: bool = Field(False, description="replace an existing output folder's files")
     seed: int = Field(0, ge=0, description="seed of the slab sampling (tile i uses seed + i)")
     # baseline parameters
     sor_k: int = Field(10, ge=1, description="SOR: neighbours")
@@ -89,6 +88,15 @@ class DenoiseParams(Strict):
     def _tiles(self):
         check_tiling(self.tile_length, self.margin)
         return self
+
+
+class DenoiseParams(RunOptions):
+    """One denoise run. Each field's description is its ``--help`` text on the command line."""
+
+    input: InputFile = Field(description="point cloud (LAS/LAZ, E57, PLY, PCD, XYZ/TXT/CSV, NPZ, "
+                             "Parquet)")
+    out: OutputDir = Field(description="output folder")
+    overwrite: bool = Field(False, description="replace an existing output folder's files")
 
     @model_validator(mode="after")
     def _input_outside_out(self):

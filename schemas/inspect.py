@@ -10,9 +10,9 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, Field, field_validator, model_validator
 
-from tunnelclean_schemas.common import UP_HELP, OutputDir, Strict, UpAxis, VoxelSize, check_tiling
-from tunnelclean_schemas.denoise import METHODS, MethodName
-from tunnelclean.defaults import DEFAULT_MODEL, DEFAULT_REPORT_POINTS
+from tunnelclean_schemas.common import OutputDir, Strict
+from tunnelclean_schemas.denoise import RunOptions
+from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 
 __all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
 
@@ -39,22 +39,18 @@ StageName = Literal["axis", "tile", "voxel", "inference", "merge", "outputs", "s
 STAGES: tuple[str, ...] = typing.get_args(StageName)
 
 
-class InspectParams(Strict):
+class InspectParams(RunOptions):
+    """One inspection: every option of a denoise run (:class:`RunOptions`, declared once), the
+    tunnel and epoch it files under, and the sections, comparison and report."""
+
     input: Path = Field(description="the scan (or a folder holding one)")
     tunnel: SafeName = Field("tunnel", description="tunnel id (runs/<tunnel>/<epoch>/<run id>)")
     epoch: SafeName | None = Field(None, description="inspection epoch label (default: the "
                                    "scan's date, UTC)")
     runs: OutputDir = Field(Path("runs"), description="root of the run folders and the stage "
                             "cache")
-    model: str = Field(DEFAULT_MODEL, description="shipped model or a model folder")
-    method: MethodName = Field("randla", description=", ".join(METHODS))
-    voxel: VoxelSize | None = Field(None, description="voxel size (m); default from the model")
-    tile_length: float = Field(40.0, gt=0, description="tile length along the axis (m)")
-    margin: float = Field(2.0, ge=0)
-    curved: Literal["auto", "yes", "no"] = "auto"
-    up: UpAxis = Field("z", description=UP_HELP)
     section_spacing: float = Field(1.0, gt=0, description="station spacing along the axis (m)")
-    section_thickness: float = Field(0.1, gt=0)
+    section_thickness: float = Field(0.1, gt=0, description="slice thickness along the axis (m)")
     by_ring: bool = Field(False, description="one section per ring (point_source_id)")
     fit: Literal["auto", "circle", "ellipse", "both", "arcs"] = Field(
         "auto", description="auto (the tunnel's first inspection chooses from the sections' "
@@ -63,20 +59,17 @@ class InspectParams(Strict):
     alignment: Path | None = Field(None, description="the tunnel's reference alignment: a "
                                    "centreline.json or a text file of 'x y z' / 'chainage x y "
                                    "z' points (default: the first inspection's centreline)")
-    n_arcs: Literal[3, 5] | None = None       # arcs: elements of the chain (None: by BIC)
+    n_arcs: Literal[3, 5] | None = Field(None, description="arcs: elements of the chain "
+                                         "(default: chosen by BIC)")
     design_radius: float | None = Field(None, gt=0, description="design radius (m)")
     design: Path | None = Field(None, description="design profile YAML "
                                 "(tunnelclean_schemas.design)")
     alert_threshold: float = Field(0.005, gt=0, description="epoch change alert threshold (m)")
-    # points drawn at most in each 3D view of report.html (raw and cleaned; about 17 bytes each)
-    report_points: int = Field(DEFAULT_REPORT_POINTS, ge=1_000, le=2_000_000)
-    chunk_size: int = Field(2_000_000, ge=10_000)
-    workers: int | None = Field(None, ge=1, description="Dask workers")
-    dask_address: str | None = Field(None, description="existing Dask scheduler")
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    report_points: int = Field(DEFAULT_REPORT_POINTS, ge=1_000, le=2_000_000,
+                               description="points drawn at most in each 3D view of "
+                               "report.html (about 17 bytes each)")
     refresh: list[str] = Field(default_factory=list, description="stage(s) to recompute "
                                "despite the cache, e.g. inference")
-    seed: int = Field(0, ge=0)
 
     @field_validator("refresh")
     @classmethod
@@ -87,8 +80,11 @@ class InspectParams(Strict):
         return v
 
     @model_validator(mode="after")
-    def _tiles(self):
-        check_tiling(self.tile_length, self.margin)
+    def _clean_kept(self):
+        """The sections are cut from the clean cloud: an inspection always writes it."""
+        if "clean" not in self.outputs:
+            raise ValueError("an inspection cuts its sections from the clean cloud: keep clean "
+                             f"in --outputs (given: {','.join(self.outputs)})")
         return self
 
 

@@ -40,13 +40,14 @@ from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, Ingested,
                                           InferenceResult, InferenceStage, MergeResult,
                                           MergeStage, MethodRecord, OutputsResult, OutputsStage,
+                                          QAStage, StageContext,
                                           TileFile, TilesResult, TileStage, VoxelResult,
                                           VoxelStage, key_of, relocated)
 from tunnelclean.errors import naming
 
 __all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
-           "ingest_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
+           "ingest_task", "qa_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
            "cache_summary", "cache_note", "prune_cache", "KEEP_RECENT_S"]
 
 COMPLETE = ".complete"
@@ -206,9 +207,11 @@ def hash_file_cached(path: Path, cache_root: Path) -> str:
 
 
 @task(name="ingest")
-def ingest_task(stage: IngestStage, cache_root: str) -> Ingested:
-    """The input's format and hash (remembered under ``cache_root``), validated before any work."""
-    return stage.run(hasher=lambda p: hash_file_cached(p, Path(cache_root)), validate=True)
+def ingest_task(key: None, cache_root: str, stage: IngestStage) -> Ingested:
+    """The input's format and hash (remembered under ``cache_root``), validated before any work;
+    never cached (a stage key starts from its result)."""
+    return stage.run(StageContext(hasher=lambda p: hash_file_cached(p, Path(cache_root)),
+                                  validate=True))
 
 
 @task(name="method")
@@ -229,39 +232,40 @@ def _build(cache_dir: str, make):
 def axis_stage(key: str, cache_dir: str, stage: AxisStage) -> AxisResult:
     def make(d):
         with naming(stage.input):
-            return stage.run(d)
+            return stage.run(StageContext().at(d))
 
     return _build(cache_dir, make)
 
 
 @_cached("tile")
 def tile_stage(key: str, cache_dir: str, stage: TileStage, axis: AxisResult) -> TilesResult:
-    return _build(cache_dir, lambda d: stage.run(d, axis))
+    return _build(cache_dir, lambda d: stage.run(StageContext().at(d), axis))
 
 
 @_cached("voxel", task_run_name="voxel-tile-{index}")
 def voxel_stage(key: str, cache_dir: str, stage: VoxelStage, tile: TileFile,
                 index: int) -> VoxelResult:
-    return _build(cache_dir, lambda d: stage.run(d, tile))
+    return _build(cache_dir, lambda d: stage.run(StageContext().at(d), tile))
 
 
 @_cached("inference", task_run_name="inference-tile-{index}")
 def inference_stage(key: str, cache_dir: str, stage: InferenceStage, voxels: VoxelResult,
                     index: int) -> InferenceResult:
     # get_method caches per worker process: the model is loaded once per worker, not per tile
-    return _build(cache_dir, lambda d: stage.run(d, voxels, get_method(stage.spec)))
+    return _build(cache_dir, lambda d: stage.run(StageContext(method=get_method(stage.spec)).at(d),
+                                                 voxels))
 
 
 @_cached("merge")
 def merge_stage(key: str, cache_dir: str, stage: MergeStage, tiles: TilesResult,
                 voxels: list[VoxelResult], probs: list[InferenceResult]) -> MergeResult:
-    return _build(cache_dir, lambda d: stage.run(d, tiles, voxels, probs))
+    return _build(cache_dir, lambda d: stage.run(StageContext().at(d), tiles, voxels, probs))
 
 
 @_cached("outputs")
 def outputs_stage(key: str, cache_dir: str, stage: OutputsStage,
                   merged: MergeResult) -> OutputsResult:
-    return _build(cache_dir, lambda d: stage.run(d, merged))
+    return _build(cache_dir, lambda d: stage.run(StageContext().at(d), merged))
 
 
 @_cached("sections")
@@ -273,9 +277,19 @@ def sections_stage(key: str, cache_dir: str, params: dict) -> dict:
         SectionsParams.model_validate({**params, "out": str(d), "overwrite": True})))
 
 
-STAGE_TASKS = {"axis": axis_stage, "tile": tile_stage, "voxel": voxel_stage,
-               "inference": inference_stage, "merge": merge_stage, "outputs": outputs_stage,
-               "sections": sections_stage}
+@task(name="qa")
+def qa_task(key: None, cache_root: str, stage: QAStage, tiles: TilesResult,
+            voxels: list[VoxelResult], probs: list[InferenceResult]) -> dict:
+    """The label-free guard (:mod:`tunnelclean.denoise.qa`); never cached: it runs in seconds
+    from files the cached stages already hold."""
+    return stage.run(StageContext(method=get_method(stage.spec)), tiles, voxels, probs)
+
+
+#: The task of each stage, by the stage's name; every one is called as
+#: ``task(key, folder, stage, *upstream)`` (key None: not cached, folder the cache root).
+STAGE_TASKS = {"ingest": ingest_task, "axis": axis_stage, "tile": tile_stage,
+               "voxel": voxel_stage, "inference": inference_stage, "qa": qa_task,
+               "merge": merge_stage, "outputs": outputs_stage, "sections": sections_stage}
 
 
 # --- the cache as a whole: what it holds, and pruning it (tunnelclean cache info / prune) ---

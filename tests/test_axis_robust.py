@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tunnelclean.denoise.ops import plan, sample_range
+from tunnelclean.denoise.ops import plan
+from tunnelclean.geometry.axis import sample_range
 from tunnelclean.errors import NotATunnelError
 from tunnelclean.geometry.axis import fit_axis, near_bulk, up_vector
 from tunnelclean.io import PointCloud, read, write

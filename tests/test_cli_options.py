@@ -26,8 +26,7 @@ GENERATED = {
     "denoise": (DenoiseParams, {"memory_points", "seed"}, {}),
     "train": (TrainParams, {"model", "loader_workers", "name"},
               {"steps_per_epoch": "--steps", "resume": "--no-resume"}),
-    "inspect": (InspectParams, {"margin", "curved", "section_thickness", "n_arcs",
-                                "report_points", "chunk_size", "device", "seed"}, {}),
+    "inspect": (InspectParams, {"memory_points", "seed"}, {}),
     "run": (RerunParams, set(), {"from_run": "--from", "sets": "--set"}),
 }
 

@@ -46,7 +46,7 @@ def test_inspect_is_quiet_by_default_verbose_on_request_and_json_parses(
 
 
 def test_orchestrator_logging_filters_and_restores():
-    from tunnelclean.console import console_level, orchestrator_logging
+    from tunnelclean_cli.console import console_level, orchestrator_logging
 
     buf = io.StringIO()
     handler = logging.StreamHandler(buf)
@@ -86,7 +86,7 @@ class _Tty(io.StringIO):
 
 
 def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere():
-    from tunnelclean.console import progress
+    from tunnelclean_cli.console import progress
 
     seen = []
     with progress("tiles", "tiles", fallback=lambda i, n, t: seen.append((i, n, t))) as step:
@@ -141,7 +141,7 @@ def test_denoise_prefect_engine_is_quiet_and_flushes_its_logs_before_the_server_
 
 
 def test_inspect_summary_lists_the_run_folder(tmp_path):
-    from tunnelclean.console import inspect_summary
+    from tunnelclean_cli.console import inspect_summary
 
     run = tmp_path / "run"
     run.mkdir()
@@ -206,7 +206,7 @@ def test_the_command_line_turns_telemetry_off_wherever_it_is_run_from():
 
 
 def test_stage_progress_shows_each_stage_from_its_start():
-    from tunnelclean.console import stage_progress
+    from tunnelclean_cli.console import stage_progress
     from tunnelclean.denoise.sequence import Progress
 
     buf = io.StringIO()
@@ -253,3 +253,30 @@ def test_the_local_dask_cluster_takes_no_dashboard_port():
         assert not [w for w in seen if "8787" in str(w.message)]
     finally:
         holder.close()
+
+
+def test_a_tiles_slabs_are_reported_while_the_network_runs(small_tunnel, tiny_model, tmp_path,
+                                                           monkeypatch):
+    """A one-tile run is not silent until its end: the network's slabs come as events, in
+    order, up to the tile's count, and off a terminal as a line now and then."""
+    from tunnelclean_cli import console
+    from tunnelclean.denoise import denoise
+    from tunnelclean_schemas.denoise import DenoiseParams
+
+    events = []
+    denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "o", model=str(tiny_model),
+                          tile_length=100.0), progress=events.append)
+    slabs = [(e.done, e.total) for e in events if e.stage == "slabs"]
+    assert len(slabs) >= 3 and len({t for _, t in slabs}) == 1       # one tile, several batches
+    done = [d for d, _ in slabs]
+    assert done == sorted(done) and done[-1] == slabs[0][1]
+    inference = [i for i, e in enumerate(events) if e.stage == "inference"]
+    first_slab = next(i for i, e in enumerate(events) if e.stage == "slabs")
+    assert inference[0] < first_slab < inference[-1]               # during the tile, not after
+    monkeypatch.setattr(console, "SLAB_LINE_S", 0.0)
+    buf = io.StringIO()
+    with console.stage_progress(stream=buf) as on:
+        for e in events:
+            on(e)
+    lines = [ln for ln in buf.getvalue().splitlines() if "slabs of the tile" in ln]
+    assert len(lines) == len(slabs) - 1                            # the last is the tile's line

@@ -14,6 +14,10 @@ from tunnelclean.errors import ModelFileError, NotATunnelError, OutputExistsErro
 from tunnelclean.io import PointCloud, read, write
 from tunnelclean_schemas.denoise import DenoiseParams
 
+#: summary.json's timings_s on every route: one key per stage, named as the stage.
+TIMING_KEYS = ("load_method", "ingest", "axis", "tile", "voxel", "inference", "qa", "merge",
+               "outputs")
+
 
 def _run(inp, out, model, **kw):
     return denoise(DenoiseParams(input=inp, out=out, model=str(model), **kw))
@@ -48,7 +52,7 @@ def test_outputs_keep_every_point_in_order_and_partition_it(small_tunnel, tiny_m
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["counts_by_class"]["lining"] == len(clean.points)
     assert summary["input_sha256"].startswith("sha256:")
-    assert {"axis", "segment", "write"} <= set(summary["timings_s"]) and summary["peak_rss_mb"] > 0
+    assert set(summary["timings_s"]) == set(TIMING_KEYS) and summary["peak_rss_mb"] > 0
 
 
 def test_streamed_equals_in_memory(small_tunnel, tiny_model, tmp_path):
@@ -85,11 +89,16 @@ def test_streamed_equals_in_memory_without_a_header_and_both_report_progress(
     stages = [Progress(name, k) for name in ("ingest", "axis", "tiles") for k in (0, 1)]
     tail = [Progress(name, k) for name in ("guard", "merge", "outputs") for k in (0, 1)]
     for s in ("no", "yes"):      # every stage from its start, each tile's inference as it ends
-        assert seen[s] == stages + [Progress("inference", i, n) for i in range(0, n + 1)] + tail, s
+        staged = [e for e in seen[s] if e.stage != "slabs"]
+        assert staged == stages + [Progress("inference", i, n) for i in range(0, n + 1)] + tail, s
+        slabs = [e for e in seen[s] if e.stage == "slabs"]       # and the slabs within a tile
+        assert sum(e.done == e.total for e in slabs) == n
+    assert seen["no"] == seen["yes"]
 
 
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
-    from tunnelclean.denoise.ops import fit_centreline, grid_origin_of, segment_points
+    from tunnelclean.denoise.ops import grid_origin_of, segment_points
+    from tunnelclean.geometry.axis import fit_centreline
 
     one = _run(small_tunnel, tmp_path / "one", tiny_model, tile_length=100.0)
     assert len(one["tiles"]) == 1
@@ -97,7 +106,8 @@ def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
     cloud = read(small_tunnel)
     xyz = cloud.world
     method = get_method(MethodSpec(model=str(tiny_model)))
-    from tunnelclean.denoise.ops import axis_sample_step, decide
+    from tunnelclean.denoise.ops import decide
+    from tunnelclean.geometry.axis import axis_sample_step
 
     cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
     pr, _ = segment_points(method, xyz, cl.to_local(xyz), {}, method.voxel,
@@ -205,10 +215,10 @@ def test_existing_output_and_bad_model(small_tunnel, tiny_model, tmp_path):
 
 def test_interrupted_run_leaves_nothing_that_looks_complete(small_tunnel, tiny_model, tmp_path,
                                                             monkeypatch):
-    import tunnelclean.denoise.run as run_mod
+    import tunnelclean.denoise.ops as ops_mod
 
     calls = {"n": 0}
-    real = run_mod.segment_points
+    real = ops_mod.predict_voxels
 
     def dying(*a, **k):
         calls["n"] += 1
@@ -216,7 +226,7 @@ def test_interrupted_run_leaves_nothing_that_looks_complete(small_tunnel, tiny_m
             raise KeyboardInterrupt("killed mid-inference")
         return real(*a, **k)
 
-    monkeypatch.setattr(run_mod, "segment_points", dying)
+    monkeypatch.setattr(ops_mod, "predict_voxels", dying)
     with pytest.raises(KeyboardInterrupt):
         _run(small_tunnel, tmp_path / "o", tiny_model, tile_length=10.0)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -1,4 +1,4 @@
-"""The inspect flow fits the lining, not the pavement: with a scheme whose clean cloud also keeps
+"""An inspection fits the lining, not the pavement: with a scheme whose clean cloud also keeps
 the pavement / track bed (full, dpt), the sections of the cleaned cloud take the lining class only."""
 from __future__ import annotations
 
@@ -7,19 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
-
-pytestmark = pytest.mark.server
 
 
 def test_inspect_sections_fit_the_lining_of_a_scheme_that_keeps_the_pavement(
-        small_tunnel, tmp_path, prefect_server):
-    from tunnelclean_flows.inspection import run_inspect
+        small_tunnel, tmp_path):
+    from tunnelclean.inspection import inspect_local
     from tunnelclean_schemas.inspect import InspectParams
 
-    r = run_inspect(InspectParams(input=small_tunnel, tunnel="t", epoch="2026-01",
-                                  runs=tmp_path / "runs", method="geometric", model="dpt",
-                                  tile_length=8.0, section_spacing=2.0, workers=1))
+    r = inspect_local(InspectParams(input=small_tunnel, tunnel="t", epoch="2026-01",
+                                    runs=tmp_path / "runs", method="geometric", model="dpt",
+                                    tile_length=8.0, section_spacing=2.0, workers=1))
     run = Path(r["run_dir"])
     counts = json.loads((run / "run.json").read_text())
     assert "pavement" in json.dumps(counts)                     # the clean cloud keeps pavement

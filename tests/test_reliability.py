@@ -5,7 +5,6 @@ as a whole set, the inspect cache refusing damaged entries, and run-folder names
 --runs."""
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -22,7 +21,7 @@ from typer.testing import CliRunner
 from conftest import REPO
 from tunnelclean.errors import (InputFileError, OutputBusyError, OutputExistsError,
                                 OutputLocationError)
-from tunnelclean.io import PointCloud, read, write
+from tunnelclean.io import read, write
 from tunnelclean_cli import app
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.sections import SectionsParams
@@ -376,7 +375,7 @@ def _force_writable(path: Path) -> None:
 
 
 def test_damaged_cache_entry_is_not_reused(tmp_path):
-    from tunnelclean_flows.inspection import _place
+    from tunnelclean.inspection import place as _place
     from tunnelclean_flows.pipeline import stage
     from tunnelclean_tasks.cached_stages import is_built
 

@@ -16,61 +16,54 @@ from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
-from tunnelclean_schemas.denoise import BASELINE_DEFAULTS
+from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
+from tunnelclean_schemas.methods import parse_token
 from tunnelclean_schemas.tables import EVALUATION
 
 __all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]
 
 log = logging.getLogger(__name__)
 
-LABELS = {"randla": "RandLA-Net", "point-transformer": "Point Transformer variant",
-          "ensemble": "stacked ensemble", "geometric": "geometric (robust profile)",
-          "radius": "radius outlier removal"}
+def _default(option: str):
+    """The denoise parameters' default of ``option``."""
+    return DenoiseParams.model_fields[option].default
 
 
 def method_params(method: str, scheme: str, models: dict) -> dict:
     """DenoiseParams fields for a method token (``sor:10:1`` = SOR with K=10, sigma=1;
-    ``randla@wuxi`` = RandLA-Net with the model ``wuxi``; plain ``randla`` = the default model)."""
-    method, _, model = method.partition("@")
-    parts = method.split(":")
-    name = parts[0]
-    kw = {"method": name}
-    d = BASELINE_DEFAULTS
-    if name == "sor":
-        kw.update(sor_k=int(parts[1]) if len(parts) > 1 else d["sor_k"],
-                  sor_sigma=float(parts[2]) if len(parts) > 2 else d["sor_sigma"])
-    elif name == "radius":
-        kw.update(radius_nb=int(parts[1]) if len(parts) > 1 else d["radius_nb"],
-                  radius_r=float(parts[2]) if len(parts) > 2 else d["radius_r"])
-    elif name == "geometric":
-        kw.update(geometric_threshold=float(parts[1]) if len(parts) > 1
-                  else d["geometric_threshold"], model=scheme)
+    ``randla@wuxi`` = RandLA-Net with the model ``wuxi``; plain ``randla`` = the default model):
+    the options of its token (:data:`tunnelclean_schemas.methods.MethodEntry.token`), then its
+    model, the scheme's unless its entry says the default model."""
+    entry, args, model = parse_token(method)
+    kw = {"method": entry.name}
+    for option, text in zip(entry.token, args + [None] * len(entry.token)):
+        d = _default(option)
+        kw[option] = d if text is None else (type(d)(text) if d is not None else text)
     # point-transformer: the shipped <scheme>-pt; randla: the default model
-    kw["model"] = model or models.get(name, DEFAULT_MODEL if name == "randla" else scheme)
-    if name == "ensemble":
-        kw["ensemble_model"] = models.get("ensemble", f"ensemble-{scheme}")
+    kw["model"] = model or models.get(entry.name, scheme if entry.scheme_model else DEFAULT_MODEL)
+    for option, template in entry.scheme_options.items():
+        kw[option] = models.get(entry.name, template.format(scheme=scheme))
     return kw
 
 
 def label(method: str, models: dict | None = None) -> str:
-    method, _, model = method.partition("@")
-    model = model or (models or {}).get(method, "")
+    """A method token's name in the evaluation's tables."""
+    entry, args, model = parse_token(method)
+    model = model or (models or {}).get(method.partition("@")[0], "")
     if model:
-        return f"{LABELS.get(method, method)} (model {Path(model).name})"
-    if method == "randla":
-        return f"RandLA-Net (default model {DEFAULT_MODEL})"
-    parts = method.split(":")
-    if parts[0] == "sor":
-        k = parts[1] if len(parts) > 1 else BASELINE_DEFAULTS["sor_k"]
-        sigma = parts[2] if len(parts) > 2 else f"{BASELINE_DEFAULTS['sor_sigma']:g}"
-        return f"SOR (K={k}, sigma={sigma})"
-    return LABELS.get(parts[0], parts[0])
+        return f"{entry.title} (model {Path(model).name})"
+    if not entry.scheme_model:
+        return f"{entry.title} (default model {DEFAULT_MODEL})"
+    if entry.label_template:
+        shown = {o: args[i] if i < len(args) else f"{_default(o):g}"
+                 for i, o in enumerate(entry.token)}
+        return entry.label_template.format(**shown)
+    return entry.title
 
 
 def run_one(job: dict) -> dict:
     """Denoise one cloud with one method (in its own process when isolated)."""
-    from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
     t0 = time.perf_counter()
@@ -172,7 +165,7 @@ def table4_markdown(df: pd.DataFrame) -> str:
 
 
 def _figures(path: Path, truth: np.ndarray, preds: dict, scheme, png: Path) -> None:
-    from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
+    from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
     from tunnelclean.report.plots import plot_side_by_side
 
     xyz = read(path).world

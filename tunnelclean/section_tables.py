@@ -9,9 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tunnelclean.denoise.ops import axis_sample_step, fit_centreline
 from tunnelclean.errors import InputFileError, OutputExistsError, naming
-from tunnelclean.geometry.axis import Centreline
+from tunnelclean.geometry.axis import Centreline, axis_sample_step, fit_centreline
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections

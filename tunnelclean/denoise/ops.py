@@ -8,40 +8,17 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from tunnelclean.geometry.axis import Centreline, fit_axis, near_bulk
+from tunnelclean.geometry.axis import near_bulk
 from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
 from tunnelclean.geometry.voxel import voxel_downsample
 
-__all__ = ["axis_sample_step", "fit_centreline", "plan", "sample_range", "segment_points", "voxelize_tile",
-           "predict_voxels", "tiles_for", "Timer", "decide", "peak_rss_mb", "grid_origin_of"]
+__all__ = ["plan", "segment_points", "voxelize_tile", "predict_voxels", "tiles_for", "Timer",
+           "decide", "peak_rss_mb", "grid_origin_of"]
 
 log = logging.getLogger(__name__)
 
-AXIS_SAMPLE = 200_000
-
-
-def axis_sample_step(n: int) -> int:
-    """Every k-th point (by input index) feeds the axis fit: the same sample in memory or streamed."""
-    return max(1, int(np.ceil(n / AXIS_SAMPLE)))
-
-
-def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto", up: str = "z") -> Centreline:
-    """The centreline of an axis sample: ``curved`` auto / yes / no, ``up`` the cloud's up axis."""
-    mode = {"auto": "auto", "yes": True, "no": False}[curved]
-    return fit_axis(sample_xyz, curved=mode, up=up)
-
-
 def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[TileSpec]:
     return plan_tiles(s_min, s_max, tile_length, margin)
-
-
-def sample_range(cl: Centreline, sample_xyz: np.ndarray) -> tuple[float, float]:
-    """Chainage range of the axis sample's points near the tunnel (:func:`near_bulk`): the tile
-    plan's ends (points beyond them, a stray point kilometres away included, belong to the end
-    tiles, whose cores are open-ended), known before the full cloud is read; no tile is planned
-    through the empty space between the tunnel and a far stray point."""
-    s = cl.to_local(np.asarray(sample_xyz)[near_bulk(sample_xyz)])[:, 0]
-    return float(s.min()), float(s.max())
 
 
 def voxelize_tile(world: np.ndarray, voxel: float | None, grid_origin: np.ndarray):

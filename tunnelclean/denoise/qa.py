@@ -467,8 +467,8 @@ def qa_of_labels(world: np.ndarray, codes: np.ndarray, scheme, voxel: float | No
     computes it, without the network: axis, 40 m tiles, voxels on the run's grid, and the label
     of each voxel's representative point as the voxel's. Scores a finished run's labelled output
     again, or labels made by hand (the truth, or a stand-in of a failure)."""
-    from tunnelclean.denoise.ops import (axis_sample_step, fit_centreline, plan, sample_range,
-                                         tiles_for, voxelize_tile)
+    from tunnelclean.denoise.ops import plan, tiles_for, voxelize_tile
+    from tunnelclean.geometry.axis import axis_sample_step, fit_centreline, sample_range
 
     world = np.asarray(world, np.float64)
     sample = world[::axis_sample_step(len(world))]

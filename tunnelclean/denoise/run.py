@@ -13,24 +13,17 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 from tunnelclean._version import code_version
 from tunnelclean.denoise.methods import get_method
-from tunnelclean.denoise.outputs import OutputSet, prepare_out_dir, publish, write_summary
-from tunnelclean.denoise.qa import surface_check
-from tunnelclean.denoise.sequence import (AxisResult, DenoiseRun, Ingested, InferenceResult,
-                                          MergeResult, MethodRecord, OutputsResult, ProgressFn,
-                                          RunRequest, TileFile, TilesResult, VoxelResult,
-                                          method_spec, run_sequence)
-from tunnelclean.denoise.ops import (Timer, axis_sample_step, decide, fit_centreline,
-                                        peak_rss_mb, plan, sample_range, segment_points,
-                                        tiles_for)
+from tunnelclean.denoise.outputs import prepare_out_dir, publish, write_summary
+from tunnelclean.denoise.sequence import (DenoiseRun, InMemory, MethodRecord, ProgressFn,
+                                          RunRequest, StageContext, method_spec, run_sequence)
+from tunnelclean.denoise.ops import Timer, peak_rss_mb
 from tunnelclean.errors import MissingFileError, naming
-from tunnelclean.io import file_hash, format_of, read
+from tunnelclean.io import format_of
 from tunnelclean.io.publish import abandon_stage
 from tunnelclean.labels import get_scheme
-from tunnelclean.model.labelled_tiles import extra_features
 from tunnelclean_schemas.denoise import DenoiseParams
 
 __all__ = ["denoise", "method_spec", "should_stream", "build_summary", "class_counts",
@@ -111,8 +104,9 @@ def tile_warning(length: float, p) -> list[str]:
 
 
 class _LocalRunner:
-    """Executes the stages in this process, timing them (summary.json's ``timings_s``);
-    outputs go into ``out`` (the run's staging folder)."""
+    """Executes the stages in this process, timing each under its name (summary.json's
+    ``timings_s``: the same keys on every route); outputs go into ``out`` (the run's staging
+    folder). The two local runners differ only in which of a stage's twins they call."""
 
     streamed = False
 
@@ -127,100 +121,49 @@ class _LocalRunner:
         return MethodRecord.of(self.m)
 
     def run(self, stage, *upstream):
-        return getattr(self, f"_{stage.name}")(stage, *upstream)
+        with self.timer.stage(stage.name):
+            return self._execute(stage, *upstream)
+
+    def run_tiles(self, jobs):
+        for job in jobs:
+            v = self.run(job.voxel, job.tile)
+            yield v, self.run(job.inference, v)
 
     def close(self) -> None:
         pass
 
 
 class MemoryRunner(_LocalRunner):
-    """The stages on arrays held in memory: the cloud is read once and written once."""
+    """The stages on arrays held in memory (each stage's ``in_memory``): the cloud is read
+    once and written once."""
 
-    def _ingest(self, st) -> Ingested:
-        with self.timer.stage("ingest"):
-            self.cloud = read(st.input)
-            self.xyz = self.cloud.world
-            self.extra = extra_features(self.cloud, self.m.features)
-        return Ingested(st.input, file_hash(st.input), format_of(st.input))
+    def method(self, spec) -> MethodRecord:
+        rec = super().method(spec)
+        self.arrays = InMemory(self.out, self.m)
+        return rec
 
-    def _axis(self, st) -> AxisResult:
-        with self.timer.stage("axis"):
-            self.sample = self.xyz[:: axis_sample_step(len(self.xyz))]
-            self.cl = fit_centreline(self.sample, st.curved, st.up)
-            self.local = self.cl.to_local(self.xyz)
-        return AxisResult(None, self.cl.curved, self.cl.length,
-                          tuple(float(v) for v in self.xyz.min(axis=0)))
+    def _execute(self, stage, *upstream):
+        return stage.in_memory(self.arrays, *upstream)
 
-    def _tile(self, st, axis) -> TilesResult:
-        with self.timer.stage("axis"):
-            self.plan = plan(*sample_range(self.cl, self.sample), st.tile_length, st.margin)
-        self.check = surface_check(self.m, self.plan)
-        self.probs = None
-        return TilesResult(len(self.xyz), [t.to_dict() for t in self.plan],
-                           [TileFile(t.index, None, None, t.to_dict()) for t in self.plan])
-
-    def run_tiles(self, jobs):
-        n = len(self.xyz)
-        with self.timer.stage("segment"):
-            for job, (t, mem, owned) in zip(jobs, tiles_for(self.local[:, 0], self.plan)):
-                pr, nv = segment_points(self.m, self.xyz[mem], self.local[mem],
-                                        {k: v[mem] for k, v in self.extra.items()},
-                                        job.voxel.voxel, np.asarray(job.voxel.grid_origin),
-                                        seed=job.inference.seed, check=self.check,
-                                        tile_index=t.index)
-                if self.probs is None:
-                    self.probs = np.zeros((n, pr.shape[1]), dtype=np.float32)
-                self.probs[mem[owned]] = pr[owned]
-                yield VoxelResult(None, nv), InferenceResult(None)
-
-    def _qa(self, st, tiles, voxels, probs) -> dict:
-        return self.check.result()
-
-    def _merge(self, st, tiles, voxels, probs) -> MergeResult:
-        self.codes, self.keep, self.remove_p = decide(self.probs, self.m.scheme)
-        return MergeResult(None, None, None)
-
-    def _outputs(self, st, merged) -> OutputsResult:
-        with self.timer.stage("write"):
-            outs = OutputSet(self.out, st.input,
-                             self.cloud.las.header if self.cloud.las is not None else None,
-                             st.outputs)
-            outs.write_chunk(self.cloud, self.codes, self.keep, self.remove_p)
-            outs.close()
-        counts = {int(c): int(k) for c, k in zip(*np.unique(self.codes, return_counts=True))}
-        return OutputsResult(dict(outs.names), counts,
-                             {k: str(self.out / v) for k, v in outs.names.items()})
+    @property
+    def cl(self):
+        """The run's centreline (the axis stage's)."""
+        return self.arrays.centreline
 
 
 class StreamedRunner(_LocalRunner):
-    """The file-based stages in one work folder inside the staging folder (bounded memory):
-    stream to find the axis, bin points into per-tile files, voxelise and segment each tile,
-    merge labels into memory maps, stream the input again to write."""
+    """The file-based stages (each stage's ``run``) in one work folder inside the staging
+    folder (bounded memory): stream to find the axis, bin points into per-tile files, voxelise
+    and segment each tile, merge labels into memory maps, stream the input again to write."""
 
     streamed = True
-    #: summary.json's timer of each stage
-    TIMERS = {"axis": "axis", "tile": "tile", "qa": "segment", "merge": "merge",
-              "outputs": "write"}
 
     def __init__(self, out: Path):
         super().__init__(out)
         self.work = Path(tempfile.mkdtemp(prefix=".tiles-", dir=self.out))
 
-    def run(self, stage, *upstream):
-        if stage.name == "ingest":
-            return stage.run()
-        with self.timer.stage(self.TIMERS[stage.name]):
-            if stage.name == "qa":
-                return stage.run(self.m, *upstream)
-            return stage.run(self.out if stage.name == "outputs" else self.work, *upstream)
-
-    def run_tiles(self, jobs):
-        for job in jobs:
-            with self.timer.stage("voxel"):
-                v = job.voxel.run(self.work, job.tile)
-            with self.timer.stage("segment"):
-                p = job.inference.run(self.work, v, self.m)
-            yield v, p
+    def _execute(self, stage, *upstream):
+        return stage.run(StageContext(work=self.work, out=self.out, method=self.m), *upstream)
 
     def close(self) -> None:
         shutil.rmtree(self.work, ignore_errors=True)

@@ -2,12 +2,16 @@
 inference) -> guard -> merge -> outputs.
 
 Each stage is a typed record: what it takes (its parameters and the keys of the stages it
-depends on, which are its cache-key inputs) and, from :meth:`run`, what it returns (a small
-record of paths and counts, never big arrays). :func:`run_sequence` wires them in that order
-through a runner: the in-memory and streamed runners (:mod:`tunnelclean.denoise.run`) execute
-each stage in the process, the Prefect flows (``tunnelclean_flows.pipeline``) wrap each stage in
-a cached task. Keys chain, so a change upstream invalidates everything downstream and nothing
-else; the code version is part of every key.
+depends on, which are its cache-key inputs) and what it returns (a small record of paths and
+counts, never big arrays). A stage does its work in one of two twins with one signature each:
+``run(ctx, *upstream)`` on files (a :class:`StageContext` says where), and
+``in_memory(arrays, *upstream)`` on the arrays of :class:`InMemory` (the cloud read once).
+:func:`run_sequence` wires the stages in that order through a runner, which only executes and
+times them: the streamed runner and the Prefect flows (``tunnelclean_flows.pipeline``: each
+stage in a cached task) call ``run``, the in-memory runner (:mod:`tunnelclean.denoise.run`)
+calls ``in_memory``; every route times each stage under its name. Keys chain, so a change
+upstream invalidates everything downstream and nothing else; the code version is part of every
+key.
 """
 from __future__ import annotations
 
@@ -26,23 +30,22 @@ from tunnelclean.denoise.outputs import OUTPUTS
 from tunnelclean.denoise.qa import qa_from_files
 from tunnelclean.denoise.ops import grid_origin_of
 from tunnelclean.geometry.tiling import TileSpec
+from tunnelclean.progress import reporting
+from tunnelclean.errors import ConfigError
 from tunnelclean_schemas.denoise import SENSOR_VOXEL
+from tunnelclean_schemas.methods import method_entry
 
-__all__ = ["Progress", "ProgressFn", "RunRequest", "method_spec", "decide_voxel", "grid_origin",
+__all__ = ["Progress", "ProgressFn", "StageContext", "InMemory", "RunRequest", "method_spec", "decide_voxel", "grid_origin",
            "key_of", "relocated", "MethodRecord", "IngestStage", "Ingested", "AxisStage",
            "AxisResult", "TileStage", "TileFile", "TilesResult", "VoxelStage", "VoxelResult",
            "InferenceStage", "InferenceResult", "TileJob", "QAStage", "MergeStage", "MergeResult",
-           "OutputsStage", "OutputsResult", "DenoiseRun", "StageRunner", "run_sequence",
-           "POINT_METHODS"]
-
-#: Methods that see every point, as their users run them: no voxel grid.
-POINT_METHODS = ("sor", "radius", "geometric")
+           "OutputsStage", "OutputsResult", "DenoiseRun", "StageRunner", "run_sequence"]
 
 
 @dataclass(frozen=True)
 class Progress:
     """One progress event of a run: ``done`` of ``total`` items of ``stage`` finished (the
-    denoise routes report each tile's inference)."""
+    denoise routes report each tile's inference, and within it the network's ``slabs``)."""
 
     stage: str
     done: int
@@ -76,12 +79,15 @@ def relocated(record, old, new):
 
 
 def method_spec(p) -> MethodSpec:
-    """The method a denoise run's parameters ask for (:class:`DenoiseParams`)."""
-    opts = {"sor_k": p.sor_k, "sor_sigma": p.sor_sigma, "radius_nb": p.radius_nb,
-            "radius_r": p.radius_r, "geometric_threshold": p.geometric_threshold,
-            "ensemble_model": p.ensemble_model}
-    if p.trust_pickle:          # only when asked, so other runs keep their stage-cache keys
-        opts["trust_pickle"] = True
+    """The method a denoise run's parameters ask for (:class:`DenoiseParams`): its spec carries
+    the parameters the method's entry in the table names (a flag only when set, so runs that do
+    not ask keep their stage-cache keys)."""
+    entry = method_entry(p.method)
+    missing = [k for k in entry.options if not hasattr(p, k)]
+    if missing:
+        raise ConfigError(f"method {p.method!r} takes {', '.join(missing)}, which the denoise "
+                          "parameters do not have")
+    opts = {k: getattr(p, k) for k in entry.options if getattr(p, k) is not False}
     # a shipped name with --method point-transformer resolves to its -pt sibling (NetworkMethod)
     return MethodSpec(method=p.method, model=p.model, device=p.device, stride=p.stride,
                       slabs=p.slabs, options=json.dumps(opts, sort_keys=True))
@@ -90,11 +96,11 @@ def method_spec(p) -> MethodSpec:
 def decide_voxel(asked: float | None, method: str, method_voxel: float | None,
                  sensor: str) -> float | None:
     """The voxel size (m) of a run, on every route: as asked, else the method's (a network was
-    trained at it), else the sensor's default; the filters (:data:`POINT_METHODS`) work on the
-    raw points (None), as their users run them."""
+    trained at it), else the sensor's default; the filters (a method that sees every point)
+    work on the raw points (None), as their users run them."""
     if asked:
         return asked
-    if method in POINT_METHODS:
+    if method_entry(method).every_point:
         return None
     return method_voxel or SENSOR_VOXEL[sensor]
 
@@ -122,18 +128,14 @@ class RunRequest:
     up: str = "z"
 
     @classmethod
-    def of(cls, p) -> RunRequest:
-        """The request of a denoise run's parameters (:class:`DenoiseParams`)."""
-        return cls(input=str(p.input), spec=method_spec(p), voxel=p.voxel, sensor=p.sensor,
-                   tile_length=p.tile_length, margin=p.margin, curved=p.curved,
-                   chunk_size=p.chunk_size, seed=p.seed, outputs=tuple(p.outputs), up=p.up)
-
-    @classmethod
-    def of_inspection(cls, p, scan) -> RunRequest:
-        """The denoise part of an inspection (:class:`InspectParams`) of ``scan``: a laser scan."""
-        return cls(input=str(scan), spec=MethodSpec(method=p.method, model=p.model, device=p.device),
-                   voxel=p.voxel, sensor="tls", tile_length=p.tile_length, margin=p.margin,
-                   curved=p.curved, chunk_size=p.chunk_size, seed=p.seed, up=p.up)
+    def of(cls, p, input=None) -> RunRequest:
+        """The request of a run's options (:class:`RunOptions`: a denoise run's or an
+        inspection's parameters); ``input``: the cloud, when not ``p.input`` (an inspection's
+        scan found in a folder)."""
+        return cls(input=str(input if input is not None else p.input), spec=method_spec(p),
+                   voxel=p.voxel, sensor=p.sensor, tile_length=p.tile_length, margin=p.margin,
+                   curved=p.curved, chunk_size=p.chunk_size, seed=p.seed,
+                   outputs=tuple(p.outputs), up=p.up)
 
 
 @dataclass(frozen=True)
@@ -156,6 +158,48 @@ class MethodRecord:
 
 
 @dataclass(frozen=True)
+class StageContext:
+    """What a stage runs with, from its runner; every stage's ``run(ctx, *upstream)`` takes it.
+    ``work``: the folder the stage's files go to; ``out``: where the outputs stage writes the
+    run's clouds (on the cached routes, the stage's own folder too); ``method``: the loaded
+    method (inference, guard); ``hasher``: a path's SHA-256 (ingest; default
+    :func:`tunnelclean.io.file_hash`); ``validate``: ingest reads the cloud now, for a clear
+    error before any work on a route whose stages run elsewhere."""
+
+    work: Path | None = None
+    out: Path | None = None
+    method: Any = None
+    hasher: Callable[[Path], str] | None = None
+    validate: bool = False
+
+    def at(self, folder) -> StageContext:
+        """The same context with every file of the stage in ``folder`` (a cache entry)."""
+        return dataclasses.replace(self, work=Path(folder), out=Path(folder))
+
+
+@dataclass
+class InMemory:
+    """The in-memory route's arrays, carried from stage to stage (each stage's ``in_memory``,
+    the twin of its ``run`` on files: the cloud is read once and written once). ``out``: where
+    the outputs go; ``method``: the loaded method."""
+
+    out: Path
+    method: Any
+    cloud: Any = None            # the PointCloud
+    xyz: Any = None              # its world coordinates (m)
+    extra: dict | None = None    # the method's extra features per point
+    sample: Any = None           # the axis sample
+    centreline: Any = None
+    local: Any = None            # (s, x, z) of every point in the centreline's frame
+    plan: list | None = None     # TileSpec of every tile
+    core: Any = None             # the tile whose core holds each point
+    check: Any = None            # the guard's SurfaceCheck
+    tile: tuple | None = None    # the current tile: (its points, those it owns, its voxel grid)
+    probs: Any = None            # class probabilities of every point
+    decided: tuple | None = None  # (codes, keep, removal probability) of every point
+
+
+@dataclass(frozen=True)
 class Ingested:
     input: str
     sha256: str
@@ -169,15 +213,15 @@ class IngestStage:
     name: ClassVar[str] = "ingest"
     input: str
 
-    def run(self, hasher: Callable[[Path], str] | None = None, validate: bool = False) -> Ingested:
-        """``hasher``: a path's SHA-256 (default :func:`tunnelclean.io.file_hash`);
-        ``validate``: read the cloud now (non-LAS) or its header, for a clear error before any
-        work on a route whose stages run elsewhere."""
+    def run(self, ctx: StageContext) -> Ingested:
+        """``ctx.hasher``: a path's SHA-256 (default :func:`tunnelclean.io.file_hash`);
+        ``ctx.validate``: read the cloud now (non-LAS) or its header, for a clear error before
+        any work on a route whose stages run elsewhere."""
         from tunnelclean.io import file_hash, format_of, read
 
         path = Path(self.input)
         fmt = format_of(path)
-        if validate:
+        if ctx.validate:
             if fmt != "las":
                 read(path)
             else:
@@ -185,7 +229,16 @@ class IngestStage:
 
                 if read_header(path).point_count == 0:
                     read_las(path)           # raises the package's EmptyCloudError
-        return Ingested(self.input, (hasher or file_hash)(path), fmt)
+        return Ingested(self.input, (ctx.hasher or file_hash)(path), fmt)
+
+    def in_memory(self, mem: InMemory) -> Ingested:
+        from tunnelclean.io import file_hash, format_of, read
+        from tunnelclean.model.labelled_tiles import extra_features
+
+        mem.cloud = read(self.input)
+        mem.xyz = mem.cloud.world
+        mem.extra = extra_features(mem.cloud, mem.method.features)
+        return Ingested(self.input, file_hash(self.input), format_of(self.input))
 
 
 @dataclass(frozen=True)
@@ -212,13 +265,21 @@ class AxisStage:
         up = () if self.up == "z" else (self.up,)       # z-up runs keep their earlier keys
         return key_of("axis", self.input_sha256, self.curved, *up)
 
-    def run(self, folder) -> AxisResult:
-        path = tilefiles.axis_file(Path(self.input), self.curved, self.chunk_size, Path(folder),
+    def run(self, ctx: StageContext) -> AxisResult:
+        path = tilefiles.axis_file(Path(self.input), self.curved, self.chunk_size, ctx.work,
                                    self.up)
         meta = json.loads(path.read_text())
         cl = tilefiles.load_centreline(path)
         lo = meta.get("world_min")
         return AxisResult(str(path), cl.curved, cl.length, tuple(lo) if lo is not None else None)
+
+    def in_memory(self, mem: InMemory) -> AxisResult:
+        from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
+
+        mem.sample = mem.xyz[:: axis_sample_step(len(mem.xyz))]
+        mem.centreline = cl = fit_centreline(mem.sample, self.curved, self.up)
+        mem.local = cl.to_local(mem.xyz)
+        return AxisResult(None, cl.curved, cl.length, tuple(float(v) for v in mem.xyz.min(axis=0)))
 
 
 @dataclass(frozen=True)
@@ -255,11 +316,23 @@ class TileStage:
     def key(self) -> str:
         return key_of("tile", self.axis_key, self.tile_length, self.margin, list(self.features))
 
-    def run(self, folder, axis: AxisResult) -> TilesResult:
+    def run(self, ctx: StageContext, axis: AxisResult) -> TilesResult:
         res = tilefiles.bin_tiles(Path(self.input), Path(axis.centreline), self.tile_length,
-                                  self.margin, self.chunk_size, Path(folder), list(self.features))
+                                  self.margin, self.chunk_size, ctx.work, list(self.features))
         return TilesResult(res["n"], res["plan"], [TileFile(t["index"], t["path"], t["points"],
                                                             t["tile"]) for t in res["tiles"]])
+
+    def in_memory(self, mem: InMemory, axis: AxisResult) -> TilesResult:
+        from tunnelclean.denoise.qa import surface_check
+        from tunnelclean.geometry.axis import sample_range
+        from tunnelclean.geometry.tiling import core_tile, plan_tiles
+
+        mem.plan = plan_tiles(*sample_range(mem.centreline, mem.sample), self.tile_length,
+                              self.margin)
+        mem.core = core_tile(mem.local[:, 0], mem.plan)
+        mem.check = surface_check(mem.method, mem.plan)
+        return TilesResult(len(mem.xyz), [t.to_dict() for t in mem.plan],
+                           [TileFile(t.index, None, None, t.to_dict()) for t in mem.plan])
 
 
 @dataclass(frozen=True)
@@ -282,10 +355,23 @@ class VoxelStage:
     def key(self) -> str:
         return key_of("voxel", self.tile_key, self.index, self.voxel, self.grid_origin)
 
-    def run(self, folder, tile: TileFile) -> VoxelResult:
+    def run(self, ctx: StageContext, tile: TileFile) -> VoxelResult:
         res = tilefiles.voxel_file(Path(tile.path), self.voxel, self.grid_origin,
-                                   out=Path(folder) / f"voxels_{self.index:05d}.npz")
+                                   out=ctx.work / f"voxels_{self.index:05d}.npz")
         return VoxelResult(res["path"], res["voxels"])
+
+    def in_memory(self, mem: InMemory, tile: TileFile) -> VoxelResult:
+        import numpy as np
+
+        from tunnelclean.denoise.ops import voxelize_tile
+        from tunnelclean.geometry.tiling import tile_members
+
+        t = mem.plan[tile.index]
+        members = np.flatnonzero(tile_members(mem.local[:, 0], t, t.index == 0,
+                                              t.index == len(mem.plan) - 1))
+        grid = voxelize_tile(mem.xyz[members], self.voxel, np.asarray(self.grid_origin))
+        mem.tile = (members, mem.core[members] == t.index, grid)
+        return VoxelResult(None, len(grid))
 
 
 @dataclass(frozen=True)
@@ -309,10 +395,25 @@ class InferenceStage:
         return key_of("inference", self.voxel_key, self.weights, self.spec.method,
                       self.spec.stride, self.spec.slabs, self.spec.options, self.seed)
 
-    def run(self, folder, voxels: VoxelResult, method) -> InferenceResult:
-        res = tilefiles.infer_file(voxels.path, method, self.seed,
-                                   out=Path(folder) / f"probs_{self.index:05d}.npy")
+    def run(self, ctx: StageContext, voxels: VoxelResult) -> InferenceResult:
+        res = tilefiles.infer_file(voxels.path, ctx.method, self.seed,
+                                   out=ctx.work / f"probs_{self.index:05d}.npy")
         return InferenceResult(res["path"])
+
+    def in_memory(self, mem: InMemory, voxels: VoxelResult) -> InferenceResult:
+        import numpy as np
+
+        from tunnelclean.denoise.ops import predict_voxels
+
+        members, owned, g = mem.tile
+        at = members[g.index]
+        p = predict_voxels(mem.method, mem.local[at], mem.xyz[at],
+                           {k: v[at] for k, v in mem.extra.items()}, self.seed)
+        mem.check.add(self.index, mem.local[at], p)
+        if mem.probs is None:
+            mem.probs = np.zeros((len(mem.xyz), p.shape[1]), dtype=np.float32)
+        mem.probs[members[owned]] = p[g.inverse][owned]
+        return InferenceResult(None)
 
 
 @dataclass(frozen=True)
@@ -336,10 +437,13 @@ class QAStage:
     name: ClassVar[str] = "qa"
     spec: MethodSpec
 
-    def run(self, method, tiles: TilesResult, voxels: list[VoxelResult],
+    def run(self, ctx: StageContext, tiles: TilesResult, voxels: list[VoxelResult],
             probs: list[InferenceResult]) -> dict:
-        return qa_from_files(method, tiles.plan, [{"index": t.index} for t in tiles.tiles],
+        return qa_from_files(ctx.method, tiles.plan, [{"index": t.index} for t in tiles.tiles],
                              [{"path": v.path} for v in voxels], [{"path": p.path} for p in probs])
+
+    def in_memory(self, mem: InMemory, tiles, voxels, probs) -> dict:
+        return mem.check.result()
 
 
 @dataclass(frozen=True)
@@ -362,15 +466,21 @@ class MergeStage:
     def key(self) -> str:
         return key_of("merge", self.inference_keys, self.scheme)
 
-    def run(self, folder, tiles: TilesResult, voxels: list[VoxelResult],
+    def run(self, ctx: StageContext, tiles: TilesResult, voxels: list[VoxelResult],
             probs: list[InferenceResult]) -> MergeResult:
         from tunnelclean.labels import get_scheme
 
         res = tilefiles.merge_files([{"path": t.path} for t in tiles.tiles],
                                     [{"path": v.path} for v in voxels],
                                     [{"path": p.path} for p in probs], tiles.n,
-                                    get_scheme(self.scheme), Path(folder))
+                                    get_scheme(self.scheme), ctx.work)
         return MergeResult(res["codes"], res["keep"], res["prob"])
+
+    def in_memory(self, mem: InMemory, tiles, voxels, probs) -> MergeResult:
+        from tunnelclean.denoise.ops import decide
+
+        mem.decided = decide(mem.probs, mem.method.scheme)
+        return MergeResult(None, None, None)
 
 
 @dataclass(frozen=True)
@@ -394,12 +504,26 @@ class OutputsStage:
     def key(self) -> str:
         return key_of("outputs", self.merge_key, self.chunk_size, list(self.outputs))
 
-    def run(self, folder, merged: MergeResult) -> OutputsResult:
-        folder = Path(folder)
+    def run(self, ctx: StageContext, merged: MergeResult) -> OutputsResult:
+        folder = ctx.out
         outs, counts = tilefiles.write_outputs(Path(self.input), dataclasses.asdict(merged), folder,
                                                self.chunk_size, tuple(self.outputs))
         return OutputsResult(dict(outs.names), {int(k): int(v) for k, v in counts.items()},
                              {k: str(folder / v) for k, v in outs.names.items()})
+
+    def in_memory(self, mem: InMemory, merged: MergeResult) -> OutputsResult:
+        import numpy as np
+
+        from tunnelclean.denoise.outputs import OutputSet
+
+        codes, keep, remove_p = mem.decided
+        outs = OutputSet(mem.out, self.input,
+                         mem.cloud.las.header if mem.cloud.las is not None else None, self.outputs)
+        outs.write_chunk(mem.cloud, codes, keep, remove_p)
+        outs.close()
+        counts = {int(c): int(k) for c, k in zip(*np.unique(codes, return_counts=True))}
+        return OutputsResult(dict(outs.names), counts,
+                             {k: str(mem.out / v) for k, v in outs.names.items()})
 
 
 @dataclass(frozen=True)
@@ -437,7 +561,8 @@ class StageRunner(Protocol):
         ...
 
     def run(self, stage, *upstream):
-        """Execute one stage on its upstream results; returns the stage's result."""
+        """Execute one stage on its upstream results (its ``run`` or ``in_memory``, timed under
+        ``stage.name``); returns the stage's result."""
         ...
 
     def run_tiles(self, jobs: list[TileJob]) -> Iterable[tuple[VoxelResult, InferenceResult]]:
@@ -476,10 +601,13 @@ def run_sequence(req: RunRequest, runner: StageRunner, progress: ProgressFn | No
                                                   req.seed + t.index)))
     voxels, probs = [], []
     say("inference", 0, len(jobs))
-    for v, p in runner.run_tiles(jobs):
-        voxels.append(v)
-        probs.append(p)
-        say("inference", len(probs), len(jobs))
+    # within a tile, its slabs (a network's predict reports them; on routes whose tiles run in
+    # this process)
+    with reporting((lambda done, total: say("slabs", done, total)) if progress else None):
+        for v, p in runner.run_tiles(jobs):
+            voxels.append(v)
+            probs.append(p)
+            say("inference", len(probs), len(jobs))
     qa = staged("guard", QAStage(req.spec), tiles, voxels, probs)
     merge_stage = MergeStage([j.inference.key for j in jobs], method.scheme)
     merged = staged("merge", merge_stage, tiles, voxels, probs)

@@ -9,10 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean.denoise.outputs import OUTPUTS, OutputSet
-from tunnelclean.denoise.ops import (axis_sample_step, decide, fit_centreline, plan,
-                                        predict_voxels, sample_range, tiles_for, voxelize_tile)
-from tunnelclean.geometry.axis import Centreline
-from tunnelclean.geometry.tiling import TileSpec
+from tunnelclean.denoise.ops import decide, plan, predict_voxels, tiles_for, voxelize_tile
+from tunnelclean.geometry.axis import Centreline, axis_sample_step, fit_centreline, sample_range
 from tunnelclean.io import iter_chunks
 from tunnelclean.model.labelled_tiles import extra_features
 
@@ -174,7 +172,3 @@ def write_outputs(input_path: Path, merged: dict, stage: Path, chunk_size: int,
         start += len(ch)
     outs.close()
     return outs, counts
-
-
-def tile_specs(plan_dicts: list[dict]) -> list[TileSpec]:
-    return [TileSpec(**d) for d in plan_dicts]

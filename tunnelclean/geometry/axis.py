@@ -19,7 +19,8 @@ import numpy as np
 from tunnelclean.errors import NotATunnelError
 
 __all__ = ["Centreline", "fit_axis", "surface_normals", "across_axis_vectors", "slice_centres",
-           "up_vector", "near_bulk"]
+           "up_vector", "near_bulk", "AXIS_SAMPLE", "axis_sample_step", "fit_centreline",
+           "sample_range"]
 
 log = logging.getLogger(__name__)
 
@@ -438,3 +439,29 @@ def _extend(centre: np.ndarray, before: float, after: float) -> np.ndarray:
     if after > 1e-6:
         pts.append((centre[-1] + t1 * after)[None])
     return np.concatenate(pts)
+
+
+# --- the axis of a whole cloud, as every route fits it ----------------------------------------
+
+#: Points of the axis sample (every k-th point of the cloud, by input index).
+AXIS_SAMPLE = 200_000
+
+
+def axis_sample_step(n: int) -> int:
+    """Every k-th point (by input index) feeds the axis fit: the same sample in memory or streamed."""
+    return max(1, int(np.ceil(n / AXIS_SAMPLE)))
+
+
+def fit_centreline(sample_xyz: np.ndarray, curved: str = "auto", up: str = "z") -> Centreline:
+    """The centreline of an axis sample: ``curved`` auto / yes / no, ``up`` the cloud's up axis."""
+    mode = {"auto": "auto", "yes": True, "no": False}[curved]
+    return fit_axis(sample_xyz, curved=mode, up=up)
+
+
+def sample_range(cl: Centreline, sample_xyz: np.ndarray) -> tuple[float, float]:
+    """Chainage range of the axis sample's points near the tunnel (:func:`near_bulk`): the tile
+    plan's ends (points beyond them, a stray point kilometres away included, belong to the end
+    tiles, whose cores are open-ended), known before the full cloud is read; no tile is planned
+    through the empty space between the tunnel and a far stray point."""
+    s = cl.to_local(np.asarray(sample_xyz)[near_bulk(sample_xyz)])[:, 0]
+    return float(s.min()), float(s.max())

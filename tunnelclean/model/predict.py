@@ -11,6 +11,7 @@ import torch
 from tunnelclean_schemas.model import ModelConfig
 from tunnelclean.errors import ModelOutputError
 from tunnelclean.model.patches import Tile, collate, make_patch, slab_starts, to_device
+from tunnelclean.progress import report
 
 __all__ = ["predict_tile"]
 
@@ -54,6 +55,7 @@ def predict_tile(model: torch.nn.Module, tile: Tile, cfg: ModelConfig, device="c
                     continue
                 np.add.at(probs, idx, p[b])
                 np.add.at(votes, idx, 1.0)
+            report(min((g + 1) * batch_size, len(starts)), len(starts))
     if owner is not None:
         return probs
     return probs / np.maximum(votes, 1)[:, None]

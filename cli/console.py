@@ -1,6 +1,6 @@
 """What the command line shows on the terminal: the orchestrator's log level, progress bars and
-the inspection summary. The CLI uses it; the core never does (no handlers attached by library
-code, house style 9)."""
+the inspection summary. It lives with the command line, its only user: the core shows nothing
+on a terminal (no handlers attached by library code, house style 9)."""
 from __future__ import annotations
 
 import contextlib
@@ -141,12 +141,17 @@ def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | 
         yield step
 
 
+#: Off a terminal, at most one line per this many seconds about a tile's slabs.
+SLAB_LINE_S = 15.0
+
+
 @contextlib.contextmanager
 def stage_progress(stream=None) -> Iterator[Callable]:
     """Progress of a run's stages from its first second: on a terminal a bar per stage (ingest,
-    axis, tiles, inference per tile, guard, merge, outputs, and an inspection's sections,
-    comparison and report) with count, rate, elapsed time and ETA; elsewhere one line as each
-    stage starts and ends (the inference: one per tile). Yields the callback for
+    axis, tiles, inference per tile and the slabs within the tile, guard, merge, outputs, and
+    an inspection's sections, comparison and report) with count, elapsed time and ETA;
+    elsewhere one line as each stage starts and ends (the inference: one per tile, and one
+    about the tile's slabs every :data:`SLAB_LINE_S` seconds). Yields the callback for
     :class:`tunnelclean.denoise.sequence.Progress` events."""
     stream = stream or sys.stderr
     tty = hasattr(stream, "isatty") and stream.isatty()
@@ -170,8 +175,18 @@ def stage_progress(stream=None) -> Iterator[Callable]:
             yield on_event
         return
 
+    last_line = [time.perf_counter()]
+
     def on_event(ev) -> None:
         now = time.perf_counter()
+        if ev.stage == "slabs":           # within a tile: a line now and then, not per batch
+            if ev.done < ev.total and now - last_line[0] >= SLAB_LINE_S:
+                last_line[0] = now
+                took = now - started.get("inference", now)
+                print(f"  inference: {ev.done}/{ev.total} slabs of the tile ({took:.0f} s)",
+                      file=stream, flush=True)
+            return
+        last_line[0] = now
         if ev.done == 0:
             started[ev.stage] = now
             text = f"{ev.stage} of {ev.total} tiles" if ev.total > 1 else ev.stage

@@ -1,0 +1,31 @@
+"""Progress from inside a long step (the slabs of one tile's inference): the step calls
+:func:`report` as it goes; whoever runs it receives the counts through :func:`reporting`, a
+context variable (nothing global, no handler in library code; a step that nobody watches pays one
+lookup per call)."""
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from contextvars import ContextVar
+
+__all__ = ["report", "reporting"]
+
+_SINK: ContextVar[Callable[[int, int], None] | None] = ContextVar("tunnelclean_progress",
+                                                                 default=None)
+
+
+def report(done: int, total: int) -> None:
+    """``done`` of ``total`` items of the current step are finished."""
+    sink = _SINK.get()
+    if sink is not None:
+        sink(done, total)
+
+
+@contextlib.contextmanager
+def reporting(sink: Callable[[int, int], None] | None) -> Iterator[None]:
+    """Within the block, :func:`report` calls go to ``sink`` (None: nowhere)."""
+    token = _SINK.set(sink)
+    try:
+        yield
+    finally:
+        _SINK.reset(token)
