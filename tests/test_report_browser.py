@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import time
 from pathlib import Path
 from urllib.parse import unquote
@@ -19,7 +20,6 @@ CHROMIUM_ARGS = ["--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swifts
 CAP = 30_000                      # report_points of the test runs: a quick page to draw
 SHRINK = 0.012                    # m: the second epoch's convergence between WINDOW's chainages
 WINDOW = (11.5, 18.5)
-LINING_BLUE = (0x4C, 0x72, 0xB0)  # CLASS_COLOURS["lining"]
 
 
 #: A 20 m circular tunnel (r 2.75 m) with noise clusters and stray points but no components,
@@ -113,6 +113,21 @@ def _pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
 
 
+def _rgb(colour: str) -> tuple[int, int, int]:
+    return tuple(int(colour[i:i + 2], 16) for i in (1, 3, 5))
+
+
+def _save_png(png: bytes, path: Path, limit: int = 300_000) -> None:
+    """A screenshot saved for the docs, in a 256-colour palette where it would pass ``limit``
+    bytes."""
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(png)).convert("RGB")
+    img.save(path, optimize=True)
+    if path.stat().st_size > limit:
+        img.quantize(256, method=Image.Quantize.MAXCOVERAGE).save(path, optimize=True)
+
+
 def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     a, b = epochs
     run = Path(b["run_dir"])
@@ -124,11 +139,13 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     import plotly.offline
 
     from tunnelclean.report.html import PNG_FIGURES, _png_id
+    from tunnelclean.report.plots import CLASS_COLOURS
 
     pngs = [name for name, _ in PNG_FIGURES if (run / name).is_file()]
-    # plotly.js, the PNG figures in base64, at most 34 bytes a sampled point (both views), text
+    # plotly.js, the PNG figures in base64, at most 20 bytes a sampled point (its coordinates
+    # once, in the class view, about 17 bytes; its grey level in the raw view), text
     bound = len(plotly.offline.get_plotlyjs()) + sum(4 / 3 * (run / p).stat().st_size
-                                                     for p in pngs) + 34 * CAP + 100_000
+                                                     for p in pngs) + 20 * CAP + 150_000
     size_mb = html_path.stat().st_size / 1e6
     assert html_path.stat().st_size < bound, (size_mb, bound / 1e6)
     t0 = time.perf_counter()
@@ -150,17 +167,47 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     names = page.evaluate("document.getElementById('fig-chainage').data.map(t => t.name)")
     assert {"2026-02 clean", "2026-02 raw", "2026-01 clean", "radius change"} <= set(names)
 
-    # the clouds: the cap holds, the cleaned view is the sample's kept points, by class
+    # the clouds: the cap holds; the class view holds every sampled point, one trace per class,
+    # the removed class ('other': the wuxi scheme keeps the lining only) drawn, visible and
+    # strong, the kept lining pale
     n_raw = page.evaluate(f"{_LENGTH}(document.getElementById('fig-cloud-raw').data[0].x)")
-    clean = page.evaluate(f"document.getElementById('fig-cloud-clean').data"
-                          f".map(t => [t.name, {_LENGTH}(t.x)])")
+    classes = page.evaluate(
+        f"document.getElementById('fig-cloud-clean').data.map(t => ({{name: t.name, "
+        f"n: {_LENGTH}(t.x), kept: t.meta.kept, visible: t.visible, colour: t.marker.color, "
+        f"size: t.marker.size}}))")
     assert n_raw == min(CAP, record["points"])
     counts = record["counts_by_class"]
-    share = counts["lining"] / sum(counts.values())
-    assert [n.split(" ")[0] for n, _ in clean] == ["lining"]   # the wuxi scheme keeps lining
-    assert clean[0][1] == pytest.approx(share * n_raw, rel=0.05)
+    total = sum(counts.values())
+    assert {c["name"].split(" ")[0]: c["kept"] for c in classes} == {"lining": True,
+                                                                     "other": False}
+    assert sum(c["n"] for c in classes) == n_raw
+    for c in classes:
+        name = c["name"].split(" ")[0]
+        assert c["n"] == pytest.approx(counts[name] / total * n_raw, rel=0.05), c
+        assert c["visible"] in (None, True), c                 # drawn from the start
+        assert c["name"].endswith("kept" if c["kept"] else "removed"), c
+        assert (c["colour"] == CLASS_COLOURS[name]) != c["kept"], c
+    removed, kept = [next(c for c in classes if c["kept"] is k) for k in (False, True)]
+    assert removed["n"] > 1000 and removed["size"] > kept["size"]
 
-    # the 3D canvases draw: many non-white pixels; lining blue in the cleaned view only
+    # the frame is the tunnel's: chainage along the 20 m tunnel, across its 5.5 m, titles
+    # without world offsets; the camera starts before the first end looking along the tunnel
+    scene = page.evaluate("JSON.stringify(document.getElementById('fig-cloud-clean')"
+                          ".layout.scene)")
+    scene = json.loads(scene)
+    titles = [scene[f"{a}axis"]["title"]["text"] for a in "xyz"]
+    assert titles == ["chainage (m)", "across (m)", "height (m)"]
+    assert not any("- -" in t for t in titles)
+    spans = [np.ptp(scene[f"{a}axis"]["range"]) for a in "xyz"]
+    assert spans[0] == pytest.approx(TUNNEL["length"], abs=1.5), spans
+    assert spans[1] == pytest.approx(2 * TUNNEL["profile"]["radius"], abs=0.8), spans
+    assert scene["aspectratio"]["x"] <= 3.0 + 1e-9
+    eye, centre = (np.array([scene["camera"][k][a] for a in "xyz"]) for k in ("eye", "center"))
+    look = centre - eye
+    assert look[0] > 0 and abs(look[0]) > 3 * np.hypot(look[1], look[2]), look
+
+    # the 3D canvases draw: many non-white pixels; the removed class's red in the class view
+    # only, the pale lining around it
     shots = {}
     for fig in ("fig-cloud-raw", "fig-cloud-clean"):
         canvas = page.locator(f"#{fig} canvas").first
@@ -170,19 +217,42 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     for fig, px in shots.items():
         drawn = (np.abs(px - 255).sum(axis=2) > 30).mean()
         assert drawn > 0.02, f"{fig}: only {100 * drawn:.2f} % of the canvas drawn"
-    blue = {fig: (np.abs(px - LINING_BLUE).sum(axis=2) < 40).mean() for fig, px in shots.items()}
-    assert blue["fig-cloud-clean"] > 0.01 and blue["fig-cloud-raw"] < 0.001, blue
+    share = {fig: {c: (np.abs(px - _rgb(colour)).sum(axis=2) < 40).mean()
+                   for c, colour in (("removed", removed["colour"]), ("kept", kept["colour"]))}
+             for fig, px in shots.items()}
+    assert share["fig-cloud-clean"]["removed"] > 0.01, share
+    assert share["fig-cloud-clean"]["kept"] > 0.01, share
+    assert share["fig-cloud-raw"]["removed"] < 0.001, share
+    if os.environ.get("REPORT_3D_PNG"):            # the picture of docs/the-inspection-report.md
+        _save_png(page.locator("#fig-cloud-clean").screenshot(), Path(os.environ["REPORT_3D_PNG"]))
 
-    # a drag turns the raw view, and the cleaned view follows its camera
+    # the legend switches one class off and on; the other stays drawn
+    item = page.locator("#fig-cloud-clean .legend .traces", has_text=removed["name"])
+    hidden = ("document.getElementById('fig-cloud-clean').data.every(t => "
+              "(t.visible === 'legendonly') === {})")
+    item.click()
+    page.wait_for_function(hidden.format("!t.meta.kept"), timeout=10_000)
+    item.click()
+    page.wait_for_function(hidden.format("false"), timeout=10_000)
+
+    # a camera button turns the class view to the side, and the raw view follows it
+    page.locator("#fig-cloud-clean .updatemenu-button", has_text="from the side").click()
+    eye = "id => JSON.stringify((document.getElementById(id).layout.scene.camera || {}).eye)"
+    page.wait_for_function(f"({eye})('fig-cloud-raw') === ({eye})('fig-cloud-clean') && "
+                           f"JSON.parse(({eye})('fig-cloud-raw')).x === 0", polling=200,
+                           timeout=20_000)
+    side = page.evaluate(f"({eye})('fig-cloud-raw')")
+
+    # a drag turns the raw view, and the class view follows its camera
     box = page.locator("#fig-cloud-raw canvas").first.bounding_box()
     x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
     page.mouse.move(x, y)
     page.mouse.down()
     page.mouse.move(x + 120, y + 30, steps=2)
     page.mouse.up()
-    eye = "id => JSON.stringify((document.getElementById(id).layout.scene.camera || {}).eye)"
     page.wait_for_function(f"({eye})('fig-cloud-clean') === ({eye})('fig-cloud-raw') && "
-                           f"({eye})('fig-cloud-raw') !== undefined", polling=200, timeout=20_000)
+                           f"({eye})('fig-cloud-raw') !== {json.dumps(side)}", polling=200,
+                           timeout=20_000)
 
     # the run's facts, with a link to the previous epoch's report
     facts = page.locator("#facts").inner_text()
@@ -225,7 +295,7 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
 
 
 def test_tunnel_index_lists_the_epochs_newest_first(epochs, browser):
-    from tunnelclean.console import inspect_summary
+    from tunnelclean_cli.console import inspect_summary
 
     a, b = epochs
     index = Path(b["index"])
@@ -288,6 +358,95 @@ def test_cloud_sample_is_uniform_capped_and_independent_of_chunks(tmp_path):
     assert np.abs(world - np.round(world, 3)).max() < 2e-3      # the file's mm, not float32 m
     assert (s.codes == 7).mean() == pytest.approx(0.25, abs=0.03)
     assert len(sample_cloud(path, 10 ** 6).xyz) == n             # a cap above the cloud: all
+
+
+def _yawed_tube(n: int = 8_000, length: float = 40.0, r: float = 2.75, yaw_deg: float = 27.0,
+                grade: float = 0.02):
+    """A CloudSample of a tube along ``yaw_deg`` (from x, towards y) rising ``grade``: lining
+    (64) and pavement (2) kept, noise (7) and ancillary (65) inside the lining removed; and the
+    points' true chainage, across (left +) and height from the axis, the axis and its start."""
+    from tunnelclean.report.html import CloudSample
+
+    rng = np.random.default_rng(4)
+    yaw = np.radians(yaw_deg)
+    t = np.array([np.cos(yaw), np.sin(yaw), grade])
+    t /= np.linalg.norm(t)
+    left = np.cross([0.0, 0.0, 1.0], t)
+    left /= np.linalg.norm(left)
+    up = np.cross(t, left)
+    codes = rng.choice(np.array([64, 2, 7, 65], dtype=np.uint8), n, p=[0.7, 0.15, 0.1, 0.05])
+    a = rng.uniform(0, 2 * np.pi, n)
+    rad = np.select([codes == 64, codes == 7, codes == 65], [r, rng.uniform(0.5, 2.5, n), r - 0.2])
+    local = np.stack([rng.uniform(0, length, n), rad * np.cos(a), rad * np.sin(a)], axis=1)
+    floor = codes == 2
+    local[floor, 1:] = np.stack([rng.uniform(-2, 2, floor.sum()), np.full(floor.sum(), -2.0)], 1)
+    start = np.array([512000.0, 5402000.0, 200.0])
+    world = start + local @ np.stack([t, left, up])
+    origin = np.floor(world.min(axis=0))
+    sample = CloudSample(xyz=(world - origin).astype(np.float32), codes=codes,
+                         shade=rng.integers(0, 256, n).astype(np.uint8), shade_of="intensity",
+                         origin=origin, total=n)
+    return sample, local, t, start
+
+
+def test_class_view_shows_the_removed_classes_along_the_tunnel():
+    """The 3D views of a tube yawed 27 degrees off the x axis: in the tunnel's frame (its
+    principal axis, or a given centreline), the camera looking along it, the removed classes
+    one strong trace each over the pale kept ones, titles without world offsets."""
+    from tunnelclean.geometry.axis import Centreline
+    from tunnelclean.report.html import _cloud_figures, tunnel_frame
+    from tunnelclean.report.plots import CLASS_COLOURS
+
+    sample, truth, axis, start = _yawed_tube()
+    keep = {64, 2}
+    names = {64: "lining", 2: "pavement", 7: "noise", 65: "ancillary"}
+    local, how = tunnel_frame(sample, keep)
+    assert "principal axis" in how and local.dtype == np.float32
+    # the principal axis is the tube's: chainage from its first end, across and height to a
+    # few centimetres (the profile's middle: the lining's, with the pavement inside it)
+    assert np.abs(local[:, 0] - (truth[:, 0] - truth[sample.codes == 64, 0].min())).max() < 0.05
+    assert np.abs(local[:, 1] - truth[:, 1]).max() < 0.1
+    assert np.abs(local[:, 2] - truth[:, 2]).max() < 0.1
+    # a centreline gives the sections' chainage and offsets exactly
+    cl = Centreline.straight(start - 5 * axis, axis, 50.0)
+    exact, how = tunnel_frame(sample, keep, cl)
+    assert "centreline" in how
+    assert np.abs(exact - (truth + [5.0, 0, 0])).max() < 2e-3
+
+    classes, raw = _cloud_figures(sample, names, keep)
+    traces = {t.meta["code"]: t for t in classes.data}
+    assert set(traces) == {64, 2, 7, 65} and [t.name for t in raw.data] == ["raw"]
+    assert sum(len(t.x) for t in classes.data) == len(sample.xyz)
+    # the raw view carries grey levels only, in the class traces' order: the page gives it
+    # their coordinates
+    assert len(raw.data[0].x) == 0 and raw.data[0].meta["points_of"] == "classes"
+    order = np.concatenate([np.flatnonzero(sample.codes == t.meta["code"]) for t in classes.data])
+    assert np.array_equal(raw.data[0].marker.color, sample.shade[order])
+    for code, t in traces.items():
+        n = int((sample.codes == code).sum())
+        kept = code in keep
+        assert len(t.x) == n > 0 and t.meta["kept"] is kept and t.visible in (None, True)
+        assert t.name == f"{names[code]} ({code}): {n:,} {'kept' if kept else 'removed'}"
+        assert t.legendgroup == ("kept" if kept else "removed")
+        assert (t.marker.color == CLASS_COLOURS[names[code]]) is not kept
+    assert min(traces[c].marker.size for c in (7, 65)) > max(traces[c].marker.size for c in keep)
+    assert classes.layout.legend.groupclick == "toggleitem"      # a click hides one class
+    for fig in (classes, raw):
+        scene = fig.layout.scene
+        titles = [scene[f"{a}axis"].title.text for a in "xyz"]
+        assert titles == ["chainage (m)", "across (m)", "height (m)"]
+        assert not any("- -" in t for t in titles)
+        # the 40 m tube drawn 3 widths long, not 7; its whole length inside the box
+        assert scene.aspectratio.x == pytest.approx(3.0) and scene.aspectratio.y == 1.0
+        lo, hi = scene.xaxis.range
+        assert lo < 0.0 and 40.0 < hi < 42.0
+        eye, centre = (np.array([getattr(scene.camera, k)[a] for a in "xyz"])
+                       for k in ("eye", "center"))
+        look = centre - eye
+        assert look[0] > 3 * np.hypot(look[1], look[2])           # along the chainage
+        assert eye[0] < -scene.aspectratio.x / 2                   # from before the first end
+    labels = [b.label for b in classes.layout.updatemenus[0].buttons]
+    assert labels == ["along the tunnel", "from the side", "from above"]
 
 
 def test_report_names_the_bad_file(tmp_path):

@@ -24,8 +24,8 @@ from tunnelclean.errors import InputFileError, MissingFileError
 from tunnelclean.io.common import atomic_path
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
-           "sample_cloud", "sections_headline", "sections_text", "primary_fit", "report_html",
-           "write_report", "tunnel_index_html", "write_tunnel_index"]
+           "sample_cloud", "tunnel_frame", "sections_headline", "sections_text", "primary_fit",
+           "report_html", "write_report", "tunnel_index_html", "write_tunnel_index"]
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,27 @@ _CONFIG = {"displaylogo": False, "responsive": True}
 #: run after a figure is drawn: marks it (``data-ready``) for the page's scripts and tests
 _READY = "document.getElementById('{plot_id}').dataset.ready = '1';"
 
-# the two 3D views follow each other's camera, so the same viewpoint shows raw and cleaned
+# the raw view's points are the class view's, trace after trace (drawn before it in the page):
+# each point's coordinates travel once
+_RAW_POINTS = """
+var src = document.getElementById('{classes}'), gd = document.getElementById('{plot_id}');
+function floats(a) {
+  if (ArrayBuffer.isView(a) || Array.isArray(a)) return Float32Array.from(a);
+  var s = atob(a.bdata), b = new Uint8Array(s.length);
+  for (var i = 0; i < s.length; i++) b[i] = s.charCodeAt(i);
+  return a.dtype === 'f8' ? Float32Array.from(new Float64Array(b.buffer))
+                          : new Float32Array(b.buffer);
+}
+var xyz = ['x', 'y', 'z'].map(function (k) {
+  var parts = src.data.map(function (t) { return floats(t[k]); });
+  var out = new Float32Array(parts.reduce(function (n, p) { return n + p.length; }, 0));
+  parts.reduce(function (at, p) { out.set(p, at); return at + p.length; }, 0);
+  return out;
+});
+return Plotly.restyle(gd, {x: [xyz[0]], y: [xyz[1]], z: [xyz[2]]}, [0]);
+"""
+
+# the two 3D views follow each other's camera, so the same viewpoint shows raw and classes
 _SYNC_CAMERAS = """
 window.addEventListener('load', function () {
   var views = [document.getElementById('fig-cloud-raw'),
@@ -184,47 +204,173 @@ def sample_cloud(path: str | Path, max_points: int = DEFAULT_REPORT_POINTS, seed
                        origin=origin, total=total)
 
 
-def _scene(origin: np.ndarray) -> dict:
-    names = ("X", "Y", "Z")
-    return {"aspectmode": "data", "bgcolor": "#ffffff",
-            **{f"{a.lower()}axis": {"title": {"text": f"{a} - {o:.0f} (m)"}, "showspikes": False}
-               for a, o in zip(names, origin)}}
+#: The 3D views draw the tunnel's length at most this many times its width: a long tunnel drawn
+#: to scale is a thin line across the canvas (the chainage ticks keep the true metres).
+_MAX_LENGTH_RATIO = 3.0
+#: Marker sizes (pixels) of the class view: the removed points drawn larger, over the kept ones.
+_KEPT_SIZE, _REMOVED_SIZE = 1.2, 2.6
 
 
-def _cloud_figures(sample: CloudSample, class_names: dict[int, str], keep_codes: set[int]):
-    """The raw view (grey levels of what was scanned) and the cleaned view (one trace per class,
-    toggled from the legend) of one sample: the cleaned view is the sample's kept points, so
-    the two differ by exactly what the run removed."""
+def _pale(colour: str, white: float = 0.68) -> str:
+    """``colour`` (``#rrggbb``) mixed with ``white`` parts of white: the kept classes' tint."""
+    rgb = [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
+    return "#" + "".join(f"{round(c + white * (255 - c)):02x}" for c in rgb)
+
+
+def _run_centreline(run: Path):
+    """The centreline a run folder's sections were cut along (``centreline.json``), or None
+    where it has none that reads: the 3D views then take the sample's own axis."""
+    from tunnelclean.errors import TunnelcleanError
+    from tunnelclean.geometry.axis import Centreline
+
+    path = run / "centreline.json"
+    if not path.is_file():
+        return None
+    try:
+        return Centreline.from_dict(json.loads(path.read_text()))
+    except (OSError, ValueError, KeyError, TypeError, TunnelcleanError) as exc:
+        log.warning("%s: not a readable centreline (%s); the report's 3D views take the "
+                    "sample's principal axis instead", path, exc)
+        return None
+
+
+def tunnel_frame(sample: CloudSample, keep_codes: Iterable[int], centreline=None):
+    """The sample in the tunnel's own frame, (n, 3) float32 metres: chainage along the tunnel,
+    across it (left of the chainage +) and height, and a few words on the axis used. The axis is
+    ``centreline`` where given (a :class:`~tunnelclean.geometry.axis.Centreline` in world
+    coordinates: chainage and offsets are the sections'), else the principal axis of the kept
+    points, chainage from their first end, across and height from their profile's middle."""
+    xyz = sample.xyz.astype(np.float64)
+    if centreline is not None:
+        local = centreline.to_local(xyz + sample.origin)
+        return local.astype(np.float32), "the sections' centreline"
+    kept = np.isin(sample.codes, sorted({int(c) for c in keep_codes}))
+    ref = xyz[kept] if kept.sum() >= 10 else xyz
+    if len(ref) < 3:
+        return xyz.astype(np.float32), "the file's axes"
+    centre = np.median(ref, axis=0)
+    axis = np.linalg.eigh(np.cov((ref - centre).T))[1][:, -1]
+    if axis[np.argmax(np.abs(axis[:2]))] < 0:      # a fixed sign: the same scan, the same view
+        axis = -axis
+    left = np.cross([0.0, 0.0, 1.0], axis)
+    if np.linalg.norm(left) < 1e-6:                # vertical: no tunnel to look along
+        axis, left = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    left /= np.linalg.norm(left)
+    local = (xyz - centre) @ np.stack([axis, left, np.cross(axis, left)]).T
+    ref_local = local[kept] if kept.sum() >= 10 else local
+    lo, hi = np.percentile(ref_local, [1, 99], axis=0)
+    local -= [ref_local[:, 0].min(), (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2]
+    return local.astype(np.float32), "the principal axis of the kept points"
+
+
+def _cameras(ratio: np.ndarray, canvas: float = 1.25) -> dict[str, dict]:
+    """Named cameras of a scene box ``ratio`` (plotly's aspect ratio: the box spans
+    ``-ratio / 2 .. ratio / 2`` in camera coordinates, seen in a 45 degree field of view on a
+    canvas ``canvas`` times wider than high), each far enough for the whole box to fit: from
+    before the first end looking along the tunnel, from the side, from above."""
+    half = np.asarray(ratio, dtype=float) / 2
+    fit = 1.15 / np.tan(np.pi / 8)                 # distance per half-extent, with a margin
+
+    def dist(wide: float, high: float) -> float:
+        return fit * max(wide / canvas, high)
+
+    along, side, top = dist(half[1], half[2]), dist(half[0], half[2]), dist(half[0], half[1])
+    up = dict(x=0, y=0, z=1)
+    return {
+        "along the tunnel": dict(eye=dict(x=-(half[0] + along), y=-0.12 * along, z=0.12 * along),
+                                 center=dict(x=0, y=0, z=0), up=up),
+        "from the side": dict(eye=dict(x=0, y=-(half[1] + side), z=0.25 * side),
+                              center=dict(x=0, y=0, z=0), up=up),
+        "from above": dict(eye=dict(x=0, y=0, z=half[2] + top), center=dict(x=0, y=0, z=0),
+                           up=dict(x=0, y=1, z=0)),
+    }
+
+
+def _scene(local: np.ndarray) -> tuple[dict, list]:
+    """The 3D views' scene of points in the tunnel's frame (chainage, across, height): a box
+    around 99.8 % of them with the length drawn at most ``_MAX_LENGTH_RATIO`` widths, few ticks,
+    the camera looking along the tunnel; and the buttons that switch the camera."""
+    if len(local):
+        lo, hi = np.percentile(local, [0.1, 99.9], axis=0)
+    else:
+        lo, hi = np.zeros(3), np.ones(3)
+    pad = np.maximum(0.03 * (hi - lo), 0.1)
+    lo, hi = lo - pad, hi + pad
+    span = hi - lo
+    width = max(span[1], span[2])
+    ratio = np.array([min(span[0] / width, _MAX_LENGTH_RATIO), span[1] / width, span[2] / width])
+    cams = _cameras(ratio)
+    axes = {}
+    for a, title, (l_, h_), n in zip("xyz", ("chainage (m)", "across (m)", "height (m)"),
+                                     zip(lo, hi), (7, 5, 5)):
+        axes[f"{a}axis"] = dict(title=dict(text=title), range=[float(l_), float(h_)], nticks=n,
+                                tickfont=dict(size=10), showspikes=False)
+    scene = dict(aspectmode="manual", aspectratio=dict(zip("xyz", ratio.round(4).tolist())),
+                 camera=cams["along the tunnel"], bgcolor="#ffffff", **axes)
+    buttons = [dict(label=name, method="relayout", args=[{"scene.camera": cam}])
+               for name, cam in cams.items()]
+    menu = dict(type="buttons", direction="left", x=1.0, xanchor="right", y=0.0,
+                yanchor="bottom", pad=dict(r=4, b=4), showactive=False, buttons=buttons,
+                font=dict(size=11), bgcolor="#f4f6f8")
+    return scene, [menu]
+
+
+def _cloud_figures(sample: CloudSample, class_names: dict[int, str], keep_codes: set[int],
+                   centreline=None):
+    """The class view (every class one trace, toggled from the legend: the removed classes in
+    strong colours, drawn larger over the kept classes in pale tints) and the raw view (grey
+    levels of what was scanned) of one sample, both in the tunnel's frame (:func:`tunnel_frame`)
+    with the camera looking along the tunnel; the class view with the removed classes switched
+    off is the cleaned cloud."""
     import plotly.graph_objects as go
 
-    xyz = sample.xyz
-    layout = dict(template="plotly_white", height=540, margin=dict(l=0, r=0, t=36, b=0),
-                  scene=_scene(sample.origin), uirevision="cloud",
-                  legend=dict(orientation="h", y=0.02, itemsizing="constant"))
-    raw = go.Figure(go.Scatter3d(
-        x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], mode="markers", name="raw", hoverinfo="skip",
-        marker=dict(size=1.5, color=sample.shade, cmin=0, cmax=255,
-                    colorscale=[[0, "#1a1a1a"], [1, "#c8c8c8"]])))
-    raw.update_layout(title=dict(text=f"raw: {len(xyz):,} of {sample.total:,} points "
-                                      f"(grey: {sample.shade_of})", font=dict(size=14)),
-                      **layout)
-    clean = go.Figure()
+    local, _ = tunnel_frame(sample, keep_codes, centreline)
+    scene, menus = _scene(local)
+    layout = dict(template="plotly_white", height=560, margin=dict(l=0, r=0, t=36, b=0),
+                  scene=scene, updatemenus=menus, uirevision="cloud")
+    x, y, z = local[:, 0], local[:, 1], local[:, 2]
+    classes = go.Figure()
     kept = np.isin(sample.codes, sorted(keep_codes))
-    for code in sorted(set(np.unique(sample.codes[kept]).tolist())):
+    for code in np.unique(sample.codes).tolist():
         m = sample.codes == code
         name = class_names.get(code, f"class {code}")
-        clean.add_trace(go.Scatter3d(
-            x=xyz[m, 0], y=xyz[m, 1], z=xyz[m, 2], mode="markers", hoverinfo="skip",
-            name=f"{name} ({code}): {int(m.sum()):,}",
-            marker=dict(size=1.5, color=_class_colour(name))))
-    clean.update_layout(title=dict(text=f"cleaned, by class: {int(kept.sum()):,} of the same "
-                                        "points", font=dict(size=14)), showlegend=True, **layout)
-    return raw, clean
+        keeps = code in keep_codes
+        colour = _class_colour(name)
+        classes.add_trace(go.Scatter3d(
+            x=x[m], y=y[m], z=z[m], mode="markers", hoverinfo="skip",
+            name=f"{name} ({code}): {int(m.sum()):,} {'kept' if keeps else 'removed'}",
+            legendgroup="kept" if keeps else "removed", legendrank=2 if keeps else 1,
+            legendgrouptitle=dict(text="kept (pale)" if keeps else "removed by the run"),
+            meta=dict(code=code, kept=keeps),
+            marker=dict(size=_KEPT_SIZE if keeps else _REMOVED_SIZE,
+                        color=_pale(colour) if keeps else colour)))
+    removed = int((~kept).sum())
+    classes.update_layout(
+        title=dict(text=f"removed: {removed:,} of {len(local):,} sampled points",
+                   font=dict(size=14)),
+        showlegend=True, legend=dict(x=0.01, xanchor="left", y=0.98, yanchor="top",
+                                     bgcolor="rgba(255,255,255,0.75)", itemsizing="constant",
+                                     groupclick="toggleitem"), **layout)
+    # no coordinates of its own: in the page it takes the class traces' (_RAW_POINTS), so its
+    # grey levels go in their order, class by class
+    order = np.argsort(sample.codes, kind="stable")
+    raw = go.Figure(go.Scatter3d(
+        x=[], y=[], z=[], mode="markers", name="raw", hoverinfo="skip",
+        meta=dict(points_of="classes"),
+        marker=dict(size=1.5, color=sample.shade[order], cmin=0, cmax=255,
+                    colorscale=[[0, "#1a1a1a"], [1, "#c8c8c8"]])))
+    raw.update_layout(title=dict(text=f"raw: {len(local):,} of {sample.total:,} points "
+                                      f"(grey: {sample.shade_of})", font=dict(size=14)),
+                      **layout)
+    return classes, raw
 
 
-def _figure_html(fig, div_id: str) -> str:
+def _figure_html(fig, div_id: str, post: Iterable[str] = ()) -> str:
+    """A plotly figure as a ``div`` (plotly.js comes once, from the page's head); ``post``:
+    scripts run in turn once it is drawn (one that returns a promise is waited for), before it
+    is marked ready."""
     return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id, config=_CONFIG,
-                       post_script=_READY, default_height=fig.layout.height or 450)
+                       post_script=[*post, _READY], default_height=fig.layout.height or 450)
 
 
 # -- tables and facts --------------------------------------------------------------------------
@@ -557,7 +703,12 @@ def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
                              "draw the labelled cloud", "run the outputs stage with it")
     labelled = run / name
     sample = sample_cloud(labelled, max_points, seed=seed)
-    raw_fig, clean_fig = _cloud_figures(sample, class_names, keep)
+    centreline = _run_centreline(run)
+    class_fig, raw_fig = _cloud_figures(sample, class_names, keep, centreline)
+    frame = ("chainage, across (left +) and height from the axis of the centreline the "
+             "sections were cut along" if centreline is not None else
+             "chainage from the tunnel's first end along the principal axis of the kept points, "
+             "across (left +) and height from the middle of its profile")
     chain = _chainage_figure(sec, prev, change, record)
     title = f"Inspection {record['tunnel']} / {record['epoch']}"
     if change is not None:
@@ -574,7 +725,6 @@ def report_html(run_dir: str | Path, record: dict, class_names: dict[int, str],
     else:
         badge = f" <span class='status-{_e(qa)}'>({_e(qa)})</span>" if qa else ""
     generated = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    o = sample.origin
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -590,15 +740,19 @@ plots</a><a href="#files">outputs</a></nav></header>
 <section id="run"><h2>Run</h2>{_facts(record, sec, run)}</section>
 <section id="classes"><h2>Points per class</h2>{_class_table(record, class_names, keep)}</section>
 <section id="cloud"><h2>The tunnel in 3D</h2>
-<p class="note">The same uniform sample of the labelled cloud in both views (at most
-{max_points:,} points; coordinates in metres from E {o[0]:.0f}, N {o[1]:.0f}, H {o[2]:.0f}).
-Drag to turn, scroll to zoom; the views follow each other; click a class in the legend to hide
-it.</p>
+<p class="note">What the run removed, in strong colours over the kept classes in pale tints,
+beside the raw cloud: the same uniform sample of the labelled cloud in both views (at most
+{max_points:,} points), in the tunnel's frame ({_e(frame)}; metres, the length drawn at most
+{_MAX_LENGTH_RATIO:g} times the width). The camera starts before the first end looking along the
+tunnel; the buttons turn it to the side or above. Drag to turn, scroll to zoom; the views follow
+each other; click a class in the legend to hide it (the removed ones hidden: the cleaned
+cloud).</p>
 <div class="pair">
-<figure class="plot">{_figure_html(raw_fig, "fig-cloud-raw")}
+<figure class="plot">{_figure_html(class_fig, "fig-cloud-clean")}
+<figcaption>classes: removed strong, kept pale</figcaption></figure>
+<figure class="plot">{_figure_html(raw_fig, "fig-cloud-raw",
+                                  [_RAW_POINTS.replace("{classes}", "fig-cloud-clean")])}
 <figcaption>raw cloud as scanned</figcaption></figure>
-<figure class="plot">{_figure_html(clean_fig, "fig-cloud-clean")}
-<figcaption>cleaned cloud coloured by class</figcaption></figure>
 </div></section>
 <section id="chainage"><h2>Along the chainage</h2>
 <figure class="plot">{_figure_html(chain, "fig-chainage")}<figcaption>1-sigma bars; good and
