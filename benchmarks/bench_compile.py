@@ -27,7 +27,7 @@ CHILD = r"""
 import json, sys, time
 import numpy as np, torch
 from tunnelclean.io import read
-from tunnelclean.denoise.ops import voxelize_tile
+from tunnelclean.denoise.arrays import voxelize_tile
 from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
 from tunnelclean.denoise.methods import MethodSpec, get_method
 from tunnelclean.model.patches import collate, make_patch, make_tile, slab_starts

@@ -66,7 +66,7 @@ FLOORS = r"""
 import json, sys, time
 import laspy, numpy as np, torch
 from tunnelclean.io import read
-from tunnelclean.denoise.ops import voxelize_tile, grid_origin_of
+from tunnelclean.denoise.arrays import voxelize_tile, grid_origin_of
 from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
 from tunnelclean.denoise.methods import MethodSpec, get_method
 path, out = sys.argv[1], sys.argv[2]

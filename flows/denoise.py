@@ -9,7 +9,7 @@ import time
 from prefect import flow, get_run_logger
 
 from tunnelclean.denoise.outputs import prepare_out_dir, publish, write_summary
-from tunnelclean.denoise.run import build_summary, flow_cache_dir
+from tunnelclean.denoise.runners import build_summary, flow_cache_dir
 from tunnelclean.denoise.sequence import RunRequest
 from tunnelclean.io.publish import abandon_stage
 from tunnelclean_flows.pipeline import denoise_stages

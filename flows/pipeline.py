@@ -44,7 +44,7 @@ class PrefectStageRunner:
     streamed = True          # the file-based stages
 
     def __init__(self, cache_root: Path, refresh: list[str]):
-        from tunnelclean.denoise.ops import Timer
+        from tunnelclean.denoise.runners import Timer
 
         self.root, self.refresh = Path(cache_root), list(refresh)
         self.timer = Timer()

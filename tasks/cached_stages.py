@@ -318,7 +318,7 @@ def find_cache(path: str | Path) -> Path:
     """The stage cache a path names: a runs folder (``tunnelclean inspect --runs``: its
     ``.cache``), a cache folder itself, or a ``denoise --engine prefect`` output folder (the
     cache beside it)."""
-    from tunnelclean.denoise.run import flow_cache_dir
+    from tunnelclean.denoise.runners import flow_cache_dir
     from tunnelclean.errors import InputFileError
 
     p = Path(path)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tunnelclean.denoise.ops import plan
+from tunnelclean.denoise.arrays import plan
 from tunnelclean.geometry.axis import sample_range
 from tunnelclean.errors import NotATunnelError
 from tunnelclean.geometry.axis import fit_axis, near_bulk, up_vector
@@ -149,7 +149,7 @@ def test_only_a_few_points_beyond_an_empty_gap_are_strays():
 
 
 def test_a_far_stray_point_is_a_voxel_of_its_own():
-    from tunnelclean.denoise.ops import voxelize_tile
+    from tunnelclean.denoise.arrays import voxelize_tile
 
     xyz = _tube()
     far = xyz[0] + 1e7 * np.ones(3) / np.sqrt(3.0)
@@ -200,7 +200,7 @@ def test_a_tile_left_empty_by_a_gap_in_the_scan_is_no_crash_and_routes_agree(tmp
 # --- the up direction at any scale -------------------------------------------------------------
 
 def test_up_is_normalised_before_it_is_judged():
-    from tunnelclean_schemas.common import up_axis_vector
+    from tunnelclean.geometry.up import up_axis_vector
     from tunnelclean_schemas.denoise import DenoiseParams
 
     assert np.allclose(up_vector("0,0,1e200"), [0, 0, 1])      # overflowed to a zero vector

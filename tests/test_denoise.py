@@ -97,7 +97,7 @@ def test_streamed_equals_in_memory_without_a_header_and_both_report_progress(
 
 
 def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
-    from tunnelclean.denoise.ops import grid_origin_of, segment_points
+    from tunnelclean.denoise.arrays import grid_origin_of, segment_points
     from tunnelclean.geometry.axis import fit_centreline
 
     one = _run(small_tunnel, tmp_path / "one", tiny_model, tile_length=100.0)
@@ -106,7 +106,7 @@ def test_tiled_agrees_with_untiled(small_tunnel, tiny_model, tmp_path):
     cloud = read(small_tunnel)
     xyz = cloud.world
     method = get_method(MethodSpec(model=str(tiny_model)))
-    from tunnelclean.denoise.ops import decide
+    from tunnelclean.denoise.arrays import decide
     from tunnelclean.geometry.axis import axis_sample_step
 
     cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
@@ -215,7 +215,7 @@ def test_existing_output_and_bad_model(small_tunnel, tiny_model, tmp_path):
 
 def test_interrupted_run_leaves_nothing_that_looks_complete(small_tunnel, tiny_model, tmp_path,
                                                             monkeypatch):
-    import tunnelclean.denoise.ops as ops_mod
+    import tunnelclean.denoise.arrays as ops_mod
 
     calls = {"n": 0}
     real = ops_mod.predict_voxels
@@ -257,6 +257,13 @@ def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, pref
     same = ("points", "counts_by_class", "counts_by_code", "scheme", "voxel", "voxels", "axis",
             "tiles", "streamed", "warnings", "qa", "outputs", "input_sha256", "kept_classes")
     assert {k: flow[k] for k in same} == {k: streamed[k] for k in same}
+    # the three routes write the same files, byte for byte, and time the same stages
+    for kind in ("labelled", "clean", "noise"):
+        files = {(tmp_path / r / s["outputs"][kind]).read_bytes()
+                 for r, s in (("local", local), ("streamed", streamed), ("flow", flow))}
+        assert len(files) == 1, kind
+    assert set(local["timings_s"]) == set(streamed["timings_s"]) == set(flow["timings_s"]) \
+        == set(TIMING_KEYS)
     # its stage cache outlives the run, beside the output folder where a later run finds it
     cache = tmp_path / ".flow.cache"
     assert cache.is_dir() and any(cache.iterdir())

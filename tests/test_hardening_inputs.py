@@ -468,7 +468,7 @@ def test_cache_prune_removes_the_least_recently_used_first(tmp_path):
 
 
 def test_the_denoise_flows_cache_is_found_beside_its_output_folder(tmp_path):
-    from tunnelclean.denoise.run import flow_cache_dir
+    from tunnelclean.denoise.runners import flow_cache_dir
     from tunnelclean_tasks.cached_stages import find_cache
 
     out = tmp_path / "cleaned"

@@ -30,7 +30,7 @@ NOT_IN_CORE = ("prefect", "prefect_dask", "typer", "tunnelclean_flows", "tunnelc
 #: of the core: the arrow runs from the core to schemas.
 SCHEMA_FOUNDATION = {"tunnelclean", "tunnelclean.errors", "tunnelclean.defaults",
                      "tunnelclean.io", "tunnelclean.io.common", "tunnelclean.io.publish",
-                     "tunnelclean.io.las"}
+                     "tunnelclean.io.las", "tunnelclean.geometry", "tunnelclean.geometry.up"}
 
 #: Numerical libraries: a flow that imports one holds logic beyond wiring.
 ARRAY_LIBS = ("numpy", "scipy", "pandas", "pyarrow", "torch", "open3d", "laspy", "sklearn")
@@ -248,3 +248,39 @@ def test_the_wheel_installs_no_collision_prone_top_level_names(tmp_path):
                        cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(target)})
     assert r.returncode == 0, r.stderr[-3000:]
     assert Path(r.stdout.strip()).is_relative_to(target)
+
+
+#: Each shared piece in the room of its kind (issue 24): ``module`` is imported from ``home``,
+#: never from ``not_from`` (the room it left), by anyone.
+HOMES = [
+    ("fit_centreline", "tunnelclean.geometry.axis", "tunnelclean.denoise.arrays"),
+    ("axis_sample_step", "tunnelclean.geometry.axis", "tunnelclean.denoise.arrays"),
+    ("sample_range", "tunnelclean.geometry.axis", "tunnelclean.denoise.arrays"),
+    ("up_axis_vector", "tunnelclean.geometry.up", "tunnelclean_schemas.common"),
+]
+
+
+@pytest.mark.parametrize("name,home,not_from", HOMES)
+def test_shared_code_is_imported_from_its_home(name, home, not_from):
+    assert name in getattr(__import__(home, fromlist=[name]), "__all__")
+    users = [m for m, imps in IMPORTS.items() if f"{not_from}.{name}" in imps]
+    assert not users, f"{name} imported from {not_from} (its home is {home}) by {users}"
+
+
+def test_sectioning_and_geometry_never_import_the_denoise_pipeline():
+    """Geometry and the section tables measure a cloud: the pipeline that cleans it is above
+    them (the axis fit they share lives in geometry)."""
+    low = [m for m in MODULES if _within(m, ["tunnelclean.geometry", "tunnelclean.section_tables"])]
+    bad = {m: sorted(i for i in IMPORTS[m] if _within(i, ["tunnelclean.denoise"])) for m in low}
+    assert not {m: v for m, v in bad.items() if v}
+
+
+def test_the_console_is_the_command_lines():
+    """What the terminal shows (progress bars, the summary) lives in the CLI: no core module
+    imports rich or a console module."""
+    core = [m for m in MODULES if _within(m, ["tunnelclean"])]
+    assert "tunnelclean.console" not in MODULES and "tunnelclean_cli.console" in MODULES
+    bad = {m: sorted(i for i in IMPORTS[m] if _within(i, ["rich", "tunnelclean_cli"]))
+           for m in core}
+    assert not {m: v for m, v in bad.items() if v}
+

@@ -78,7 +78,7 @@ def _denoise(inp, out, **kw):
 
 def _no_work(monkeypatch):
     """Fail the test if the run gets as far as loading its method or reading its cloud."""
-    import tunnelclean.denoise.run as run_mod
+    import tunnelclean.denoise.runners as run_mod
     import tunnelclean.section_tables as sec_mod
 
     def work(*a, **k):

@@ -3,7 +3,7 @@ cut in the tunnel's reference frame -> comparison with the previous epoch (when 
 -> reports, all into the run's own folder ``<runs>/<tunnel>/<epoch>/<run id>/``.
 
 :func:`run_inspection` holds the run: its folder, its record (``run.json``, built from the
-denoise summary of :func:`tunnelclean.denoise.run.build_summary`), the reference frame, the
+denoise summary of :func:`tunnelclean.denoise.runners.build_summary`), the reference frame, the
 sections request and its key, the previous epoch, the failure record. *How* each step executes
 is the caller's :class:`InspectionSteps`: :class:`LocalSteps` runs them in this process with no
 server and no stage cache (``inspect --engine local``); the inspect flow
@@ -279,7 +279,7 @@ class LocalSteps:
         return d
 
     def denoise(self, request, run, progress):
-        from tunnelclean.denoise.run import MemoryRunner, StreamedRunner, should_stream
+        from tunnelclean.denoise.runners import MemoryRunner, StreamedRunner, should_stream
         from tunnelclean.denoise.sequence import run_sequence
 
         stream = should_stream(self.params.model_copy(update={"input": Path(request.input)}))
@@ -334,8 +334,8 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
     ``progress`` gets each stage's :class:`Progress` events (the denoise stages, then
     sections, compare and report)."""
     from tunnelclean._version import code_version
-    from tunnelclean.denoise.ops import peak_rss_mb
-    from tunnelclean.denoise.run import build_summary
+    from tunnelclean.denoise.runners import peak_rss_mb
+    from tunnelclean.denoise.runners import build_summary
 
     def say(stage: str, done: int) -> None:
         if progress is not None:

@@ -1,4 +1,4 @@
 """The denoise pipeline: axis, 40 m tiles, per-tile segmentation, merge, exact label mapping."""
-from tunnelclean.denoise.run import denoise
+from tunnelclean.denoise.runners import denoise
 
 __all__ = ["denoise"]

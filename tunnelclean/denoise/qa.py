@@ -467,8 +467,9 @@ def qa_of_labels(world: np.ndarray, codes: np.ndarray, scheme, voxel: float | No
     computes it, without the network: axis, 40 m tiles, voxels on the run's grid, and the label
     of each voxel's representative point as the voxel's. Scores a finished run's labelled output
     again, or labels made by hand (the truth, or a stand-in of a failure)."""
-    from tunnelclean.denoise.ops import plan, tiles_for, voxelize_tile
+    from tunnelclean.denoise.arrays import plan, tiles_for, voxelize_tile
     from tunnelclean.geometry.axis import axis_sample_step, fit_centreline, sample_range
+    from tunnelclean.io.common import float32_origin
 
     world = np.asarray(world, np.float64)
     sample = world[::axis_sample_step(len(world))]
@@ -477,7 +478,7 @@ def qa_of_labels(world: np.ndarray, codes: np.ndarray, scheme, voxel: float | No
     local = cl.to_local(world)
     cls = scheme.codes_to_index(np.asarray(codes))
     check = SurfaceCheck(scheme, tiles, train_shares, thresholds)
-    origin = np.floor(world.min(axis=0))
+    origin = float32_origin(world)
     onehot = np.eye(scheme.num_classes, dtype=np.float32)
     for t, members, _ in tiles_for(local[:, 0], tiles):
         rep = members[voxelize_tile(world[members], voxel, origin).index]

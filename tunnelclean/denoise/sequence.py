@@ -8,7 +8,7 @@ counts, never big arrays). A stage does its work in one of two twins with one si
 ``in_memory(arrays, *upstream)`` on the arrays of :class:`InMemory` (the cloud read once).
 :func:`run_sequence` wires the stages in that order through a runner, which only executes and
 times them: the streamed runner and the Prefect flows (``tunnelclean_flows.pipeline``: each
-stage in a cached task) call ``run``, the in-memory runner (:mod:`tunnelclean.denoise.run`)
+stage in a cached task) call ``run``, the in-memory runner (:mod:`tunnelclean.denoise.runners`)
 calls ``in_memory``; every route times each stage under its name. Keys chain, so a change
 upstream invalidates everything downstream and nothing else; the code version is part of every
 key.
@@ -28,8 +28,7 @@ from tunnelclean.denoise import tilefiles
 from tunnelclean.denoise.methods import MethodSpec
 from tunnelclean.denoise.outputs import OUTPUTS
 from tunnelclean.denoise.qa import qa_from_files
-from tunnelclean.denoise.ops import grid_origin_of
-from tunnelclean.geometry.tiling import TileSpec
+from tunnelclean.denoise.arrays import grid_origin_of
 from tunnelclean.progress import reporting
 from tunnelclean.errors import ConfigError
 from tunnelclean_schemas.denoise import SENSOR_VOXEL
@@ -296,9 +295,6 @@ class TilesResult:
     plan: list[dict]             # every planned tile (TileSpec.to_dict()), summary.json's "tiles"
     tiles: list[TileFile]        # the tiles to process, in order
 
-    def specs(self) -> list[TileSpec]:
-        return [TileSpec(**d) for d in self.plan]
-
 
 @dataclass(frozen=True)
 class TileStage:
@@ -363,7 +359,7 @@ class VoxelStage:
     def in_memory(self, mem: InMemory, tile: TileFile) -> VoxelResult:
         import numpy as np
 
-        from tunnelclean.denoise.ops import voxelize_tile
+        from tunnelclean.denoise.arrays import voxelize_tile
         from tunnelclean.geometry.tiling import tile_members
 
         t = mem.plan[tile.index]
@@ -403,7 +399,7 @@ class InferenceStage:
     def in_memory(self, mem: InMemory, voxels: VoxelResult) -> InferenceResult:
         import numpy as np
 
-        from tunnelclean.denoise.ops import predict_voxels
+        from tunnelclean.denoise.arrays import predict_voxels
 
         members, owned, g = mem.tile
         at = members[g.index]
@@ -477,7 +473,7 @@ class MergeStage:
         return MergeResult(res["codes"], res["keep"], res["prob"])
 
     def in_memory(self, mem: InMemory, tiles, voxels, probs) -> MergeResult:
-        from tunnelclean.denoise.ops import decide
+        from tunnelclean.denoise.arrays import decide
 
         mem.decided = decide(mem.probs, mem.method.scheme)
         return MergeResult(None, None, None)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean.denoise.outputs import OUTPUTS, OutputSet
-from tunnelclean.denoise.ops import decide, plan, predict_voxels, tiles_for, voxelize_tile
+from tunnelclean.denoise.arrays import decide, plan, predict_voxels, tiles_for, voxelize_tile
 from tunnelclean.geometry.axis import Centreline, axis_sample_step, fit_centreline, sample_range
 from tunnelclean.io import iter_chunks
 from tunnelclean.model.labelled_tiles import extra_features
@@ -30,7 +30,7 @@ def _count(path, chunk_size) -> int:
 def axis_file(input_path: Path, curved: str, chunk_size: int, work: Path, up: str = "z") -> Path:
     """Fit the centreline on every k-th point (streamed) and save it as JSON; for input
     without a LAS header, with the coordinates' minimum (``world_min``, m: the voxel grid's
-    origin, :func:`tunnelclean.denoise.ops.grid_origin_of`)."""
+    origin, :func:`tunnelclean.denoise.arrays.grid_origin_of`)."""
     from tunnelclean.io import format_of
 
     n = _count(input_path, chunk_size)

@@ -28,9 +28,9 @@ _UP = np.array([0.0, 0.0, 1.0])
 
 
 def up_vector(spec=None) -> np.ndarray:
-    """The cloud's up direction as a unit vector (:func:`tunnelclean_schemas.common.up_axis_vector`:
+    """The cloud's up direction as a unit vector (:func:`tunnelclean.geometry.up.up_axis_vector`:
     None or "z" for +z, "x", "y", "-x", "-y", "-z", or three numbers)."""
-    from tunnelclean_schemas.common import up_axis_vector
+    from tunnelclean.geometry.up import up_axis_vector
 
     return np.asarray(up_axis_vector(spec), dtype=np.float64)
 

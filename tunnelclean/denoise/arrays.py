@@ -1,10 +1,9 @@
-"""Each denoise stage's work as plain functions on arrays; the in-memory run, the streamed run and the
-Prefect tasks all call these, so they agree point for point."""
+"""Each denoise stage's work on arrays (the tile plan, a tile's voxels on the global grid, their
+class probabilities, the labels decided from them): the stages' ``run`` and ``in_memory`` twins
+and the guard call these, so every route agrees point for point."""
 from __future__ import annotations
 
 import logging
-import time
-from contextlib import contextmanager
 
 import numpy as np
 
@@ -12,10 +11,11 @@ from tunnelclean.geometry.axis import near_bulk
 from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
 from tunnelclean.geometry.voxel import voxel_downsample
 
-__all__ = ["plan", "segment_points", "voxelize_tile", "predict_voxels", "tiles_for", "Timer",
-           "decide", "peak_rss_mb", "grid_origin_of"]
+__all__ = ["plan", "segment_points", "voxelize_tile", "predict_voxels", "tiles_for", "decide",
+           "grid_origin_of"]
 
 log = logging.getLogger(__name__)
+
 
 def plan(s_min: float, s_max: float, tile_length: float, margin: float) -> list[TileSpec]:
     return plan_tiles(s_min, s_max, tile_length, margin)
@@ -91,38 +91,19 @@ def tiles_for(s: np.ndarray, tiles: list[TileSpec]):
         yield t, mem, core[mem] == t.index
 
 
-class Timer:
-    """Wall time per stage, in the order they ran."""
-
-    def __init__(self):
-        self.stages: dict[str, float] = {}
-
-    @contextmanager
-    def stage(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - t0
-            log.info("%s: %.2f s", name, self.stages[name])
-
-
 def grid_origin_of(path, xyz_min=None) -> np.ndarray:
-    """Voxel-grid origin: the floor of the header minimum for LAS/LAZ (known before reading any
-    point), else of the coordinates' minimum ``xyz_min`` (m), which other formats must give."""
+    """Voxel-grid origin: the whole-metre corner below the header minimum for LAS/LAZ (known
+    before reading any point), else below the coordinates' minimum ``xyz_min`` (m), which other
+    formats must give (:func:`tunnelclean.io.common.float32_origin`, the corner the readers'
+    float32 offsets use)."""
     from tunnelclean.io import format_of
+    from tunnelclean.io.common import float32_origin
 
     if format_of(path) == "las":
         from tunnelclean.io.las import read_header
 
-        return np.floor(np.asarray(read_header(path).mins, dtype=np.float64))
+        return float32_origin(read_header(path).mins)
     if xyz_min is None:
         raise ValueError(f"{path}: the grid origin of a cloud without a header needs its "
                          "coordinates' minimum")
-    return np.floor(np.asarray(xyz_min, dtype=np.float64))
-
-
-def peak_rss_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return float32_origin(xyz_min)

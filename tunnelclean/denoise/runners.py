@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -19,7 +21,6 @@ from tunnelclean.denoise.methods import get_method
 from tunnelclean.denoise.outputs import prepare_out_dir, publish, write_summary
 from tunnelclean.denoise.sequence import (DenoiseRun, InMemory, MethodRecord, ProgressFn,
                                           RunRequest, StageContext, method_spec, run_sequence)
-from tunnelclean.denoise.ops import Timer, peak_rss_mb
 from tunnelclean.errors import MissingFileError, naming
 from tunnelclean.io import format_of
 from tunnelclean.io.publish import abandon_stage
@@ -27,7 +28,8 @@ from tunnelclean.labels import get_scheme
 from tunnelclean_schemas.denoise import DenoiseParams
 
 __all__ = ["denoise", "method_spec", "should_stream", "build_summary", "class_counts",
-           "flow_cache_dir", "tile_warning", "MemoryRunner", "StreamedRunner"]
+           "flow_cache_dir", "tile_warning", "Timer", "peak_rss_mb", "MemoryRunner",
+           "StreamedRunner"]
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +103,28 @@ def tile_warning(length: float, p) -> list[str]:
         return [f"tunnel is {length:.1f} m long, shorter than one {p.tile_length:g} m tile: "
                 "processed as a single tile"]
     return []
+
+
+class Timer:
+    """Wall time per stage, in the order they ran."""
+
+    def __init__(self):
+        self.stages: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - t0
+            log.info("%s: %.2f s", name, self.stages[name])
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 class _LocalRunner:
