@@ -1,6 +1,7 @@
-"""The denoise pipeline without an orchestrator: in memory, or streamed for LAS/LAZ larger than
-memory (bounded by one tile plus one chunk). Both execute the one stage sequence of
-:mod:`tunnelclean.denoise.sequence`, as the Prefect flows do (``tunnelclean_flows.pipeline``).
+"""The denoise pipeline without an orchestrator (:func:`denoise`, its summary.json) and its two
+local runners: in memory, or streamed for LAS/LAZ larger than memory (bounded by one tile plus
+one chunk). Both execute the one stage sequence of :mod:`tunnelclean.denoise.sequence`, as the
+Prefect flows do (``tunnelclean_flows.pipeline``), and time each stage under its name.
 
 Stages: method -> ingest -> axis (from every k-th point) -> tiles (40 m cores + margins) ->
 per tile: voxelise, segment -> guard -> merge (each point from the tile whose core holds it) ->
@@ -14,7 +15,6 @@ import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
-
 
 from tunnelclean._version import code_version
 from tunnelclean.denoise.methods import get_method

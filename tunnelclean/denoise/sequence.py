@@ -34,8 +34,8 @@ from tunnelclean.errors import ConfigError
 from tunnelclean_schemas.denoise import SENSOR_VOXEL
 from tunnelclean_schemas.methods import method_entry
 
-__all__ = ["Progress", "ProgressFn", "StageContext", "InMemory", "RunRequest", "method_spec", "decide_voxel", "grid_origin",
-           "key_of", "relocated", "MethodRecord", "IngestStage", "Ingested", "AxisStage",
+__all__ = ["Progress", "ProgressFn", "StageContext", "InMemory", "RunRequest", "method_spec",
+           "decide_voxel", "grid_origin", "key_of", "relocated", "MethodRecord", "IngestStage", "Ingested", "AxisStage",
            "AxisResult", "TileStage", "TileFile", "TilesResult", "VoxelStage", "VoxelResult",
            "InferenceStage", "InferenceResult", "TileJob", "QAStage", "MergeStage", "MergeResult",
            "OutputsStage", "OutputsResult", "DenoiseRun", "StageRunner", "run_sequence"]
