@@ -109,17 +109,12 @@ def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | 
     bar = None
     if tty:
         from rich.console import Console
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn,
-                                   TextColumn, TimeElapsedColumn, TimeRemainingColumn)
-        from rich.text import Text
-
-        class Rate(ProgressColumn):
-            def render(self, task):
-                speed = task.finished_speed or task.speed
-                return Text(f"{speed:.2f} {unit}/s" if speed else f"- {unit}/s")
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
 
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                       Rate(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                       _rate_column(unit), TimeElapsedColumn(), TextColumn("ETA"),
+                       TimeRemainingColumn(),
                        console=Console(file=stream), transient=False)
 
     def step(n_total: int | None = None, text: str = "") -> None:
@@ -141,6 +136,24 @@ def progress(label: str, unit: str, fallback: Callable[[int, int, str], None] | 
         yield step
 
 
+def _rate_column(unit: str | None = None):
+    """A rich column: the task's items per second (``unit`` per second; default the task's
+    own field ``unit``)."""
+    from rich.progress import ProgressColumn
+    from rich.text import Text
+
+    class Rate(ProgressColumn):
+        def render(self, task):
+            u = unit or task.fields.get("unit", "")
+            speed = task.finished_speed or task.speed
+            return Text(f"{speed:.2f} {u}/s" if speed else f"- {u}/s")
+
+    return Rate()
+
+
+#: What each stage's bar counts.
+_STAGE_UNITS = {"inference": "tiles", "slabs": "slabs"}
+
 #: Off a terminal, at most one line per this many seconds about a tile's slabs.
 SLAB_LINE_S = 15.0
 
@@ -149,7 +162,7 @@ SLAB_LINE_S = 15.0
 def stage_progress(stream=None) -> Iterator[Callable]:
     """Progress of a run's stages from its first second: on a terminal a bar per stage (ingest,
     axis, tiles, inference per tile and the slabs within the tile, guard, merge, outputs, and
-    an inspection's sections, comparison and report) with count, elapsed time and ETA;
+    an inspection's sections, comparison and report) with count, rate, elapsed time and ETA;
     elsewhere one line as each stage starts and ends (the inference: one per tile, and one
     about the tile's slabs every :data:`SLAB_LINE_S` seconds). Yields the callback for
     :class:`tunnelclean.denoise.sequence.Progress` events."""
@@ -162,13 +175,14 @@ def stage_progress(stream=None) -> Iterator[Callable]:
                                    TimeElapsedColumn, TimeRemainingColumn)
 
         bar = Progress(TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(),
-                       TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                       console=Console(file=stream), transient=False)
+                       _rate_column(), TimeElapsedColumn(), TextColumn("ETA"),
+                       TimeRemainingColumn(), console=Console(file=stream), transient=False)
         tasks: dict[str, int] = {}
 
         def on_event(ev) -> None:
             if ev.stage not in tasks:
-                tasks[ev.stage] = bar.add_task(ev.stage, total=max(ev.total, 1))
+                tasks[ev.stage] = bar.add_task(ev.stage, total=max(ev.total, 1),
+                                               unit=_STAGE_UNITS.get(ev.stage, "steps"))
             bar.update(tasks[ev.stage], completed=ev.done, total=max(ev.total, 1))
 
         with bar:

@@ -227,6 +227,7 @@ def test_stage_progress_shows_each_stage_from_its_start():
             on(ev)
     out = tty.getvalue()
     assert "axis" in out and "inference" in out and "3/3" in out and "ETA" in out
+    assert "tiles/s" in out                                   # the inference bar's rate
 
 
 def test_the_local_dask_cluster_takes_no_dashboard_port():
