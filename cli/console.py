@@ -152,7 +152,10 @@ def _rate_column(unit: str | None = None):
 
 
 #: What each stage's bar counts.
-_STAGE_UNITS = {"inference": "tiles", "slabs": "slabs"}
+_STAGE_UNITS = {"inference": "tiles", "slabs": "slabs", "stations": "stations"}
+
+#: Progress within a stage: the stage it is part of, and what its lines count.
+_WITHIN = {"slabs": ("inference", "slabs of the tile"), "stations": ("sections", "stations fitted")}
 
 #: Off a terminal, at most one line per this many seconds about a tile's slabs.
 SLAB_LINE_S = 15.0
@@ -193,12 +196,13 @@ def stage_progress(stream=None) -> Iterator[Callable]:
 
     def on_event(ev) -> None:
         now = time.perf_counter()
-        if ev.stage == "slabs":           # within a tile: a line now and then, not per batch
+        if ev.stage in _WITHIN:           # within a stage: a line now and then, not per batch
+            outer, what = _WITHIN[ev.stage]
             if ev.done < ev.total and now - last_line[0] >= SLAB_LINE_S:
                 last_line[0] = now
-                took = now - started.get("inference", now)
-                print(f"  inference: {ev.done}/{ev.total} slabs of the tile ({took:.0f} s)",
-                      file=stream, flush=True)
+                took = now - started.get(outer, now)
+                print(f"  {outer}: {ev.done}/{ev.total} {what} ({took:.0f} s)", file=stream,
+                      flush=True)
             return
         last_line[0] = now
         if ev.done == 0:

@@ -243,12 +243,21 @@ def test_many_arcs_fits_run_in_worker_processes_with_the_same_rows(monkeypatch):
     prof = deformed_profile("horseshoe")
     secs = [Section(float(k), None, ring_points(prof, 0.03, 0.001, rng), np.zeros(3),
                     np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), 0.1) for k in range(24)]
+    from tunnelclean.progress import reporting
+
+    seen = {"serial": [], "parallel": []}
     monkeypatch.setenv("TUNNELCLEAN_FIT_WORKERS", "1")
-    serial = fit_sections(secs, fit="arcs", n_arcs=3)
+    with reporting(lambda done, total: seen["serial"].append((done, total))):
+        serial = fit_sections(secs, fit="arcs", n_arcs=3)
     monkeypatch.setenv("TUNNELCLEAN_FIT_WORKERS", "2")
     from tunnelclean.geometry import sections as mod
 
     assert mod._fit_workers("arcs", len(secs)) == 2
-    parallel = fit_sections(secs, fit="arcs", n_arcs=3)
+    with reporting(lambda done, total: seen["parallel"].append((done, total))):
+        parallel = fit_sections(secs, fit="arcs", n_arcs=3)
     assert [r["station"] for r in parallel] == [r["station"] for r in serial]
     assert pd.DataFrame(parallel).equals(pd.DataFrame(serial))
+    # the fitted stations are reported as they end (a long arcs stage is not silent)
+    assert seen["serial"] == [(k, 24) for k in range(1, 25)]
+    done = [d for d, _ in seen["parallel"]]
+    assert len(done) >= 3 and done == sorted(done) and done[-1] == 24

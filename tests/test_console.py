@@ -281,3 +281,18 @@ def test_a_tiles_slabs_are_reported_while_the_network_runs(small_tunnel, tiny_mo
             on(e)
     lines = [ln for ln in buf.getvalue().splitlines() if "slabs of the tile" in ln]
     assert len(lines) == len(slabs) - 1                            # the last is the tile's line
+
+
+def test_a_long_sections_stage_reports_its_stations(monkeypatch):
+    from tunnelclean_cli import console
+    from tunnelclean.denoise.sequence import Progress
+
+    monkeypatch.setattr(console, "SLAB_LINE_S", 0.0)
+    buf = io.StringIO()
+    with console.stage_progress(stream=buf) as on:
+        for ev in (Progress("sections", 0), Progress("stations", 3, 10), Progress("stations", 10, 10),
+                   Progress("sections", 1)):
+            on(ev)
+    lines = buf.getvalue().splitlines()
+    assert lines == ["  sections ...", "  sections: 3/10 stations fitted (0 s)",
+                     lines[2]] and lines[2].startswith("  sections: done in")

@@ -33,6 +33,7 @@ from tunnelclean.errors import ConfigError
 from tunnelclean.io import file_hash, resolve_scan
 from tunnelclean.io.common import check_room
 from tunnelclean.io.publish import space_needed
+from tunnelclean.progress import reporting
 from tunnelclean_schemas.inspect import InspectParams
 
 __all__ = ["run_inspection", "InspectionSteps", "LocalSteps", "SectionsRequest", "find_previous",
@@ -337,9 +338,9 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
     from tunnelclean.denoise.runners import peak_rss_mb
     from tunnelclean.denoise.runners import build_summary
 
-    def say(stage: str, done: int) -> None:
+    def say(stage: str, done: int, total: int = 1) -> None:
         if progress is not None:
-            progress(Progress(stage, done))
+            progress(Progress(stage, done, total))
 
     t0 = time.perf_counter()
     scan = resolve_scan(params.input)
@@ -367,7 +368,9 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
         frame = reference_frame(params, runs / params.tunnel, res.axis.centreline)
         request = sections_request(params, res, run / names["clean"], scan, frame)
         say("sections", 0)
-        secs = steps.sections(request, run)
+        with reporting(None if progress is None else
+                       (lambda done, total: say("stations", done, total))):
+            secs = steps.sections(request, run)     # the fits report their stations
         timings["sections"] = time.perf_counter() - ts
         say("sections", 1)
         for f in Path(secs["out"]).iterdir():

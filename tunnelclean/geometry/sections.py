@@ -108,21 +108,35 @@ def fit_sections(sections: list[Section], fit: str = "circle", robust: str | Non
     circle (or ellipse, or chain of ``n_arcs`` arcs), or clutter remains."""
     if mask_fn is not None:          # masked once here: the fits see only the kept points
         sections = [replace(sec, xy=sec.xy[mask_fn(sec)]) for sec in sections]
+    from tunnelclean.progress import report
+
     args = (fit, robust, design_radius, None, min_points, poor_rmse, n_arcs, invert)
     n = _fit_workers(fit, len(sections))
+    total = len(sections)
     if n > 1:
         import concurrent.futures as cf
         import multiprocessing as mp
 
-        parts = [sections[k::n] for k in range(n)]
+        # batches of consecutive stations, a few per worker, so the progress moves as they end
+        size = max(1, min(8, total // (4 * n)))
+        starts = range(0, total, size)
+        rows = [None] * total
         # spawn, not fork: the caller may hold threads (a Prefect flow, a Dask client)
         with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-            done = list(pool.map(_fit_rows, parts, [args] * n))
-        rows = [None] * len(sections)
-        for k, part in enumerate(done):
-            rows[k::n] = part
+            jobs = {pool.submit(_fit_rows, sections[a:a + size], args): a for a in starts}
+            done = 0
+            for job in cf.as_completed(jobs):
+                part = job.result()
+                rows[jobs[job]:jobs[job] + len(part)] = part
+                done += len(part)
+                report(done, total)
         return rows
-    return _fit_rows(sections, args)
+    with one_blas_thread():
+        out = []
+        for sec in sections:
+            out.append(_fit_row(sec, *args))
+            report(len(out), total)
+        return out
 
 
 def _fit_rows(sections: list[Section], args: tuple) -> list[dict]:
