@@ -335,8 +335,7 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
     ``progress`` gets each stage's :class:`Progress` events (the denoise stages, then
     sections, compare and report)."""
     from tunnelclean._version import code_version
-    from tunnelclean.denoise.runners import peak_rss_mb
-    from tunnelclean.denoise.runners import build_summary
+    from tunnelclean.denoise.runners import build_summary, peak_rss_mb
 
     def say(stage: str, done: int, total: int = 1) -> None:
         if progress is not None:
