@@ -3,13 +3,24 @@
 
     .venv/bin/python benchmarks/probe_unrolled.py gen      # training caches, val + test LAZ
     .venv/bin/python benchmarks/probe_unrolled.py randla   # RandLA `tunnel` on val + test LAZ
-    .venv/bin/python benchmarks/probe_unrolled.py train [--minutes 30]
+    .venv/bin/python benchmarks/probe_unrolled.py train [--minutes 30] [--variant shape]
     .venv/bin/python benchmarks/probe_unrolled.py eval     # table, speed, picture, moshnet
 
-Everything lives under --work (default /tmp/probe); each stage reuses what an earlier one
-cached. Training data: the presets the default model was trained on (``any`` and ``any-rough``,
-in its 240:160 proportion) with seed 300 (the default model used 0, its validation 1);
-validation: seed 301; test: bench_generalise's sets (seeds 5000+, 12 m). No choice is fitted to
+The data (training caches, val + test LAZ, RandLA's predictions) live under --work (default
+/tmp/probe); a trained model, its curve and the evaluation go to --out (default: --work), so a
+later round reuses the data:
+
+    .venv/bin/python benchmarks/probe_unrolled.py train --variant shape-sharp-deep \
+        --minutes 27 --out /tmp/probe2
+    .venv/bin/python benchmarks/probe_unrolled.py eval --out /tmp/probe2 --reps 5 \
+        --previous /tmp/probe/results.json
+
+Screening: ``train --steps 150 --n-train 40 --val-every 4 --out /tmp/probe2/screen-shape``
+(a step budget, so that runs side by side on a loaded machine compare).
+
+Training data: the presets the default model was trained on (``any`` and ``any-rough``, in its
+240:160 proportion) with seed 300 (the default model used 0, its validation 1); validation:
+seed 301; test: bench_generalise's sets (seeds 5000+, 12 m). No choice is fitted to
 real scans: moshnet-1-1 is only scored at the end.
 """
 from __future__ import annotations
@@ -18,6 +29,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -119,7 +131,7 @@ def randla(work: Path, threads: int):
 
 # --- the probe --------------------------------------------------------------------------------
 
-def load_items(files: list[Path], labelled_laz: bool):
+def load_items(files: list[Path], labelled_laz: bool, cfg):
     from tunnelclean.io import read
     from tunnelclean.labels import get_scheme
     from unrolled_probe import make_item, tunnel_local
@@ -134,35 +146,42 @@ def load_items(files: list[Path], labelled_laz: bool):
         else:
             z = np.load(f)
             loc, lab = z["local"], z["labels"].astype(np.int64)
-        items.append(make_item(loc, lab, name=f.stem))
+        items.append(make_item(loc, lab, cfg, name=f.stem))
     return items
 
 
-def train(work: Path, minutes: float, seed: int):
-    from unrolled_probe import TrainConfig, train_unrolled
+def train(work: Path, out: Path, variant: str, minutes: float, steps: int, n_train: int,
+          val_every: int, seed: int):
+    from unrolled_probe import VARIANTS, TrainConfig, train_unrolled
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    tr = load_items(sorted((work / "train").glob("*.npz")), False)
-    va = load_items(sorted((work / "val").glob("*.laz")), True)
+    cfg = VARIANTS[variant]
+    files = sorted((work / "train").glob("*.npz"))
+    if n_train:          # an even subset, both presets in proportion
+        files = files[:: max(len(files) // n_train, 1)][:n_train]
+    tr = load_items(files, False, cfg)
+    va = load_items(sorted((work / "val").glob("*.laz")), True, cfg)
     n_tr = sum(len(it.labels) for it in tr)
     m_tr = sum(it.n_rows for it in tr) * 0.05
     log(f"unrolled {len(tr)} train tunnels ({n_tr:,} points, {m_tr:.0f} m) and {len(va)} val "
         f"in {time.perf_counter() - t0:.0f} s")
-    tc = TrainConfig(budget_s=minutes * 60, seed=seed)
-    model, curve = train_unrolled(tr, va, tc, log_fn=log, checkpoint=work / "unrolled.pt")
-    curve.update(train_points=n_tr, train_metres=m_tr, train_tunnels=len(tr),
+    tc = TrainConfig(budget_s=minutes * 60, budget_steps=steps, val_every=val_every, seed=seed,
+                     steps_per_epoch=50 if steps else 100)
+    model, curve = train_unrolled(tr, va, tc, log_fn=log, checkpoint=out / "unrolled.pt")
+    curve.update(train_points=n_tr, train_metres=m_tr, train_tunnels=len(tr), variant=variant,
                  prep_s=time.perf_counter() - t0 - curve["wall_s"])
-    (work / "curve.json").write_text(json.dumps(curve, indent=1))
+    (out / "curve.json").write_text(json.dumps(curve, indent=1))
     log(f"trained {curve['steps']} steps, {curve['passes']:.2f} passes, {curve['wall_s']:.0f} s; "
         f"best val mIoU {100 * curve['best_val_miou']:.2f} (epoch {curve['best_epoch']})")
 
 
-def load_model(work: Path):
-    from unrolled_probe import UnrolledNet
+def load_model(out: Path):
+    from unrolled_probe import GridConfig, UnrolledNet, grid_config
 
-    ck = torch.load(work / "unrolled.pt", weights_only=True)
-    m = UnrolledNet(ck["num_classes"], tuple(ck["widths"]), tuple(ck["head"]))
+    ck = torch.load(out / "unrolled.pt", weights_only=True)
+    cfg = grid_config(ck["grid"]) if "grid" in ck else GridConfig()
+    m = UnrolledNet(ck["num_classes"], tuple(ck["widths"]), tuple(ck["head"]), cfg)
     m.load_state_dict(ck["state"])
     return m.eval()
 
@@ -185,7 +204,7 @@ def probe_route(model, f: Path, out: Path | None = None) -> tuple[np.ndarray, di
     near = near_bulk(loc)
     tm["axis"] = time.perf_counter() - t
     t = time.perf_counter()
-    u = unroll(loc[near])
+    u = unroll(loc[near], model.cfg)
     tm["unroll"] = time.perf_counter() - t
     t = time.perf_counter()
     p = predict_unrolled(model, u)
@@ -215,13 +234,13 @@ def _scores(cm):
 BANDS = ((-9, 0.10, "<10 cm"), (0.10, 0.30, "10-30 cm"), (0.30, 1.0, "30-100 cm"), (1.0, 99, ">1 m"))
 
 
-def evaluate(work: Path, speed_reps: int):
+def evaluate(work: Path, out_dir: Path, speed_reps: int, previous: Path | None = None):
     from tunnelclean.labels import get_scheme
 
     torch.set_num_threads(1)
     sch = get_scheme("full")
-    model = load_model(work)
-    curve = json.loads((work / "curve.json").read_text())
+    model = load_model(out_dir)
+    curve = json.loads((out_dir / "curve.json").read_text())
     res, band = {}, {m: np.zeros((len(BANDS), 4, 4), np.int64) for m in ("probe", "randla")}
     pics = None
     t0 = time.perf_counter()
@@ -247,23 +266,28 @@ def evaluate(work: Path, speed_reps: int):
         log(f"{name:28s} probe mIoU {100 * res[name]['probe']['miou']:6.2f}   "
             f"randla mIoU {100 * res[name]['randla']['miou']:6.2f}")
     log(f"(accuracy pass {time.perf_counter() - t0:.0f} s)")
-    speed = speed_test(work, model, speed_reps)
-    mosh = moshnet(work, model)
+    speed = speed_test(work, out_dir, model, speed_reps)
+    mosh = moshnet(work, out_dir, model)
     bands = {m: [{"band": lab, **_scores(band[m][b])} for b, (_, _, lab) in enumerate(BANDS)]
              for m in band}
     out = {"sets": res, "speed": speed, "moshnet": mosh, "bands": bands, "curve": {
-        k: curve[k] for k in ("params", "steps", "passes", "wall_s", "best_val_miou", "best_epoch",
-                              "train_points", "train_metres", "train_tunnels")}}
-    (work / "results.json").write_text(json.dumps(out, indent=1, default=float))
+        k: curve.get(k) for k in ("params", "steps", "passes", "wall_s", "best_val_miou",
+                                  "best_epoch", "train_points", "train_metres", "train_tunnels",
+                                  "variant")}, "grid": asdict(model.cfg)}
+    if previous is not None and previous.exists():     # an earlier round's results.json
+        prev = json.loads(previous.read_text())
+        out["previous"] = {"path": str(previous), "miou": {
+            n: r["probe"]["miou"] for n, r in prev["sets"].items()}}
+    (out_dir / "results.json").write_text(json.dumps(out, indent=1, default=float))
     md = table(out, curve)
-    (work / "table.md").write_text(md)
+    (out_dir / "table.md").write_text(md)
     print(md)
     if pics is not None:
-        picture(work / "unrolled_val.png", *pics)
-    plot_curve(work / "curve.png", curve)
+        picture(out_dir / "unrolled_val.png", model.cfg, *pics)
+    plot_curve(out_dir / "curve.png", curve)
 
 
-def speed_test(work: Path, model, reps: int) -> dict:
+def speed_test(work: Path, out_dir: Path, model, reps: int) -> dict:
     """Both routes, file to labelled file, alternated ``reps`` times on the largest validation
     cloud and on moshnet-1-1 (a real TLS station: speed only, its labels are not used here)."""
     files = sorted((work / "val").glob("*.laz"), key=lambda f: f.stat().st_size)[-1:]
@@ -277,12 +301,12 @@ def speed_test(work: Path, model, reps: int) -> dict:
         rec = {"points": n, "randla": [], "probe": [], "randla_inference": [], "probe_network": []}
         for r in range(reps):
             t = time.perf_counter()
-            _, s = randla_run(f, work / "speed" / "randla" / f.stem)
+            _, s = randla_run(f, out_dir / "speed" / "randla" / f.stem)
             rec["randla"].append(time.perf_counter() - t)
             rec["randla_inference"].append(sum(v for k, v in s["timings_s"].items()
                                                if "infer" in k or "segment" in k))
             t = time.perf_counter()
-            _, tm, _ = probe_route(model, f, work / "speed" / "probe" / f.stem)
+            _, tm, _ = probe_route(model, f, out_dir / "speed" / "probe" / f.stem)
             rec["probe"].append(time.perf_counter() - t)
             rec["probe_network"].append(tm["unroll"] + tm["network"])
             rec.setdefault("randla_timings", s["timings_s"])
@@ -294,7 +318,7 @@ def speed_test(work: Path, model, reps: int) -> dict:
     return out
 
 
-def moshnet(work: Path, model) -> dict | None:
+def moshnet(work: Path, out_dir: Path, model) -> dict | None:
     """moshnet-1-1, lining (classification 1..6) vs other, as bench_generalise scores it."""
     f = REAL / "moshnet-1-1.laz"
     if not f.exists():
@@ -315,23 +339,33 @@ def moshnet(work: Path, model) -> dict | None:
     out["randla"] = {"oa": sr["oa"], "miou": sr["miou"], "iou": sr["iou"]}
     log(f"moshnet-1-1 lining vs other: probe OA {100 * sc['oa']:.2f} mIoU {100 * sc['miou']:.2f}; "
         f"randla OA {100 * sr['oa']:.2f} mIoU {100 * sr['miou']:.2f}")
-    np.savez(work / "probe_moshnet.npz", codes=codes)
+    np.savez(out_dir / "probe_moshnet.npz", codes=codes)
     return out
 
 
 def table(out: dict, curve: dict) -> str:
     pct = lambda v: "n/a" if v != v else f"{100 * v:.1f}"      # noqa: E731
-    L = ["| test set | points | probe mIoU | RandLA mIoU | probe IoU lin / pav / noise / anc | "
-         "RandLA IoU lin / pav / noise / anc |", "|---|---:|---:|---:|---|---|"]
+    prev = out.get("previous", {}).get("miou")
+    pc = (lambda n: f" {pct(prev.get(n, float('nan')))} |") if prev else (  # noqa: E731
+        lambda n: "")
+    L = ["| test set | points | probe mIoU |" + (" previous probe mIoU |" if prev else "")
+         + " RandLA mIoU | probe IoU lin / pav / noise / anc | "
+         "RandLA IoU lin / pav / noise / anc |",
+         "|---|---:|---:|" + ("---:|" if prev else "") + "---:|---|---|"]
     for name, r in out["sets"].items():
         p, q = r["probe"], r["randla"]
-        L.append(f"| {name} | {r['n_points']:,} | {pct(p['miou'])} | {pct(q['miou'])} | "
+        L.append(f"| {name} | {r['n_points']:,} | {pct(p['miou'])} |{pc(name)} {pct(q['miou'])} | "
                  + " / ".join(pct(p["iou"][c]) for c in CLASSES) + " | "
                  + " / ".join(pct(q["iou"][c]) for c in CLASSES) + " |")
     tests = [r for n, r in out["sets"].items() if not n.startswith("val")]
+    names = [n for n in out["sets"] if not n.startswith("val")]
+    prev_mean = (f" **{pct(np.mean([prev.get(n, float('nan')) for n in names]))}** |"
+                 if prev else "")
     L.append(f"| **mean of the {len(tests)} test sets** | | "
-             f"**{pct(np.mean([r['probe']['miou'] for r in tests]))}** | "
+             f"**{pct(np.mean([r['probe']['miou'] for r in tests]))}** |{prev_mean} "
              f"**{pct(np.mean([r['randla']['miou'] for r in tests]))}** | | |")
+    if prev:
+        L += ["", f"(previous probe: {out['previous']['path']})"]
     L += ["", "Recall of each true class by depth inside the envelope (all sets pooled):", "",
           "| depth | model | lining | pavement | noise | ancillary | points |", "|---|---|---:|---:|---:|---:|---:|"]
     for b in range(len(BANDS)):
@@ -353,20 +387,20 @@ def table(out: dict, curve: dict) -> str:
               f"| probe | {pct(mo['probe']['oa'])} | {pct(mo['probe']['miou'])} |",
               f"| RandLA tunnel | {pct(mo['randla']['oa'])} | {pct(mo['randla']['miou'])} |"]
     c = out["curve"]
-    L += ["", f"Probe: {c['params']:,} parameters; {c['steps']} steps in {c['wall_s'] / 60:.1f} min, "
+    L += ["", f"Probe ({c.get('variant') or 'base'}): {c['params']:,} parameters; {c['steps']} steps in {c['wall_s'] / 60:.1f} min, "
           f"{c['passes']:.1f} passes over {c['train_tunnels']} tunnels ({c['train_metres']:.0f} m, "
           f"{c['train_points']:,} points); best val mIoU {pct(c['best_val_miou'])} at epoch {c['best_epoch']}."]
     return "\n".join(L) + "\n"
 
 
-def picture(path: Path, f: Path, u, near, truth, pr, rp):
+def picture(path: Path, cfg, f: Path, u, near, truth, pr, rp):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
-    from unrolled_probe import CELL_CHANNELS
+    from unrolled_probe import cell_channels
 
     cmap = ListedColormap(["#bbbbbb", "#8c6d31", "#d62728", "#1f77b4", "white"])
     T = u.grid.shape[2]
@@ -388,7 +422,7 @@ def picture(path: Path, f: Path, u, near, truth, pr, rp):
               ("RandLA tunnel prediction", majority(r), cmap, 0, 4),
               ("probe: share of the cell's points wrong", wrong.reshape(n_s, T).T, "magma", 0, 1),
               ("max depth inside the envelope in the cell (m)",
-               u.grid[CELL_CHANNELS.index("d_max"), :n_s].T, "viridis", 0, 1.0)]
+               u.grid[cell_channels(cfg).index("d_max"), :n_s].T, "viridis", 0, 1.0)]
     for a, (title, img, cm, lo, hi) in zip(ax, panels):
         im = a.imshow(img, origin="lower", aspect="auto", extent=ext, cmap=cm, vmin=lo, vmax=hi,
                       interpolation="nearest")
@@ -430,25 +464,34 @@ def plot_curve(path: Path, curve: dict):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("stage", choices=["gen", "randla", "train", "eval"])
-    ap.add_argument("--work", type=Path, default=Path("/tmp/probe"))
+    ap.add_argument("--work", type=Path, default=Path("/tmp/probe"), help="data folder")
+    ap.add_argument("--out", type=Path, default=None, help="model + results (default: --work)")
+    ap.add_argument("--variant", default="base", help="a GridConfig of unrolled_probe.VARIANTS")
+    ap.add_argument("--steps", type=int, default=0, help="a step budget instead of --minutes")
+    ap.add_argument("--n-train", type=int, default=0, help="train on a subset (0: all)")
+    ap.add_argument("--val-every", type=int, default=2, help="val: every k-th point")
+    ap.add_argument("--previous", type=Path, default=None,
+                    help="eval: an earlier round's results.json, shown beside")
     ap.add_argument("--n-any", type=int, default=48)
     ap.add_argument("--n-rough", type=int, default=32)
     ap.add_argument("--n-val", type=int, default=6, help="validation tunnels per preset")
     ap.add_argument("--n-test", type=int, default=2, help="tunnels per bench_generalise test set")
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
+    a.out = a.out or a.work
+    a.out.mkdir(parents=True, exist_ok=True)
     if a.stage == "gen":
         gen(a.work, a.n_any, a.n_rough, a.n_val, a.n_test)
     elif a.stage == "randla":
         randla(a.work, a.threads)
     elif a.stage == "train":
-        train(a.work, a.minutes, a.seed)
+        train(a.work, a.out, a.variant, a.minutes, a.steps, a.n_train, a.val_every, a.seed)
     else:
-        evaluate(a.work, a.reps)
+        evaluate(a.work, a.out, a.reps, a.previous)
 
 
 if __name__ == "__main__":

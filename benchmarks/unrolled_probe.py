@@ -9,6 +9,14 @@ a depth histogram, depth statistics, the envelope's shape); a small 2D U-Net wit
 along the angle gives every cell a context feature several metres wide; a per-point head joins the
 cell feature (sampled bilinearly at the point's (s, theta)) with the point's own depth and offsets,
 so each point gets its own label and the map back is exact (no voxels).
+
+Round 2 options of :class:`GridConfig`: ``shape`` adds the local shape of each cell's 3 x 3
+neighbourhood (a PCA of the points' 3D coordinates from summed moments: the normal's radial and
+axial components, linearity, planarity, thickness) and per point its offset from that plane and
+from the cell's median depth; ``env_sharp`` keeps the raw percentile where it lies outside the
+median-filtered envelope, so box corners are not rounded off; ``deep`` (m) adds a second layer
+of the same grid holding only the points deeper than it (equipment hanging inside the section):
+its count, depth statistics and local shape, and per point its offsets from them.
 """
 from __future__ import annotations
 
@@ -22,19 +30,25 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["GridConfig", "Unrolled", "unroll", "envelope_grid", "UNet2D", "UnrolledNet",
-           "UnrolledItem", "make_item", "crop_batch", "train_unrolled", "predict_unrolled",
-           "tunnel_local", "UnrolledMethod", "CELL_CHANNELS", "POINT_CHANNELS", "count_parameters"]
+__all__ = ["GridConfig", "VARIANTS", "Unrolled", "unroll", "envelope_grid", "UNet2D",
+           "UnrolledNet", "UnrolledItem", "make_item", "crop_batch", "train_unrolled",
+           "predict_unrolled", "tunnel_local", "UnrolledMethod", "cell_channels", "point_channels",
+           "grid_config", "count_parameters"]
 
 log = logging.getLogger(__name__)
 
-#: Per-cell input channels, in order.
-CELL_CHANNELS = ("occupied", "count", "h_out", "h_surf", "h_2_10", "h_10_30", "h_30_100",
-                 "h_100", "d_mean", "d_min", "d_max", "d_std", "z_mean", "env_log", "env_z",
-                 "env_x", "sin", "cos", "log_scale")
+#: Per-cell input channels, in order (the constant-along-chainage ones last: see crop_batch).
+_CELL_BASE = ("occupied", "count", "h_out", "h_surf", "h_2_10", "h_10_30", "h_30_100",
+              "h_100", "d_mean", "d_min", "d_max", "d_std", "z_mean", "env_log", "env_z", "env_x")
+_CELL_SHAPE = ("n_radial", "n_axial", "linearity", "planarity", "thickness", "shape_ok")
+_CELL_CONST = ("sin", "cos", "log_scale")
 #: Per-point input channels of the head, in order.
-POINT_CHANNELS = ("depth", "depth_fine", "d_minus_min", "d_minus_mean", "r", "z", "x", "off_s",
-                  "off_t", "count")
+_POINT_BASE = ("depth", "depth_fine", "d_minus_min", "d_minus_mean", "r", "z", "x", "off_s",
+               "off_t", "count")
+_POINT_SHAPE = ("d_minus_median", "plane_off")
+_CELL_DEEP = ("deep_count", "deep_mean", "deep_std", "deep_min") + tuple(
+    "deep_" + c for c in _CELL_SHAPE)
+_POINT_DEEP = ("d_minus_deep_mean", "deep_plane_off")
 #: Channels whose sign flips under the across mirror (x -> -x).
 _CELL_ODD = ("env_x", "cos")
 _POINT_ODD = ("x", "off_t")
@@ -55,6 +69,35 @@ class GridConfig:
     depth_edges: tuple = (-0.03, 0.03, 0.10, 0.30, 1.0)   # histogram bins (m)
     depth_clip: tuple = (-0.5, 3.0)
     multiple: int = 16            # rows padded to a multiple (the U-Net's downsampling)
+    env_sharp: bool = False       # max(median-filtered, raw percentile): corners not rounded
+    shape: bool = False           # local shape channels (3 x 3 cell PCA) and point offsets
+    deep: float = 0.0             # > 0: a second layer of the points deeper than this (m)
+
+
+#: The configurations the probe screens (round 1 = ``base``).
+VARIANTS = {
+    "base": GridConfig(),
+    "shape": GridConfig(shape=True),
+    "shape-sharp": GridConfig(shape=True, env_s=0.10, env_theta=360, env_sharp=True),
+    "sharp": GridConfig(env_s=0.10, env_theta=360, env_sharp=True),
+    "shape-deep": GridConfig(shape=True, deep=0.10),
+    "shape-sharp-deep": GridConfig(shape=True, env_s=0.10, env_theta=360, env_sharp=True,
+                                   deep=0.10),
+}
+
+
+def cell_channels(cfg: GridConfig) -> tuple:
+    return (_CELL_BASE + (_CELL_SHAPE if cfg.shape else ()) + (_CELL_DEEP if cfg.deep else ())
+            + _CELL_CONST)
+
+
+def point_channels(cfg: GridConfig) -> tuple:
+    return _POINT_BASE + (_POINT_SHAPE if cfg.shape else ()) + (_POINT_DEEP if cfg.deep else ())
+
+
+def grid_config(d: dict) -> GridConfig:
+    """A GridConfig from its ``asdict`` (tuples restored)."""
+    return GridConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 @dataclass
@@ -100,6 +143,7 @@ def envelope_grid(s: np.ndarray, theta: np.ndarray, r: np.ndarray, cfg: GridConf
         med = float(np.median(r)) if len(r) else 1.0
         return np.full((R, T), med), med
     valid = np.isfinite(env)
+    raw = env.copy()
     full = valid.mean(axis=1) >= 0.5
     for i in np.flatnonzero(full):
         env[i] = _fill_periodic(env[i])
@@ -115,6 +159,8 @@ def envelope_grid(s: np.ndarray, theta: np.ndarray, r: np.ndarray, cfg: GridConf
     pad = np.pad(env, ((1, 1), (0, 0)), mode="edge")
     pad = np.pad(pad, ((0, 0), (2, 2)), mode="wrap")
     env = median_filter(pad, size=(3, 5), mode="nearest")[1:-1, 2:-2]
+    if cfg.env_sharp:
+        env = np.fmax(env, raw)                 # raw is NaN where the cell had too few points
     return env, float(np.median(env))
 
 
@@ -131,6 +177,62 @@ def _bilinear_env(env: np.ndarray, fr: np.ndarray, fc: np.ndarray) -> np.ndarray
     c1 = (c0 + 1) % T
     return ((env[r0, c0] * (1 - wc) + env[r0, c1] * wc) * (1 - wr)
             + (env[r1, c0] * (1 - wc) + env[r1, c1] * wc) * wr)
+
+
+def _box3(a: np.ndarray, n_s: int, T: int) -> np.ndarray:
+    """Sums over each cell's 3 x 3 neighbourhood of ``a (k, n_s * T)``: circular along the
+    angle, zero beyond the first and last rows."""
+    g = a.reshape(-1, n_s, T)
+    g = g + np.roll(g, 1, axis=2) + np.roll(g, -1, axis=2)
+    out = g.copy()
+    out[:, 1:] += g[:, :-1]
+    out[:, :-1] += g[:, 1:]
+    return out.reshape(a.shape)
+
+
+def _shape_features(p: np.ndarray, cell: np.ndarray, n_s: int, T: int, th_c: np.ndarray,
+                    min_points: int = 4):
+    """Local shape per fine cell from the PCA of its 3 x 3 neighbourhood's points ``p (n, 3)``
+    (s, x, z; m), from summed first and second moments. Returns the cell channels
+    ``(6, M)`` (|n . radial|, |n . axis|, linearity, planarity, thickness / 5 cm, ok) and per
+    point its signed offset from the neighbourhood's plane (m, + outward)."""
+    M = n_s * T
+    if not len(p):
+        return np.zeros((len(_CELL_SHAPE), M)), np.zeros(0)
+    c0 = p.mean(axis=0)
+    q = p - c0
+    mom = [np.bincount(cell, minlength=M).astype(np.float64)]
+    mom += [np.bincount(cell, weights=q[:, i], minlength=M) for i in range(3)]
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    mom += [np.bincount(cell, weights=q[:, i] * q[:, j], minlength=M) for i, j in pairs]
+    mom = _box3(np.stack(mom), n_s, T)
+    n = mom[0]
+    ok = n >= min_points
+    out = np.zeros((len(_CELL_SHAPE), M))
+    normal = np.zeros((M, 3))
+    mean = np.zeros((M, 3))
+    if ok.any():
+        k = n[ok]
+        mu = mom[1:4, ok].T / k[:, None]
+        cov = np.empty((len(k), 3, 3))
+        for (i, j), m in zip(pairs, mom[4:, ok]):
+            cov[:, i, j] = cov[:, j, i] = m / k - mu[:, i] * mu[:, j]
+        lam, vec = np.linalg.eigh(cov)                  # ascending
+        lam = np.maximum(lam, 0.0)
+        l1 = np.maximum(lam[:, 2], 1e-12)
+        nv = vec[:, :, 0]
+        radial = np.stack([np.zeros(ok.sum()), np.cos(th_c[ok]), np.sin(th_c[ok])], axis=1)
+        nr = (nv * radial).sum(1)
+        nv *= np.where(nr < 0, -1.0, 1.0)[:, None]          # outward
+        out[0, ok] = np.abs(nr)
+        out[1, ok] = np.abs(nv[:, 0])
+        out[2, ok] = (lam[:, 2] - lam[:, 1]) / l1
+        out[3, ok] = (lam[:, 1] - lam[:, 0]) / l1
+        out[4, ok] = np.minimum(np.sqrt(lam[:, 0]) / 0.05, 3.0)
+        out[5, ok] = 1.0
+        normal[ok], mean[ok] = nv, mu
+    plane_off = ((q - mean[cell]) * normal[cell]).sum(1)
+    return out, np.clip(plane_off, -0.5, 0.5)
 
 
 def unroll(local: np.ndarray, cfg: GridConfig = GridConfig()) -> Unrolled:
@@ -179,16 +281,41 @@ def unroll(local: np.ndarray, cfg: GridConfig = GridConfig()) -> Unrolled:
                          (np.arange(T) + 0.5) / T * Te - 0.5, indexing="ij")
     env_f = _bilinear_env(env_c, rr.ravel(), cc.ravel())
     th_c = np.tile((np.arange(T) + 0.5) / T * 2 * np.pi - np.pi, n_s)
-    grid = np.stack([
-        occ.astype(np.float64), countn, *hist.T, d_mean, d_min, d_max, d_std, z_mean,
-        np.log(env_f / scale), env_f * np.sin(th_c) / scale, env_f * np.cos(th_c) / scale,
-        np.sin(th_c), np.cos(th_c), np.full(M, np.log(scale / SECTION_REF)),
-    ]).reshape(len(CELL_CHANNELS), n_s, T).astype(np.float32)
-
-    pfeat = np.stack([
-        depth, np.clip(depth, -0.1, 0.1) * 10.0, depth - d_min[cell], depth - d_mean[cell],
-        r / scale, z / scale, x / scale, fr - row - 0.5, fc - col - 0.5, countn[cell],
-    ], axis=1).astype(np.float32)
+    chans = [occ.astype(np.float64), countn, *hist.T, d_mean, d_min, d_max, d_std, z_mean,
+             np.log(env_f / scale), env_f * np.sin(th_c) / scale, env_f * np.cos(th_c) / scale]
+    pts = [depth, np.clip(depth, -0.1, 0.1) * 10.0, depth - d_min[cell], depth - d_mean[cell],
+           r / scale, z / scale, x / scale, fr - row - 0.5, fc - col - 0.5, countn[cell]]
+    if cfg.shape:
+        sxz = np.stack([s, x, z], axis=1)
+        shp, plane_off = _shape_features(sxz, cell, n_s, T, th_c)
+        chans += list(shp)
+        order = np.lexsort((depth, cell))
+        start = np.r_[0, np.cumsum(cnt.astype(np.int64))[:-1]]
+        d_med = np.zeros(M)
+        d_med[occ] = depth[order[start[occ] + (cnt[occ].astype(np.int64) - 1) // 2]]
+        pts += [np.clip(depth - d_med[cell], -0.5, 0.5), plane_off * 10.0]
+    if cfg.deep:
+        deep = depth > cfg.deep
+        dcell, dd = cell[deep], depth[deep]
+        dcnt = np.bincount(dcell, minlength=M).astype(np.float64)
+        dsafe = np.maximum(dcnt, 1)
+        dmean = np.bincount(dcell, weights=dd, minlength=M) / dsafe
+        dstd = np.sqrt(np.maximum(np.bincount(dcell, weights=dd * dd, minlength=M) / dsafe
+                                  - dmean ** 2, 0.0))
+        dmin = np.full(M, np.inf)
+        np.minimum.at(dmin, dcell, dd)
+        dmin[dcnt == 0] = 0.0
+        pts_deep = (sxz if cfg.shape else np.stack([s, x, z], axis=1))[deep]
+        dshp, doff = _shape_features(pts_deep, dcell, n_s, T, th_c)
+        chans += [np.log1p(dcnt), dmean, dstd, dmin, *dshp]
+        poff = np.zeros(len(depth))
+        poff[deep] = doff
+        pts += [np.where(deep, np.clip(depth - dmean[cell], -1.0, 1.0), 0.0), poff * 10.0]
+    chans += [np.sin(th_c), np.cos(th_c), np.full(M, np.log(scale / SECTION_REF))]
+    grid = np.stack(chans).reshape(len(chans), n_s, T).astype(np.float32)
+    pfeat = np.empty((len(depth), len(pts)), np.float32)
+    for i, a in enumerate(pts):
+        pfeat[:, i] = a
     uv = np.stack([fr - 0.5, fc - 0.5], axis=1).astype(np.float32)
     return Unrolled(grid=grid, uv=uv, pfeat=pfeat, row=row.astype(np.int32),
                     col=col.astype(np.int32), depth=depth.astype(np.float32), scale=scale, s0=s0)
@@ -264,10 +391,12 @@ def sample_cells(feat: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 class UnrolledNet(nn.Module):
     """U-Net over cells plus a per-point MLP head -> class logits per point."""
 
-    def __init__(self, num_classes: int = 4, widths=(16, 32, 64, 128, 128), head=(64, 32)):
+    def __init__(self, num_classes: int = 4, widths=(16, 32, 64, 128, 128), head=(64, 32),
+                 cfg: GridConfig = GridConfig()):
         super().__init__()
-        self.unet = UNet2D(len(CELL_CHANNELS), widths)
-        layers, c = [], widths[0] + len(POINT_CHANNELS)
+        self.cfg = cfg
+        self.unet = UNet2D(len(cell_channels(cfg)), widths)
+        layers, c = [], widths[0] + len(point_channels(cfg))
         for h in head:
             layers += [nn.Linear(c, h), nn.ReLU(inplace=True)]
             c = h
@@ -298,6 +427,7 @@ class UnrolledItem:
     row: np.ndarray
     labels: np.ndarray
     name: str = ""
+    cfg: GridConfig = field(default_factory=GridConfig)
 
     @property
     def n_rows(self) -> int:
@@ -309,7 +439,7 @@ def make_item(local: np.ndarray, labels: np.ndarray, cfg: GridConfig = GridConfi
     u = unroll(local, cfg)
     order = np.argsort(u.row, kind="stable")
     return UnrolledItem(grid=u.grid, uv=u.uv[order], pfeat=u.pfeat[order], row=u.row[order],
-                        labels=np.asarray(labels, np.int64)[order], name=name)
+                        labels=np.asarray(labels, np.int64)[order], name=name, cfg=cfg)
 
 
 def _mirror_cols(T: int) -> np.ndarray:
@@ -327,6 +457,7 @@ def crop_batch(items: list[UnrolledItem], rng: np.random.Generator, rows: int, p
     lo, hi = np.searchsorted(it.row, [a, a + H])
     idx = np.arange(lo, hi) if hi - lo <= points else np.sort(rng.choice(np.arange(lo, hi), points,
                                                                          replace=False))
+    cch, pch = cell_channels(it.cfg), point_channels(it.cfg)
     grid = it.grid[:, a:a + H].copy()
     uv = it.uv[idx].copy()
     uv[:, 0] -= a
@@ -335,17 +466,18 @@ def crop_batch(items: list[UnrolledItem], rng: np.random.Generator, rows: int, p
     if augment and rng.random() < 0.5:         # along: s -> -s
         grid = grid[:, ::-1].copy()
         uv[:, 0] = H - 1 - uv[:, 0]
-        pf[:, POINT_CHANNELS.index("off_s")] *= -1
+        pf[:, pch.index("off_s")] *= -1
     if augment and rng.random() < 0.5:         # across: x -> -x (theta -> pi - theta)
         grid = grid[:, :, _mirror_cols(T)].copy()
         for c in _CELL_ODD:
-            grid[CELL_CHANNELS.index(c)] *= -1
+            grid[cch.index(c)] *= -1
         uv[:, 1] = (T // 2 - 1 - uv[:, 1]) % T
         for c in _POINT_ODD:
-            pf[:, POINT_CHANNELS.index(c)] *= -1
+            pf[:, pch.index(c)] *= -1
     if H < rows:
         grid = np.pad(grid, ((0, 0), (0, rows - H), (0, 0)))
-        grid[CELL_CHANNELS.index("sin"):, H:] = grid[CELL_CHANNELS.index("sin"):, :1]
+        k = cch.index(_CELL_CONST[0])
+        grid[k:, H:] = grid[k:, :1]
     return grid, uv, pf, it.labels[idx]
 
 
@@ -404,6 +536,7 @@ class TrainConfig:
     lr_min: float = 1e-4
     weight_decay: float = 1e-4
     budget_s: float = 1800.0      # wall budget of the optimisation (s), cosine schedule over it
+    budget_steps: int = 0         # > 0: a step budget instead (cosine over steps; screening)
     steps_per_epoch: int = 100
     val_every: int = 2            # val: every k-th point of each val tunnel
     seed: int = 0
@@ -417,7 +550,7 @@ def train_unrolled(train: list[UnrolledItem], val: list[UnrolledItem], tc: Train
     it); evaluate on ``val`` after each epoch; keep the best-val weights. Returns (model, curve)."""
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
-    model = UnrolledNet(num_classes, tc.widths, tc.head)
+    model = UnrolledNet(num_classes, tc.widths, tc.head, train[0].cfg)
     opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     wt = torch.tensor(class_weights(train, num_classes), dtype=torch.float32)
     curve = {"epochs": [], "params": count_parameters(model), "train_config": asdict(tc),
@@ -432,7 +565,8 @@ def train_unrolled(train: list[UnrolledItem], val: list[UnrolledItem], tc: Train
         cm = np.zeros((num_classes, num_classes), np.int64)
         losses, te = [], time.perf_counter()
         for _ in range(tc.steps_per_epoch):
-            frac = min((time.perf_counter() - t0) / tc.budget_s, 1.0)
+            frac = (step / tc.budget_steps if tc.budget_steps
+                    else min((time.perf_counter() - t0) / tc.budget_s, 1.0))
             lr = tc.lr_min + 0.5 * (tc.lr - tc.lr_min) * (1 + math.cos(math.pi * frac))
             for g in opt.param_groups:
                 g["lr"] = lr
@@ -450,7 +584,8 @@ def train_unrolled(train: list[UnrolledItem], val: list[UnrolledItem], tc: Train
             cm += _confusion(lab.numpy(), logits.argmax(1).numpy(), num_classes)
             step += 1
             seen_rows += tc.rows * tc.batch
-            if time.perf_counter() - t0 >= tc.budget_s:
+            if (step >= tc.budget_steps if tc.budget_steps
+                    else time.perf_counter() - t0 >= tc.budget_s):
                 done = True
                 break
         train_s = time.perf_counter() - te
@@ -472,7 +607,7 @@ def train_unrolled(train: list[UnrolledItem], val: list[UnrolledItem], tc: Train
             curve["best_epoch"] = epoch
             if checkpoint is not None:
                 torch.save({"state": best_state, "widths": tc.widths, "head": tc.head,
-                            "num_classes": num_classes}, checkpoint)
+                            "num_classes": num_classes, "grid": asdict(model.cfg)}, checkpoint)
         epoch += 1
     curve["wall_s"] = time.perf_counter() - t0
     curve["steps"] = step
@@ -500,7 +635,6 @@ class UnrolledMethod:
     contract (it sees every point: ``voxel`` None)."""
 
     model: UnrolledNet
-    cfg: GridConfig = field(default_factory=GridConfig)
     record: dict | None = None
     features: tuple = ("xyz",)
     voxel: float | None = None
@@ -511,7 +645,8 @@ class UnrolledMethod:
         self.scheme = get_scheme("full")
 
     def describe(self) -> dict:
-        return {"method": "unrolled", "grid": asdict(self.cfg), "widths": list(self.model.widths),
+        return {"method": "unrolled", "grid": asdict(self.model.cfg),
+                "widths": list(self.model.widths),
                 "parameters": count_parameters(self.model)}
 
     def predict(self, local: np.ndarray, world: np.ndarray, extra: dict, seed: int = 0) -> np.ndarray:
@@ -521,5 +656,5 @@ class UnrolledMethod:
         out = np.zeros((len(local), self.scheme.num_classes), np.float32)
         out[:, self.scheme.index("noise")] = 1.0
         if near.any():
-            out[near] = predict_unrolled(self.model, unroll(local[near], self.cfg))
+            out[near] = predict_unrolled(self.model, unroll(local[near], self.model.cfg))
         return out
