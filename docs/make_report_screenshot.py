@@ -49,9 +49,11 @@ def screenshot(report: Path, png: Path, width: int = 1400) -> None:
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": width, "height": 1000})
-        page.goto(report.resolve().as_uri())
+        # a report is megabytes of plotly and points, drawn by software WebGL: give it time
+        page.goto(report.resolve().as_uri(), timeout=180_000)
         page.wait_for_function("['fig-cloud-raw', 'fig-cloud-clean'].every(i => "
-                               "document.getElementById(i).dataset.ready === '1')")
+                               "document.getElementById(i).dataset.ready === '1')",
+                               timeout=180_000)
         page.wait_for_timeout(1000)
         box = page.locator("#cloud").bounding_box()
         shot = page.screenshot(full_page=True, clip={"x": 0, "y": 0, "width": width,
