@@ -20,17 +20,13 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
 from tunnelclean_flows.pipeline import denoise_stages, stage
 from tunnelclean_flows.runners import dask_runner, deployment_runner
 from tunnelclean_schemas.inspect import InspectParams
-from tunnelclean.inspection import (find_previous, place, run_inspection, write_reports,
-                                    compare_tables)
+from tunnelclean_tasks.sections import compare_task
+from tunnelclean.inspection import (compare_request, find_previous, place, run_inspection,
+                                    write_reports)
 from tunnelclean.io import resolve_scan
 from tunnelclean.report.markdown import section_rows
 
 __all__ = ["inspect_flow", "run_inspect", "find_previous", "resolve_scan", "PrefectSteps"]
-
-
-@task(name="compare-epochs")
-def compare_stage(old_sections: str, new_sections: str, out: str, threshold: float, fit: str) -> dict:
-    return compare_tables(Path(old_sections), Path(new_sections), Path(out), threshold, fit)
 
 
 def _key(record: dict) -> str:
@@ -113,7 +109,7 @@ class PrefectSteps:
                                                        {**request.params, "run_id": request.key})
 
     def compare(self, old, new, out, threshold, fit):
-        return compare_stage(str(old), str(new), str(out), threshold, fit)
+        return compare_task(compare_request(old, new, out, threshold, fit))
 
     def report(self, run, record, max_points):
         return report_stage(str(run), record, max_points)

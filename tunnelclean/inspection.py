@@ -38,7 +38,7 @@ from tunnelclean_schemas.inspect import InspectParams
 
 __all__ = ["run_inspection", "InspectionSteps", "LocalSteps", "SectionsRequest", "find_previous",
            "reference_frame", "sections_request", "place", "names_for", "lining_codes",
-           "write_reports", "record_failure", "compare_tables", "inspect_local"]
+           "write_reports", "record_failure", "compare_request", "inspect_local"]
 
 log = logging.getLogger(__name__)
 
@@ -254,12 +254,13 @@ class InspectionSteps(Protocol):
         ...
 
 
-def compare_tables(old: Path, new: Path, out: Path, threshold: float, fit: str) -> dict:
-    from tunnelclean.section_tables import compare_epochs
+def compare_request(old: Path, new: Path, out: Path, threshold: float, fit: str):
+    """The comparison of two epochs' sections tables, as the compare command takes it
+    (:class:`CompareParams`; sections fitted ``both`` ways compare their circles)."""
     from tunnelclean_schemas.sections import CompareParams
 
-    return compare_epochs(CompareParams(old=old, new=new, out=out, threshold=threshold,
-                                        fit=fit if fit != "both" else "circle"))
+    return CompareParams(old=old, new=new, out=out, threshold=threshold,
+                         fit=fit if fit != "both" else "circle")
 
 
 class LocalSteps:
@@ -311,7 +312,9 @@ class LocalSteps:
         return {**res, "out": str(out)}
 
     def compare(self, old, new, out, threshold, fit):
-        return compare_tables(old, new, out, threshold, fit)
+        from tunnelclean.section_tables import compare_epochs
+
+        return compare_epochs(compare_request(old, new, out, threshold, fit))
 
     def report(self, run, record, max_points):
         return write_reports(run, record, max_points)

@@ -11,7 +11,8 @@ from tunnelclean.geometry.axis import near_bulk
 from tunnelclean.geometry.tiling import TileSpec, core_tile, plan_tiles, tile_members
 from tunnelclean.geometry.voxel import voxel_downsample
 
-__all__ = ["plan", "segment_points", "voxelize_tile", "predict_voxels", "tiles_for", "decide",
+__all__ = ["plan", "segment_points", "voxelize_tile", "predict_voxels", "predict_grid",
+           "tiles_for", "decide",
            "grid_origin_of"]
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,15 @@ def predict_voxels(method, local: np.ndarray, world: np.ndarray, extra: dict, se
     return out
 
 
+def predict_grid(method, world: np.ndarray, local: np.ndarray, extra: dict, grid,
+                 seed: int) -> np.ndarray:
+    """Class probabilities of the voxels of ``grid`` (:func:`voxelize_tile` of these points),
+    predicted on their representative points."""
+    rep = grid.index
+    return predict_voxels(method, local[rep], world[rep], {k: v[rep] for k, v in extra.items()},
+                          seed)
+
+
 def segment_points(method, world: np.ndarray, local: np.ndarray, extra: dict, voxel: float,
                    grid_origin: np.ndarray, seed: int, check=None,
                    tile_index: int = 0) -> tuple[np.ndarray, int]:
@@ -68,8 +78,7 @@ def segment_points(method, world: np.ndarray, local: np.ndarray, extra: dict, vo
     the voxels, map back through the inverse index. ``check`` (a
     :class:`tunnelclean.denoise.qa.SurfaceCheck`) sees the tile's voxels and their predictions."""
     g = voxelize_tile(world, voxel, grid_origin)
-    ex = {k: v[g.index] for k, v in extra.items()}
-    p = predict_voxels(method, local[g.index], world[g.index], ex, seed)
+    p = predict_grid(method, world, local, extra, g, seed)
     if check is not None:
         check.add(tile_index, local[g.index], p)
     return p[g.inverse], len(g)

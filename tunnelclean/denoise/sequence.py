@@ -399,13 +399,13 @@ class InferenceStage:
     def in_memory(self, mem: InMemory, voxels: VoxelResult) -> InferenceResult:
         import numpy as np
 
-        from tunnelclean.denoise.arrays import predict_voxels
+        from tunnelclean.denoise.arrays import predict_grid
 
         members, owned, g = mem.tile
-        at = members[g.index]
-        p = predict_voxels(mem.method, mem.local[at], mem.xyz[at],
-                           {k: v[at] for k, v in mem.extra.items()}, self.seed)
-        mem.check.add(self.index, mem.local[at], p)
+        local = mem.local[members]
+        p = predict_grid(mem.method, mem.xyz[members], local,
+                         {k: v[members] for k, v in mem.extra.items()}, g, self.seed)
+        mem.check.add(self.index, local[g.index], p)
         if mem.probs is None:
             mem.probs = np.zeros((len(mem.xyz), p.shape[1]), dtype=np.float32)
         mem.probs[members[owned]] = p[g.inverse][owned]
