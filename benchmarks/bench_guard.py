@@ -65,6 +65,17 @@ def ring_removed(local: np.ndarray, codes: np.ndarray, start: float, length: flo
     return np.where(hit, ANCILLARY, codes)
 
 
+def station_thinned(local: np.ndarray, codes: np.ndarray, start: float = 10.0,
+                    length: float = 5.0, share: float = 0.45, seed: int = 0) -> np.ndarray:
+    """``codes`` with ``share`` of the lining of the stretch [start, start + length) relabelled
+    ancillary, scattered: the default model on sparse profiles (one per metre), each losing
+    10-60 % of its ring over a few metres."""
+    rng = np.random.default_rng(seed)
+    s = local[:, 0]
+    hit = (codes == LINING) & (s >= start) & (s < start + length) & (rng.random(len(s)) < share)
+    return np.where(hit, ANCILLARY, codes)
+
+
 def patches_removed(local: np.ndarray, codes: np.ndarray, quantile: float = 0.75,
                     recess: float = 0.05, seed: int = 0) -> np.ndarray:
     """``codes`` with the lining relabelled ancillary in patches of several metres (where a
@@ -88,14 +99,15 @@ def patches_removed(local: np.ndarray, codes: np.ndarray, quantile: float = 0.75
 def synthetic_table(n: int, seed: int) -> None:
     """The guard on ``n`` synthetic tunnels of each preset: their true labels (all must be ok),
     everything labelled lining (suspect where clutter hangs inside), 95 % of a 4 m ring
-    relabelled ancillary near the start and in the middle, and, on rough horseshoes, about half
+    relabelled ancillary near the start and in the middle, 45 % of one station's lining
+    relabelled ancillary, scattered, and, on rough horseshoes, about half
     the lining removed in patches (all suspect)."""
     from tunnelclean.synth import generate
     from tunnelclean_schemas.synth import apply_overrides, load_preset
 
     scheme = get_scheme("full")
     cases = {"truth": [], "everything lining": [], "ring at start": [], "ring in middle": [],
-             "half the lining": []}
+             "45 % of a station": [], "half the lining": []}
     ov = {"length": 30.0, "resolution": 0.05}
     base = load_preset("any-rough")
     horseshoes = [v for v in base.variants if v.name.startswith("horseshoe")]
@@ -113,7 +125,8 @@ def synthetic_table(n: int, seed: int) -> None:
             s0 = float(np.percentile(local[:, 0], 0.1))
             runs = {"truth": truth, "everything lining": np.full(len(truth), LINING),
                     "ring at start": ring_removed(local, truth, s0 + 0.5),
-                    "ring in middle": ring_removed(local, truth, 13.0)}
+                    "ring in middle": ring_removed(local, truth, 13.0),
+                    "45 % of a station": station_thinned(local, truth)}
             if preset == "horseshoe":
                 runs["half the lining"] = patches_removed(local, truth)
             for name, codes in runs.items():

@@ -4,6 +4,7 @@ lining removed in patches while the surface measure stays under its 30 % limit; 
 removes nothing from a cluttered tunnel. The truth of each tunnel stays ok."""
 from __future__ import annotations
 
+import re
 import sys
 
 import numpy as np
@@ -16,7 +17,8 @@ from tunnelclean.synth import generate
 from tunnelclean_schemas.synth import apply_overrides, load_preset
 
 sys.path.insert(0, str(REPO / "benchmarks"))
-from bench_guard import patches_removed, ring_removed, tunnel_frame  # noqa: E402
+from bench_guard import (patches_removed, ring_removed, station_thinned,  # noqa: E402
+                         tunnel_frame)
 
 FULL = get_scheme("full")
 LINING = 64
@@ -25,7 +27,8 @@ SHORT = {"length": 30.0, "resolution": 0.05}
 
 def _station_rule(qa: dict) -> bool:
     """Whether the station-fraction or the 30 % surface rule (the guard before) fired."""
-    return any("stations lost" in r or "surface was removed (limit" in r for r in qa["reasons"])
+    return any(re.search(r"\d+ of \d+ stations lost", r) or "surface was removed (limit" in r
+               for r in qa["reasons"])
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +93,23 @@ def test_guard_flags_half_the_lining_removed_in_patches(horseshoe):
     rng = np.random.default_rng(1)
     speckle = np.where(lining & (rng.random(len(truth)) < 0.25), 65, truth)
     assert qa_of_labels(world, speckle, FULL)["surface_removed_in_patches"] < 0.03
+
+
+def test_guard_flags_one_station_that_lost_half_its_surface(metro):
+    """45 % of the lining removed, scattered, over one 5 m station only (as the default model did
+    on sparse profiles, one per metre: each lost 10-60 % of its ring): no slab lost 80 % or a
+    wide arc, the station is under the 50 % limit and 1 of 6 stations is under the 20 % share;
+    where the other stations lost almost nothing, the station is a local failure. Suspect, the
+    reason names it; the same removal spread over the whole run is no local failure."""
+    world, truth, local = metro
+    qa = qa_of_labels(world, station_thinned(local, truth, 10.0, 5.0, 0.45), FULL)
+    assert qa["status"] == "suspect", qa["reasons"]
+    assert not qa["removed_stretches"] and not _station_rule(qa)
+    (why,) = [r for r in qa["reasons"] if "local failure" in r]
+    assert "chainage 10 m" in why
+    assert qa["suspect_stations"] == [10.0]
+    spread = qa_of_labels(world, station_thinned(local, truth, -1e3, 2e3, 0.45), FULL)
+    assert not any("local failure" in r for r in spread["reasons"])
 
 
 def test_guard_flags_a_run_that_keeps_the_clutter(metro):

@@ -20,7 +20,10 @@ included, which a lining / other scheme removes by design) and measures
 and, wherever it happens however long the run, ``removed_stretches``: contiguous 1 m slabs
 (2 m or more) that each lost most of their surface or a wide arc of it (the whole ring taken for
 clutter over metres; a station fraction misses one such stretch among 47 stations, and a stretch
-across two stations' boundary flags neither). Over the run:
+across two stations' boundary flags neither), and a station that lost much more of its surface
+than the run's typical one (``station_alone``: a profile scanner's sparse lines, one per metre,
+each losing half its ring over a few metres, stay under the stretch's 80 % and the station's
+50 %). Over the run:
 
 - ``surface_removed_in_patches``: the share of the surface removed in pieces at least 0.75 m
   across both along the chainage and round the section, on a grid of 0.25 m by 2.5 degree cells
@@ -73,6 +76,10 @@ class QAThresholds:
     station_removed: float = 0.50   # a station is flagged above this share
     lost_arc_deg: float = 45.0      # ... or when it lost a contiguous arc of surface this wide
     station_share: float = 0.20     # suspect when more than this share of stations is flagged
+    station_alone: float = 0.40     # suspect when one station lost more than this share of its
+    station_alone_median: float = 0.20  # surface while the median station lost less than this:
+                                    # a local failure (sparse profiles, one per metre, half of
+                                    # each lost over 5 m); test runs' stations lost up to 0.23
     min_envelope: int = 50          # stations with fewer envelope voxels are not judged, nor
     min_envelope_share: float = 0.3  # those with less than this share of the median station's
     floor_band: float = 0.3         # envelope this close above the lowest one is the floor
@@ -296,6 +303,11 @@ class SurfaceCheck:
                          "lost_arc_deg": lost, "judged": bool(judged),
                          "flagged": bool(own or (judged and in_stretch)), "own": bool(own)})
         judged = [r for r in rows if r["judged"]]
+        typical = float(np.median([r["removed"] for r in judged])) if judged else 0.0
+        alone = [r for r in judged if r["removed"] > th.station_alone
+                 and typical < th.station_alone_median]
+        for r in alone:
+            r["flagged"] = True
         env_total = sum(r["envelope"] for r in judged)
         removed_total = sum(int(self.stations[r["station"]][1]) for r in judged)
         flagged = [r for r in judged if r["flagged"]]
@@ -313,6 +325,15 @@ class SurfaceCheck:
             reasons.append(f"{len(own)} of {len(judged)} stations lost more than "
                            f"{100 * th.station_removed:.0f} % of their surface or an arc of it "
                            f"wider than {th.lost_arc_deg:g} degrees")
+        if alone:
+            where = ", ".join(f"{r['chainage']:.0f} m ({100 * r['removed']:.0f} %)"
+                              for r in alone[:3])
+            more = f" and {len(alone) - 3} more" if len(alone) > 3 else ""
+            reasons.append(f"{len(alone)} station{'s' if len(alone) > 1 else ''} lost more than "
+                           f"{100 * th.station_alone:.0f} % of "
+                           f"{'their' if len(alone) > 1 else 'its'} surface where the median "
+                           f"station lost {100 * typical:.0f} %: a local failure at chainage "
+                           f"{where}{more}")
         if long:
             where = ", ".join(f"{r['from']:.1f} to {r['to']:.1f} m ({100 * r['removed']:.0f} % "
                               "removed)" for r in long[:3])
