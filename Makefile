@@ -13,7 +13,7 @@ export DO_NOT_TRACK := 1
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS := 90
 
-.PHONY: setup system-deps demo test test-all bench clean
+.PHONY: setup system-deps demo test test-slow test-all bench clean
 
 setup: system-deps $(STAMP)
 
@@ -46,6 +46,9 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q --durations=15
+
+test-slow: setup
+	$(BIN)/python -m pytest -q --durations=15 -m slow
 
 test-all: setup
 	$(BIN)/python -m pytest -q --durations=15 -m "slow or not slow"

@@ -34,6 +34,7 @@ def _mtimes(root: Path, stage: str) -> dict:
             if not p.name.startswith(".")}
 
 
+@pytest.mark.slow       # about 85 s: three inspect flows; in make test-all and CI
 def test_inspect_caches_inference_and_reruns_only_sections(small_tunnel, tiny_model, tmp_path,
                                                            prefect_server):
     runs = tmp_path / "runs"
@@ -87,6 +88,7 @@ def test_run_one_stage_from_an_earlier_run(small_tunnel, tiny_model, tmp_path, p
     assert rec["params"]["section_spacing"] == 2.0 and "sections" in rec["params"]["refresh"]
 
 
+@pytest.mark.slow       # about 55 s: a flow killed and resumed; in make test-all and CI
 def test_killed_run_resumes_from_finished_tasks(small_tunnel, tiny_model, tmp_path, prefect_server):
     ref = _inspect(small_tunnel, tiny_model, tmp_path / "ref")
     runs = tmp_path / "runs"
@@ -121,6 +123,7 @@ def _prefect(*args, env, timeout=180):
                           capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow       # about 50 s: deploy, a worker, a triggered run; in make test-all and CI
 def test_prefect_yaml_deploys_and_a_worker_runs_it(small_tunnel, tiny_model, tmp_path,
                                                    prefect_server):
     env = dict(os.environ, TUNNELCLEAN_HOME=str(REPO), PREFECT_API_URL=prefect_server)
