@@ -1,14 +1,15 @@
 """End-to-end denoise against open3d's SOR filter with its own I/O, on the same clouds, in one run.
 
     .venv/bin/python benchmarks/bench_denoise.py [--clouds tls,photo] [--points 9e6]
-        [--model tunnel] [--repeats 5] [--stride 0.5] [--slabs vote|centre] [--outputs ...]
+        [--method randla|unrolled] [--model tunnel] [--repeats 5] [--stride 0.5] [--slabs vote|centre] [--outputs ...]
 
 Clouds: ``tls`` is the real metro TLS station ../shared/data/real/moshnet-1-1.laz (1.6 M points;
 skipped with a note when absent), ``photo`` a photogrammetry-like synthetic road tunnel at 1 cm
 with colour (LAZ, point format 7, about 9 M points, made once into --work).
 
 "End to end" is read to write: ingest, axis, tiles, voxels, inference, merge, the LAZ outputs and
-summary.json, with the default model. SOR (K=10, sigma=1) is timed as its users run it: laspy
+summary.json, with the default model (``--method unrolled --model tunnel-unrolled``: the unrolled
+network). SOR (K=10, sigma=1) is timed as its users run it: laspy
 reads the LAZ, open3d filters, laspy writes the kept points. Each run is its own process (so its
 peak RSS is its own); the two alternate, ``--repeats`` rounds, and the ratio SOR time / ours is
 taken per round (min / median / max; above 1 means ours is faster). Printed as well: each stage's
@@ -72,17 +73,22 @@ from tunnelclean.denoise.methods import MethodSpec, get_method
 path, out = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter(); las = laspy.read(path); decode = time.perf_counter() - t0
 t0 = time.perf_counter(); las.write(out); encode = time.perf_counter() - t0
-m = get_method(MethodSpec(method="randla", model=sys.argv[3], device="auto", stride=1.0, options="{}"))
+m = get_method(MethodSpec(method=sys.argv[4], model=sys.argv[3], device="auto", stride=1.0, options="{}"))
 c = read(path); xyz = c.world
 cl = fit_centreline(xyz[::axis_sample_step(len(xyz))], "auto")
 g = voxelize_tile(xyz, m.voxel, grid_origin_of(path, xyz.min(axis=0)))
-sel = g.index[: 20 * m.cfg.num_points]          # a sample of voxels, each predicted once
-loc = cl.to_local(xyz[sel])
-from tunnelclean.model.patches import make_tile
-from tunnelclean.model.predict import predict_tile
-tile = make_tile(loc)
-predict_tile(m.model, make_tile(loc[: m.cfg.num_points]), m.cfg, stride=1.0)   # warm-up
-t0 = time.perf_counter(); predict_tile(m.model, tile, m.cfg, stride=1.0); t = time.perf_counter() - t0
+if sys.argv[4] == "randla":
+    sel = g.index[: 20 * m.cfg.num_points]          # a sample of voxels, each predicted once
+    loc = cl.to_local(xyz[sel])
+    from tunnelclean.model.patches import make_tile
+    from tunnelclean.model.predict import predict_tile
+    tile = make_tile(loc)
+    predict_tile(m.model, make_tile(loc[: m.cfg.num_points]), m.cfg, stride=1.0)   # warm-up
+    t0 = time.perf_counter(); predict_tile(m.model, tile, m.cfg, stride=1.0); t = time.perf_counter() - t0
+else:                               # the unrolled network: every voxel of the cloud, one grid
+    sel = g.index
+    loc = cl.to_local(xyz[sel])
+    t0 = time.perf_counter(); m.predict(loc, xyz[sel], {}); t = time.perf_counter() - t0
 print(json.dumps({"decode": decode, "encode": encode, "records": len(las.points),
                   "voxels": len(g), "forward_per_voxel": t / len(sel)}))
 """
@@ -142,6 +148,7 @@ def main():
     ap.add_argument("--clouds", default="tls,photo")
     ap.add_argument("--points", type=float, default=9e6)
     ap.add_argument("--model", default=DEFAULT_MODEL)
+    ap.add_argument("--method", default="randla", help="randla or unrolled (its --model)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--stride", type=float, default=None)
     ap.add_argument("--slabs", default=None, help="vote (default) or centre")
@@ -149,7 +156,7 @@ def main():
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "tunnelclean-bench")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
-    kw = {"model": args.model}
+    kw = {"model": args.model, "method": args.method}
     for k in ("stride", "slabs"):
         if getattr(args, k) is not None:
             kw[k] = getattr(args, k)
@@ -180,7 +187,7 @@ def main():
         for _ in range(args.repeats):
             ours.append(child(OURS, cloud, args.work / f"out-{kind}", json.dumps(kw)))
             sor.append(child(SOR, cloud, args.work / f"sor-{kind}.laz"))
-        fl = child(FLOORS, cloud, args.work / f"floor-{kind}.laz", args.model)
+        fl = child(FLOORS, cloud, args.work / f"floor-{kind}.laz", args.model, args.method)
         ratio = [s["wall"] / o["wall"] for o, s in zip(ours, sor)]
         t_ours = np.median([o["wall"] for o in ours])
         t_sor = np.median([s["wall"] for s in sor])

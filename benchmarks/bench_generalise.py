@@ -1,6 +1,6 @@
 """How models generalise: tunnels and sensors unlike their training data, and the run guard.
 
-    .venv/bin/python benchmarks/bench_generalise.py [--models tunnel,wuxi,dpt] [--n 3]
+    .venv/bin/python benchmarks/bench_generalise.py [--models tunnel,wuxi,unrolled=tunnel-unrolled] [--n 3]
         [--length 12] [--out out/generalise] [--real ../shared/data/real] [--only synth|real]
 
 Prints, for every model:
@@ -59,10 +59,14 @@ def make_sets(out: Path, n: int, length: float) -> dict[str, list[Path]]:
 
 
 def run(cloud: Path, model: str, out: Path) -> tuple[dict, Path]:
+    """Denoise ``cloud`` with ``model`` (a model name, RandLA-Net; ``METHOD=MODEL``: that
+    method with that model, e.g. ``unrolled=tunnel-unrolled``)."""
     from tunnelclean_schemas.denoise import DenoiseParams
     from tunnelclean.denoise import denoise
 
-    s = denoise(DenoiseParams(input=cloud, out=out, model=model, overwrite=True))
+    method, _, name = model.rpartition("=")
+    s = denoise(DenoiseParams(input=cloud, out=out, model=name, method=method or "randla",
+                              overwrite=True))
     return s, out / s["outputs"]["labelled"]
 
 
@@ -185,13 +189,17 @@ def main():
         syn = synthetic(models, sets, a.out / "runs")
         result["synthetic"] = {f"{m} | {s}": v for (m, s), v in syn.items()}
         names = list(sets)
-        print("\n| test set | " + " | ".join(f"{m} mIoU (%)" for m in models) + " |")
+        print("\n| test set | " + " | ".join(f"{m} mIoU / lining IoU (%)" for m in models) + " |")
         print("|---|" + "---:|" * len(models))
         for n in names:
             print(f"| {n} | " + " | ".join(
-                f"{100 * syn[(m, n)]['miou']:.2f}" + (f" ({syn[(m, n)]['suspect']} suspect)"
-                                                     if syn[(m, n)]["suspect"] else "")
+                f"{100 * syn[(m, n)]['miou']:.2f} / {100 * syn[(m, n)]['iou']['lining']:.2f}"
+                + (f" ({syn[(m, n)]['suspect']} suspect)" if syn[(m, n)]["suspect"] else "")
                 for m in models) + " |")
+        print("| mean | " + " | ".join(
+            f"{100 * np.mean([syn[(m, n)]['miou'] for n in names]):.2f} / "
+            f"{100 * np.mean([syn[(m, n)]['iou']['lining'] for n in names]):.2f}"
+            for m in models) + " |")
     if a.only != "synth":
         if not a.real.is_dir():
             print(f"real scans not found at {a.real}: skipped")

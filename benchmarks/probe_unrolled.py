@@ -29,7 +29,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -177,11 +176,10 @@ def train(work: Path, out: Path, variant: str, minutes: float, steps: int, n_tra
 
 
 def load_model(out: Path):
-    from unrolled_probe import GridConfig, UnrolledNet, grid_config
+    from unrolled_probe import UnrolledNet, grid_config
 
     ck = torch.load(out / "unrolled.pt", weights_only=True)
-    cfg = grid_config(ck["grid"]) if "grid" in ck else GridConfig()
-    m = UnrolledNet(ck["num_classes"], tuple(ck["widths"]), tuple(ck["head"]), cfg)
+    m = UnrolledNet(grid_config(ck))
     m.load_state_dict(ck["state"])
     return m.eval()
 
@@ -273,7 +271,7 @@ def evaluate(work: Path, out_dir: Path, speed_reps: int, previous: Path | None =
     out = {"sets": res, "speed": speed, "moshnet": mosh, "bands": bands, "curve": {
         k: curve.get(k) for k in ("params", "steps", "passes", "wall_s", "best_val_miou",
                                   "best_epoch", "train_points", "train_metres", "train_tunnels",
-                                  "variant")}, "grid": asdict(model.cfg)}
+                                  "variant")}, "grid": model.cfg.model_dump()}
     if previous is not None and previous.exists():     # an earlier round's results.json
         prev = json.loads(previous.read_text())
         out["previous"] = {"path": str(previous), "miou": {
@@ -466,7 +464,7 @@ def main():
     ap.add_argument("stage", choices=["gen", "randla", "train", "eval"])
     ap.add_argument("--work", type=Path, default=Path("/tmp/probe"), help="data folder")
     ap.add_argument("--out", type=Path, default=None, help="model + results (default: --work)")
-    ap.add_argument("--variant", default="base", help="a GridConfig of unrolled_probe.VARIANTS")
+    ap.add_argument("--variant", default="base", help="a configuration of unrolled_probe.VARIANTS")
     ap.add_argument("--steps", type=int, default=0, help="a step budget instead of --minutes")
     ap.add_argument("--n-train", type=int, default=0, help="train on a subset (0: all)")
     ap.add_argument("--val-every", type=int, default=2, help="val: every k-th point")

@@ -166,7 +166,7 @@ def _model_option(field: str, default=_FIELD_DEFAULT):
     """An option of train for a network-shape field: ModelConfig's default and help (``default``
     replaces the default, e.g. None where the preset decides)."""
     return typer.Option(default_of(ModelConfig, field) if default is _FIELD_DEFAULT else default,
-                        help=help_of(ModelConfig, field), rich_help_panel="Network")
+                        help=help_of(ModelConfig, field), rich_help_panel="Network (randla)")
 
 
 @app.command()
@@ -187,11 +187,12 @@ def train(
 ):
     """Train a segmentation model on synthetic data (resumes from its last checkpoint)."""
     _setup_logging(verbose)
-    model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
-             "frame": frame}
-    if num_points:
-        model["num_points"] = num_points
-    params.model = model
+    if params.network == "randla":      # the Network panel shapes RandLA-Net
+        model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
+                 "frame": frame}
+        if num_points:
+            model["num_points"] = num_points
+        params.model = model
     if engine == "prefect":
         from tunnelclean_flows.server import api_server
         from tunnelclean_flows.train import train_flow

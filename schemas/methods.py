@@ -86,6 +86,10 @@ BUILTIN: tuple[MethodEntry, ...] = (
     MethodEntry("point-transformer", "network", "tunnelclean.model.method:NetworkMethod",
                 SHARED_OPTIONS, label="Point Transformer variant",
                 settings={"aggregator": "point_transformer", "sibling": "-pt"}),
+    # a shipped name (--model tunnel) resolves to its -unrolled sibling where one is shipped
+    MethodEntry("unrolled", "network", "tunnelclean.model.unrolled:UnrolledMethod",
+                SHARED_OPTIONS, label="unrolled network", scheme_model=False,
+                settings={"sibling": "-unrolled"}),
     MethodEntry("ensemble", "voxel-classifier", "tunnelclean.baselines:ensemble_method",
                 SHARED_OPTIONS, label="stacked ensemble",
                 scheme_options={"ensemble_model": "ensemble-{scheme}"}),

@@ -1,4 +1,5 @@
-"""Network configurations: the method's exact RandLA-Net (``paper``) and the CPU default (``cpu``)."""
+"""Network configurations: the method's exact RandLA-Net (``paper``) and the CPU default (``cpu``),
+and the network on the unrolled tunnel (:class:`UnrolledConfig`)."""
 from __future__ import annotations
 
 from typing import Literal
@@ -7,7 +8,12 @@ from pydantic import Field, model_validator
 
 from tunnelclean_schemas.common import Strict
 
-__all__ = ["ModelConfig", "MODEL_PRESETS", "FEATURES", "feature_channels", "model_preset"]
+__all__ = ["ModelConfig", "UnrolledConfig", "NETWORKS", "MODEL_PRESETS", "FEATURES",
+           "feature_channels", "model_preset", "network_config"]
+
+#: The trainable networks: RandLA-Net (and its Point Transformer variant, an aggregator of the
+#: same network) on voxel patches, and the 2D network on the tunnel unrolled in its section frame.
+NETWORKS = ("randla", "unrolled")
 
 #: Input features and their channel counts. ``xyz`` (patch-normalised) is always first.
 FEATURES = {"xyz": 3, "normals": 3, "rgb": 3, "intensity": 1, "height": 1, "envelope": 1,
@@ -70,6 +76,53 @@ MODEL_PRESETS = {
     "cpu": dict(dims=[16, 32, 64, 128], ratios=[4, 4, 4, 4], dim_features=8, k=16,
                 num_points=8192),
 }
+
+
+class UnrolledConfig(Strict):
+    """The network on the unrolled tunnel (:mod:`tunnelclean.model.unrolled`): each tile's
+    points in (chainage, angle about the centreline) cells with per-cell features, a 2D U-Net
+    over the cells, and a per-point head on the cell's context and the point's own depth."""
+
+    network: Literal["unrolled"] = "unrolled"
+    cell_s: float = Field(0.05, gt=0, description="cell length along the chainage (m)")
+    n_theta: int = Field(384, ge=32, description="cells per turn about the centreline")
+    env_s: float = Field(0.10, gt=0, description="envelope cell length along the chainage (m)")
+    env_theta: int = Field(360, ge=16, description="envelope cells per turn")
+    env_q: float = Field(85.0, gt=0, lt=100, description="envelope percentile of the radius")
+    env_min_points: int = Field(3, ge=1)
+    env_sharp: bool = Field(True, description="keep the raw percentile outside the smoothed "
+                            "envelope (box corners are not rounded off)")
+    depth_edges: list[float] = Field(default_factory=lambda: [-0.03, 0.03, 0.10, 0.30, 1.0],
+                                     description="depth histogram edges per cell (m)")
+    depth_clip: list[float] = Field(default_factory=lambda: [-0.5, 3.0])
+    multiple: int = Field(16, ge=1, description="rows padded to a multiple of this")
+    shape: bool = Field(True, description="local shape channels (3 x 3 cell PCA) and offsets")
+    deep: float = Field(0.10, ge=0, description="> 0: a second layer of the points deeper "
+                        "than this (m) inside the envelope")
+    widths: list[int] = Field(default_factory=lambda: [16, 32, 64, 128, 128])
+    head: list[int] = Field(default_factory=lambda: [64, 32])
+    rows: int = Field(160, ge=16, description="training crop length in cells (8 m at 5 cm)")
+    points: int = Field(24_000, ge=64, description="points per training crop in the loss")
+    num_classes: int = Field(4, ge=2)
+    features: list[Literal["xyz"]] = Field(default_factory=lambda: ["xyz"])
+
+    @model_validator(mode="after")
+    def _shapes(self):
+        if len(self.depth_clip) != 2 or self.depth_clip[0] >= self.depth_clip[1]:
+            raise ValueError(f"depth_clip {self.depth_clip} must be [low, high]")
+        if sorted(self.depth_edges) != list(self.depth_edges):
+            raise ValueError(f"depth_edges {self.depth_edges} must increase")
+        if self.multiple % (2 ** (len(self.widths) - 1)):
+            raise ValueError(f"multiple {self.multiple} must be divisible by the U-Net's "
+                             f"downsampling 2^{len(self.widths) - 1}")
+        return self
+
+
+def network_config(record_model: dict):
+    """The configuration a record's ``model`` holds: the unrolled network's or RandLA-Net's."""
+    if record_model.get("network") == "unrolled":
+        return UnrolledConfig.model_validate(record_model)
+    return ModelConfig.model_validate(record_model)
 
 
 def model_preset(name: str, **overrides) -> ModelConfig:

@@ -22,16 +22,20 @@ class TrainParams(Strict):
     data: list[Path] = Field(description="synthetic training folder(s) (LAZ samples + manifest)")
     val: list[Path] = Field(description="separate synthetic validation folder(s)")
     out: OutputDir = Field(description="model folder, e.g. data/models/NAME")
+    network: Literal["randla", "unrolled"] = Field(
+        "randla", description="randla (RandLA-Net on voxel patches) or unrolled (the 2D network "
+        "on the tunnel unrolled in its section frame)")
     preset: Literal["cpu", "paper"] = Field(
-        "cpu", description="cpu (fast, shipped default) or paper (the method's)")
+        "cpu", description="RandLA-Net: cpu (fast, shipped default) or paper (the method's)")
     model: dict = Field(default_factory=dict,
-                        description="ModelConfig overrides (aggregator, features, frame, ...)")
+                        description="ModelConfig (randla) or UnrolledConfig (unrolled) overrides")
     scheme: SchemeName | None = Field(None, description="class scheme (default: the data's)")
     voxel: VoxelSize | None = Field(None, description="voxel size (m); default per scheme")
     epochs: int = Field(40, ge=1, description="most epochs")
     steps_per_epoch: int = Field(100, ge=1, description="training steps per epoch")
     batch_size: int = Field(4, ge=1, description="patches per step")
-    lr: float = Field(0.01, gt=0, description="learning rate")
+    lr: float | None = Field(None, gt=0, description="learning rate (default: 0.01 for randla, "
+                             "the method's; 0.003 for unrolled)")
     lr_decay: float = Field(0.95, gt=0, le=1, description="exponential decay per epoch")
     patience: int = Field(8, ge=1, description="early stopping: epochs without val mIoU gain")
     max_val_tiles: int | None = Field(None, ge=1, description="validate on at most this many "

@@ -30,7 +30,7 @@ from tunnelclean_schemas.methods import (BUILTIN, REGISTRY, SHARED_OPTIONS, Meth
 
 #: The toy's threshold: points whose height (file frame, m) is below it are noise.
 BELOW = 199.0
-SHIPPED = "randla, point-transformer, ensemble, geometric, sor, radius"
+SHIPPED = "randla, point-transformer, unrolled, ensemble, geometric, sor, radius"
 
 
 class BelowHeight:
@@ -186,7 +186,7 @@ def test_the_kind_decides_the_voxel_grid(toy):
     finally:
         unregister("toy-voxels")
     assert [decide_voxel(None, e.name, 0.03, "tls") for e in BUILTIN] == \
-        [0.03, 0.03, 0.03, None, None, None]
+        [0.03, 0.03, 0.03, 0.03, None, None, None]
 
 
 def _before_the_table(p) -> dict:

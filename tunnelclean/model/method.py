@@ -18,10 +18,38 @@ from tunnelclean.model.train import resolve_device
 from tunnelclean_schemas.methods import method_entry
 from tunnelclean_schemas.model import ModelConfig
 
-__all__ = ["NetworkMethod"]
+__all__ = ["TrainedNetwork", "NetworkMethod"]
 
 
-class NetworkMethod:
+class TrainedNetwork:
+    """What every trained network method does with its model folder: resolve it (a shipped name
+    resolves to the method's sibling where one is shipped: ``-pt`` for the Point Transformer
+    variant, ``-unrolled`` for the unrolled network), load and check it, describe it."""
+
+    def _load(self, spec) -> None:
+        self.device = resolve_device(spec.device)
+        _match_dask_threads()
+        name = str(spec.model)
+        sibling = method_entry(spec.method).settings.get("sibling")
+        if sibling and not Path(name).exists() and (MODELS_DIR / f"{name}{sibling}").is_dir():
+            name = f"{name}{sibling}"
+        self.model_dir = resolve_model_dir(name)
+        self.model, self.record = load_model(self.model_dir, device=self.device)
+        self.scheme: ClassScheme = get_scheme(self.record["scheme"])
+        self.voxel = float(self.record["voxel"])
+        self.name = spec.method
+        self.weights = self.model_dir / WEIGHTS
+        self._model_name = self.record.get("name", str(spec.model))
+        self._weights_sha256 = self.record.get("weights_sha256") or weights_sha256(self.weights)
+
+    def describe(self) -> dict:
+        return {"method": self.name, "model": self._model_name,
+                "model_dir": str(self.model_dir), "weights_sha256": self._weights_sha256,
+                "scheme": self.scheme.name, "voxel": self.voxel,
+                "val_miou": self.record.get("val_miou")}
+
+
+class NetworkMethod(TrainedNetwork):
     """RandLA-Net or its Point Transformer variant, from a model folder (``spec``: a
     :class:`tunnelclean.denoise.methods.MethodSpec`). The method's entry in the table
     (:mod:`tunnelclean_schemas.methods`) says which aggregator its network must have and the
@@ -32,35 +60,19 @@ class NetworkMethod:
         if "aggregator" not in settings:
             raise ConfigError(f"method {spec.method!r} is not a network: its entry names no "
                               "aggregator")
-        self.device = resolve_device(spec.device)
-        _match_dask_threads()
-        name = str(spec.model)
-        sibling = settings.get("sibling")
-        if sibling and not Path(name).exists() and (MODELS_DIR / f"{name}{sibling}").is_dir():
-            name = f"{name}{sibling}"
-        self.model_dir = resolve_model_dir(name)
-        self.model, self.record = load_model(self.model_dir, device=self.device)
+        self._load(spec)
+        if self.record["model"].get("network") == "unrolled":
+            raise ModelFileError(self.model_dir, f"is an unrolled-network model, not what "
+                                 f"--method {spec.method} needs", "pass --method unrolled")
         self.model.fuse_for_inference()
         self.cfg = ModelConfig.model_validate(self.record["model"])
         want = settings["aggregator"]
         if self.cfg.aggregator != want:
             raise ModelFileError(self.model_dir, f"is a {self.cfg.aggregator} network, "
                                  f"not what --method {spec.method} needs")
-        self.scheme: ClassScheme = get_scheme(self.record["scheme"])
-        self.voxel = float(self.record["voxel"])
         self.features = tuple(self.cfg.features)
         self.stride = spec.stride
         self.slabs = spec.slabs
-        self.name = spec.method
-        self.weights = self.model_dir / WEIGHTS
-        self._method, self._model_name = spec.method, self.record.get("name", str(spec.model))
-        self._weights_sha256 = self.record.get("weights_sha256") or weights_sha256(self.weights)
-
-    def describe(self) -> dict:
-        return {"method": self._method, "model": self._model_name,
-                "model_dir": str(self.model_dir), "weights_sha256": self._weights_sha256,
-                "scheme": self.scheme.name, "voxel": self.voxel,
-                "val_miou": self.record.get("val_miou")}
 
     def predict(self, local: np.ndarray, world: np.ndarray, extra: dict, seed: int = 0) -> np.ndarray:
         tile = make_tile(local, extra=extra)

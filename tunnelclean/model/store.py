@@ -14,9 +14,9 @@ from tunnelclean.errors import ModelFileError
 from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
 from tunnelclean_data import DATA_DIR
-from tunnelclean_schemas.model import ModelConfig
+from tunnelclean_schemas.model import network_config
 
-__all__ = ["save_model", "load_model", "resolve_model_dir", "MODELS_DIR", "read_record",
+__all__ = ["save_model", "load_model", "build_network", "resolve_model_dir", "MODELS_DIR", "read_record",
            "read_json_record", "record_voxel", "write_record", "weights_sha256", "WEIGHTS_SHA256"]
 
 log = logging.getLogger(__name__)
@@ -121,17 +121,16 @@ def read_record(model_dir: Path) -> dict:
 
 
 def load_model(name_or_path, device: str | torch.device = "cpu", scheme: str | None = None):
-    """``(model in eval mode, record)``; checks weights against the recorded configuration and,
-    when ``scheme`` is given, that the model was trained for that class scheme."""
-    from tunnelclean.model.randlanet import RandLANet
-
+    """``(model in eval mode, record)``: RandLA-Net, or the unrolled network where the record's
+    ``model`` says ``"network": "unrolled"``; checks weights against the recorded configuration
+    and, when ``scheme`` is given, that the model was trained for that class scheme."""
     d = resolve_model_dir(name_or_path)
     rec = read_record(d)
     if scheme is not None and rec["scheme"] != scheme:
         raise ModelFileError(d, f"trained for class scheme {rec['scheme']!r}, not {scheme!r}",
                              "choose a model of that scheme")
     try:
-        cfg = ModelConfig.model_validate(rec["model"])
+        cfg = network_config(rec["model"])
     except Exception as exc:
         raise ModelFileError(d / RECORD, f"invalid model configuration ({exc})") from exc
     if cfg.num_classes != get_scheme(rec["scheme"]).num_classes:
@@ -147,13 +146,24 @@ def load_model(name_or_path, device: str | torch.device = "cpu", scheme: str | N
     except Exception as exc:
         raise ModelFileError(path, f"cannot load weights ({type(exc).__name__}: {exc})",
                              "the file is corrupt or not a tunnelclean state_dict") from exc
-    model = RandLANet(cfg)
+    model = build_network(cfg)
     try:
         model.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as exc:
         raise ModelFileError(path, f"weights do not fit the recorded network ({exc})") from exc
     model.eval().to(device)
     return model, rec
+
+
+def build_network(cfg) -> torch.nn.Module:
+    """The untrained network of a configuration (:func:`network_config`'s)."""
+    if getattr(cfg, "network", None) == "unrolled":
+        from tunnelclean.model.unrolled import UnrolledNet
+
+        return UnrolledNet(cfg)
+    from tunnelclean.model.randlanet import RandLANet
+
+    return RandLANet(cfg)
 
 
 def _check_weights(path: Path, rec: dict) -> None:

@@ -1,5 +1,8 @@
-"""Training RandLA-Net on synthetic tiles: class-weighted cross-entropy, Adam with exponential
-decay, per-epoch metrics on train and validation, checkpoints that resume, early stopping.
+"""Training a network on synthetic tiles: class-weighted cross-entropy, Adam with exponential
+decay, per-epoch metrics on train and validation, checkpoints that resume, early stopping. The
+network is RandLA-Net (patches of voxels) or the unrolled network (crops of the unrolled tunnel,
+:mod:`tunnelclean.model.unrolled`); each has a small part here that draws its training steps
+and scores the validation tiles, and the loop, the record and the checkpoints are the same.
 
 Randomness is derived from (seed, epoch, step), so a run resumed from its last checkpoint
 reproduces the uninterrupted run exactly (on the same device and thread count).
@@ -25,16 +28,19 @@ from tunnelclean.metrics import confusion, scores
 from tunnelclean.model.patches import PatchDataset, collate, to_device
 from tunnelclean.model.labelled_tiles import check_separate, dataset_info, list_samples, load_tiles
 from tunnelclean.model.predict import predict_tile
-from tunnelclean.model.randlanet import RandLANet, count_parameters
-from tunnelclean.model.store import save_model, write_record
-from tunnelclean_schemas.model import model_preset
+from tunnelclean.model.randlanet import count_parameters
+from tunnelclean.model.store import build_network, save_model, write_record
+from tunnelclean_schemas.model import UnrolledConfig, model_preset, network_config
 from tunnelclean_schemas.train import DEFAULT_VOXEL, TrainParams
 
-__all__ = ["train", "resolve_device", "class_weights"]
+__all__ = ["train", "resolve_device", "class_weights", "DEFAULT_LR"]
 
 log = logging.getLogger(__name__)
 
 LAST = "last.pt"
+#: Learning rate of each network unless set: RandLA-Net's is the method's; the unrolled
+#: network's U-Net with batch norm trains steadily at 0.003 (its probe, benchmarks/).
+DEFAULT_LR = {"randla": 0.01, "unrolled": 0.003}
 
 
 def resolve_device(name: str) -> torch.device:
@@ -69,6 +75,61 @@ def _evaluate(model, tiles, cfg, device, num_classes, weights, seed) -> tuple[np
         lp = np.log(np.clip(p[np.arange(len(tile)), tile.labels], 1e-7, 1))
         losses.append(-(weights[tile.labels] * lp).sum() / weights[tile.labels].sum())
     return cm, float(np.mean(losses))
+
+
+class _RandLAPart:
+    """RandLA-Net's part of the loop: patches of voxels, scored tile by tile."""
+
+    def __init__(self, model, cfg, tiles, val_tiles, params, device):
+        self.model, self.cfg, self.tiles, self.val_tiles = model, cfg, tiles, val_tiles
+        self.params, self.device = params, device
+
+    def steps(self, epoch: int):
+        """(logits (N, C), labels (N,)) of each training step of ``epoch``."""
+        p = self.params
+        ds = PatchDataset(self.tiles, self.cfg, p.steps_per_epoch * p.batch_size, p.seed, epoch)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_size=p.batch_size, shuffle=False, collate_fn=collate,
+            num_workers=p.loader_workers, persistent_workers=False,
+            prefetch_factor=4 if p.loader_workers else None)
+        for batch in loader:
+            batch = to_device(batch, self.device)
+            logits = self.model(batch)
+            yield logits.reshape(-1, self.cfg.num_classes), batch["labels"].reshape(-1)
+
+    def evaluate(self, weights, seed: int):
+        return _evaluate(self.model, self.val_tiles, self.cfg, self.device, self.cfg.num_classes,
+                         weights, seed)
+
+
+class _UnrolledPart:
+    """The unrolled network's part: every tile unrolled once; a step is ``batch_size`` random
+    crops of ``cfg.rows`` cells (mirrored at random), drawn from (seed, epoch)."""
+
+    def __init__(self, model, cfg, tiles, val_tiles, params, device):
+        from tunnelclean.model.unrolled import make_item
+
+        self.model, self.cfg, self.params, self.device = model, cfg, params, device
+        self.items = [make_item(t.local, t.labels, cfg) for t in tiles]
+        self.val_items = [make_item(t.local, t.labels, cfg) for t in val_tiles]
+
+    def steps(self, epoch: int):
+        from tunnelclean.model.unrolled import crop_batch
+
+        p, cfg, dev = self.params, self.cfg, self.device
+        rng = np.random.default_rng(np.random.SeedSequence([p.seed, epoch + 1, 11]))
+        for _ in range(p.steps_per_epoch):
+            crops = [crop_batch(self.items, rng, cfg.rows, cfg.points) for _ in range(p.batch_size)]
+            feat = self.model.cells(torch.from_numpy(np.stack([c[0] for c in crops])).to(dev))
+            logits = torch.cat([self.model.points(feat[b], torch.from_numpy(c[1]).to(dev),
+                                                  torch.from_numpy(c[2]).to(dev))
+                                for b, c in enumerate(crops)])
+            yield logits, torch.from_numpy(np.concatenate([c[3] for c in crops])).to(dev)
+
+    def evaluate(self, weights, seed: int):
+        from tunnelclean.model.unrolled import evaluate_items
+
+        return evaluate_items(self.model, self.val_items, weights, device=self.device)
 
 
 def _plot(history: list[dict], path: Path, title: str) -> None:
@@ -133,17 +194,25 @@ def train(params: TrainParams, progress=None) -> dict:
         raise ConfigError(f"validation data is scheme {vinfo['scheme']!r}, training {scheme_name!r}")
     scheme = get_scheme(scheme_name)
     init = base_rec = None
+    network = params.network
     if params.init_from:
-        from tunnelclean_schemas.model import ModelConfig
         from tunnelclean.model.store import load_model
 
         base, base_rec = load_model(params.init_from, scheme=scheme_name)
         init = base.state_dict()
-        cfg = ModelConfig.model_validate(base_rec["model"])
+        cfg = network_config(base_rec["model"])
+        network = "unrolled" if isinstance(cfg, UnrolledConfig) else "randla"
+        if params.network == "unrolled" and network != "unrolled":
+            raise ConfigError(f"--init-from {params.init_from} is a RandLA-Net model: an unrolled "
+                              "network cannot start from its weights")
         voxel = params.voxel or base_rec["voxel"]
+    elif network == "unrolled":
+        cfg = UnrolledConfig(**{**params.model, "num_classes": scheme.num_classes})
+        voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
     else:
         cfg = model_preset(params.preset, num_classes=scheme.num_classes, **params.model)
         voxel = params.voxel or DEFAULT_VOXEL[scheme_name]
+    lr = params.lr or DEFAULT_LR[network]
     train_files = list_samples(params.data)
     val_files = list_samples(params.val)[: params.max_val_tiles]
     repeats = check_separate(train_files, val_files, hashes)
@@ -158,10 +227,12 @@ def train(params: TrainParams, progress=None) -> dict:
     wt = torch.tensor(weights, dtype=torch.float32, device=device)
 
     _seed_torch(params.seed, -1)          # initial weights from the run's seed
-    model = RandLANet(cfg).to(device)
+    model = build_network(cfg).to(device)
     if init is not None:
         model.load_state_dict(init)
-    opt = torch.optim.Adam(model.parameters(), lr=params.lr)
+    part = (_UnrolledPart if network == "unrolled" else _RandLAPart)(
+        model, cfg, tiles, val_tiles, params, device)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=params.lr_decay)
     history: list[dict] = []
     best, best_epoch, bad, start_epoch = -1.0, -1, 0, 0
@@ -180,7 +251,8 @@ def train(params: TrainParams, progress=None) -> dict:
 
     record = {
         "name": params.name or out.name, "scheme": scheme.name, "classes": list(scheme.classes),
-        "codes": list(scheme.codes), "model": cfg.model_dump(mode="json"), "preset": params.preset,
+        "codes": list(scheme.codes), "network": network, "model": cfg.model_dump(mode="json"),
+        "preset": params.preset if network == "randla" else None, "lr": lr,
         "features": list(cfg.features), "voxel": voxel, "seed": params.seed,
         "params": params.model_dump(mode="json"), "train_data": info, "val_data": vinfo,
         "train_files": [p.name for p in train_files], "val_files": [p.name for p in val_files],
@@ -203,29 +275,20 @@ def train(params: TrainParams, progress=None) -> dict:
     for epoch in range(start_epoch, params.epochs):
         te = time.perf_counter()
         _seed_torch(params.seed, epoch)
-        ds = PatchDataset(tiles, cfg, params.steps_per_epoch * params.batch_size, params.seed, epoch)
-        loader = torch.utils.data.DataLoader(
-            ds, batch_size=params.batch_size, shuffle=False, collate_fn=collate,
-            num_workers=params.loader_workers, persistent_workers=False,
-            prefetch_factor=4 if params.loader_workers else None)
         model.train()
         cm = np.zeros((scheme.num_classes,) * 2, dtype=np.int64)
         loss_sum = 0.0
-        for step, batch in enumerate(loader):
-            batch = to_device(batch, device)
-            logits = model(batch)
-            loss = F.cross_entropy(logits.reshape(-1, cfg.num_classes), batch["labels"].reshape(-1),
-                                   weight=wt)
+        for logits, labels in part.steps(epoch):
+            loss = F.cross_entropy(logits, labels, weight=wt)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             loss_sum += float(loss.detach())
-            cm += confusion(batch["labels"].cpu().numpy(), logits.argmax(-1).cpu().numpy(),
+            cm += confusion(labels.cpu().numpy(), logits.argmax(-1).cpu().numpy(),
                             scheme.num_classes)
         sched.step()
         tr = scores(cm, list(scheme.classes))
-        vcm, vloss = _evaluate(model, val_tiles, cfg, device, scheme.num_classes, weights,
-                               params.seed)
+        vcm, vloss = part.evaluate(weights, params.seed)
         va = scores(vcm, list(scheme.classes))
         row = {"epoch": epoch, "lr": opt.param_groups[0]["lr"],
                "train_loss": loss_sum / max(1, params.steps_per_epoch), "train_oa": tr["oa"],
@@ -248,7 +311,8 @@ def train(params: TrainParams, progress=None) -> dict:
                         "best_epoch": best_epoch, "bad": bad, "history": history, "wall_s": wall},
                        tmp)
         _write_log(history, out)
-        _plot(history, out / "training.png", f"{record['name']}: {scheme.name} scheme, preset {params.preset}")
+        _plot(history, out / "training.png", f"{record['name']}: {scheme.name} scheme, " + (
+            f"preset {params.preset}" if network == "randla" else "unrolled network"))
         if progress:
             progress(row)
         log.info("epoch %d: train mIoU %.4f, val mIoU %.4f (%.0f s)", epoch, tr["miou"], va["miou"],
