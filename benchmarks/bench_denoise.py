@@ -1,15 +1,16 @@
 """End-to-end denoise against open3d's SOR filter with its own I/O, on the same clouds, in one run.
 
     .venv/bin/python benchmarks/bench_denoise.py [--clouds tls,photo] [--points 9e6]
-        [--method randla|unrolled] [--model tunnel] [--repeats 5] [--stride 0.5] [--slabs vote|centre] [--outputs ...]
+        [--method randla[,unrolled]] [--model tunnel[,tunnel-unrolled]] [--repeats 5]
+        [--stride 0.5] [--slabs vote|centre] [--outputs ...]
 
 Clouds: ``tls`` is the real metro TLS station ../shared/data/real/moshnet-1-1.laz (1.6 M points;
 skipped with a note when absent), ``photo`` a photogrammetry-like synthetic road tunnel at 1 cm
 with colour (LAZ, point format 7, about 9 M points, made once into --work).
 
 "End to end" is read to write: ingest, axis, tiles, voxels, inference, merge, the LAZ outputs and
-summary.json, with the default model (``--method unrolled --model tunnel-unrolled``: the unrolled
-network). SOR (K=10, sigma=1) is timed as its users run it: laspy
+summary.json, with the default model; ``--method randla,unrolled --model tunnel,tunnel-unrolled``
+times both networks, each round running every method and then SOR. SOR (K=10, sigma=1) is timed as its users run it: laspy
 reads the LAZ, open3d filters, laspy writes the kept points. Each run is its own process (so its
 peak RSS is its own); the two alternate, ``--repeats`` rounds, and the ratio SOR time / ours is
 taken per round (min / median / max; above 1 means ours is faster). Printed as well: each stage's
@@ -147,8 +148,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--clouds", default="tls,photo")
     ap.add_argument("--points", type=float, default=9e6)
-    ap.add_argument("--model", default=DEFAULT_MODEL)
-    ap.add_argument("--method", default="randla", help="randla or unrolled (its --model)")
+    ap.add_argument("--model", default=DEFAULT_MODEL,
+                    help="model, or a comma list of one per --method")
+    ap.add_argument("--method", default="randla",
+                    help="randla or unrolled, or a comma list (each method and SOR alternate)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--stride", type=float, default=None)
     ap.add_argument("--slabs", default=None, help="vote (default) or centre")
@@ -156,12 +159,17 @@ def main():
     ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "tunnelclean-bench")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
-    kw = {"model": args.model, "method": args.method}
+    methods = args.method.split(",")
+    models = args.model.split(",")
+    if len(models) != len(methods):
+        raise SystemExit(f"--model gives {len(models)} models for {len(methods)} methods")
+    base = {}
     for k in ("stride", "slabs"):
         if getattr(args, k) is not None:
-            kw[k] = getattr(args, k)
+            base[k] = getattr(args, k)
     if args.outputs:
-        kw["outputs"] = [o.strip() for o in args.outputs.split(",")]
+        base["outputs"] = [o.strip() for o in args.outputs.split(",")]
+    runs = {f"{me}:{mo}": {**base, "method": me, "model": mo} for me, mo in zip(methods, models)}
     clouds = {}
     for kind in args.clouds.split(","):
         if kind == "tls":
@@ -183,33 +191,43 @@ def main():
     rows, stages, notes = [], [], []
     for kind, cloud in clouds.items():
         n = laspy.open(cloud).header.point_count
-        ours, sor = [], []
-        for _ in range(args.repeats):
-            ours.append(child(OURS, cloud, args.work / f"out-{kind}", json.dumps(kw)))
+        ours, sor = {r: [] for r in runs}, []
+        for _ in range(args.repeats):               # each round: every method, then SOR
+            for r, kw in runs.items():
+                ours[r].append(child(OURS, cloud, args.work / f"out-{kind}-{kw['method']}",
+                                     json.dumps(kw)))
             sor.append(child(SOR, cloud, args.work / f"sor-{kind}.laz"))
-        fl = child(FLOORS, cloud, args.work / f"floor-{kind}.laz", args.model, args.method)
-        ratio = [s["wall"] / o["wall"] for o, s in zip(ours, sor)]
-        t_ours = np.median([o["wall"] for o in ours])
         t_sor = np.median([s["wall"] for s in sor])
-        rows.append(f"| {kind} ({cloud.name}) | {n:,} | {t_ours:.1f} | {n / t_ours / 1e6:.2f} | "
-                    f"{t_sor:.1f} | {n / t_sor / 1e6:.2f} | {spread(ratio)} | "
-                    f"{max(o['peak_mb'] for o in ours):.0f} / {max(s['peak_mb'] for s in sor):.0f} |")
-        med = {k: float(np.median([o["timings"].get(k, 0.0) for o in ours])) for k in ours[0]["timings"]}
-        o0 = ours[0]
-        stages.append((kind, med, t_ours))
-        notes.append(
-            f"- {kind}: {o0['voxels']:,} voxels of {o0['voxel']} m in {o0['tiles']} tile(s); floors on this "
-            f"cloud: decoding the LAZ {fl['decode']:.2f} s, encoding its {fl['records']:,} records once "
-            f"{fl['encode']:.2f} s, the network over every voxel once "
-            f"{fl['forward_per_voxel'] * o0['voxels']:.2f} s ({1 / fl['forward_per_voxel'] / 1e3:.0f} k "
-            f"voxels/s); SOR's filter alone {np.median([s['filter'] for s in sor]):.2f} s, its reading "
-            f"{np.median([s['read'] for s in sor]):.2f} s and writing {np.median([s['write'] for s in sor]):.2f} s; "
-            f"accuracy of our labels: {accuracy(kind, cloud, args.work / f'out-{kind}' / o0['labelled'], args.model)}")
-    print(f"model {args.model}, options {json.dumps(kw)}, {args.repeats} rounds alternating ours and SOR, "
-          f"each run its own process")
-    print("| cloud | points | ours, median (s) | ours (M points/s) | SOR read+filter+write, median (s) | "
-          "SOR (M points/s) | SOR time / ours min / median / max | peak RSS ours / SOR (MB) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+        for r, kw in runs.items():
+            mine = ours[r]
+            fl = child(FLOORS, cloud, args.work / f"floor-{kind}.laz", kw["model"], kw["method"])
+            ratio = [s["wall"] / o["wall"] for o, s in zip(mine, sor)]
+            t_ours = np.median([o["wall"] for o in mine])
+            rows.append(f"| {kind} ({cloud.name}) | {r} | {n:,} | {t_ours:.1f} | "
+                        f"{n / t_ours / 1e6:.2f} | {t_sor:.1f} | {n / t_sor / 1e6:.2f} | "
+                        f"{spread(ratio)} | {max(o['peak_mb'] for o in mine):.0f} / "
+                        f"{max(s['peak_mb'] for s in sor):.0f} |")
+            med = {k: float(np.median([o["timings"].get(k, 0.0) for o in mine]))
+                   for k in mine[0]["timings"]}
+            o0 = mine[0]
+            stages.append((f"{kind} {r}", med, t_ours))
+            labelled = args.work / f"out-{kind}-{kw['method']}" / o0["labelled"]
+            notes.append(
+                f"- {kind}, {r}: {o0['voxels']:,} voxels of {o0['voxel']} m in {o0['tiles']} "
+                f"tile(s); floors on this cloud: decoding the LAZ {fl['decode']:.2f} s, encoding its "
+                f"{fl['records']:,} records once {fl['encode']:.2f} s, the network over every voxel "
+                f"once {fl['forward_per_voxel'] * o0['voxels']:.2f} s "
+                f"({1 / fl['forward_per_voxel'] / 1e3:.0f} k voxels/s); SOR's filter alone "
+                f"{np.median([s['filter'] for s in sor]):.2f} s, its reading "
+                f"{np.median([s['read'] for s in sor]):.2f} s and writing "
+                f"{np.median([s['write'] for s in sor]):.2f} s; accuracy of our labels: "
+                f"{accuracy(kind, cloud, labelled, kw['model'])}")
+    print(f"methods {', '.join(runs)}, options {json.dumps(base)}, {args.repeats} rounds, each "
+          "round every method then SOR, each run its own process")
+    print("| cloud | method:model | points | ours, median (s) | ours (M points/s) | SOR "
+          "read+filter+write, median (s) | SOR (M points/s) | SOR time / ours min / median / max | "
+          "peak RSS ours / SOR (MB) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     print("\n".join(rows))
     names = list(dict.fromkeys(k for _, med, _ in stages for k in med))
     print("\nStage times of our run (median of the rounds, s; the process also starts Python and "

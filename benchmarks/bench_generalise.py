@@ -124,14 +124,17 @@ def surface_figures(lab: Path, scheme_name: str, slab: float = 0.5) -> dict:
     profile per 0.5 m, so the envelope is that profile's own surface, however rough the rock is
     along the tunnel), above the floor band (as the guard): the share of the envelope (the
     surface) kept, and the share of the voxels more than 12 cm inside it (what hangs inside:
-    fixtures, cables, catenary) removed."""
+    fixtures, cables, catenary) removed. The envelope is open (``close_deg`` 0, as the
+    network's envelope feature): the guard's closed one bridges dips up to 45 degrees wide
+    (pipes on the wall hiding it) and would count the lining in ringo's niches as fixtures
+    (same labels: 28 % of the fixtures "removed" instead of 91 %)."""
     from tunnelclean.labels import get_scheme
     from tunnelclean.denoise.qa import QAThresholds, label_groups, surface_band
     from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
     from tunnelclean.geometry.voxel import voxel_downsample
     from tunnelclean.io import read
 
-    th = QAThresholds()
+    th = QAThresholds(close_deg=0.0)
     c = read(lab)
     xyz = c.world
     cl = fit_centreline(xyz[:: axis_sample_step(len(xyz))])
