@@ -8,12 +8,8 @@ from pydantic import Field, model_validator
 
 from tunnelclean_schemas.common import Strict
 
-__all__ = ["ModelConfig", "UnrolledConfig", "NETWORKS", "MODEL_PRESETS", "FEATURES",
-           "feature_channels", "model_preset", "network_config"]
-
-#: The trainable networks: RandLA-Net (and its Point Transformer variant, an aggregator of the
-#: same network) on voxel patches, and the 2D network on the tunnel unrolled in its section frame.
-NETWORKS = ("randla", "unrolled")
+__all__ = ["ModelConfig", "UnrolledConfig", "MODEL_PRESETS", "FEATURES", "feature_channels",
+           "model_preset", "network_config"]
 
 #: Input features and their channel counts. ``xyz`` (patch-normalised) is always first.
 FEATURES = {"xyz": 3, "normals": 3, "rgb": 3, "intensity": 1, "height": 1, "envelope": 1,
