@@ -17,7 +17,8 @@ from tunnelclean_data import DATA_DIR
 from tunnelclean_schemas.model import network_config
 
 __all__ = ["save_model", "load_model", "build_network", "resolve_model_dir", "MODELS_DIR",
-           "read_record", "read_json_record", "record_voxel", "write_record", "weights_sha256", "WEIGHTS_SHA256"]
+           "read_record", "read_json_record", "record_voxel", "write_record", "weights_sha256",
+           "WEIGHTS_SHA256"]
 
 log = logging.getLogger(__name__)
 
