@@ -287,7 +287,7 @@ def test_the_start_ceiling_comes_from_the_environment(monkeypatch):
 def test_the_local_server_starts_on_a_loaded_machine(tmp_path, monkeypatch, capsys):
     """Four busy loops beside the test (a load of about 5 on 2 cores, as in the report): the
     server started here on a fresh database still answers, and the start is announced."""
-    from prefect.settings import PREFECT_HOME, temporary_settings
+    from prefect.settings import PREFECT_API_URL, PREFECT_HOME, temporary_settings
 
     from tunnelclean_flows.server import api_server
 
@@ -297,7 +297,9 @@ def test_the_local_server_starts_on_a_loaded_machine(tmp_path, monkeypatch, caps
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(4)]
     try:
         t0 = time.perf_counter()
-        with temporary_settings(updates={PREFECT_HOME: home}):
+        # no configured server, whichever tests ran before (the session's shared server sets
+        # PREFECT_API_URL in the settings, not only in the environment)
+        with temporary_settings(updates={PREFECT_HOME: home}, restore_defaults={PREFECT_API_URL}):
             with api_server() as url:
                 import urllib.request
 
