@@ -128,6 +128,7 @@ def _save_png(png: bytes, path: Path, limit: int = 300_000) -> None:
         img.quantize(256, method=Image.Quantize.MAXCOVERAGE).save(path, optimize=True)
 
 
+@pytest.mark.slow       # two inspect epochs (about 60 s) and a browser: in make test-all and CI
 def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     a, b = epochs
     run = Path(b["run_dir"])
@@ -294,6 +295,7 @@ def test_report_opens_in_a_browser_and_shows_the_run(epochs, browser):
     page.close()
 
 
+@pytest.mark.slow       # two inspect epochs (about 60 s) and a browser: in make test-all and CI
 def test_tunnel_index_lists_the_epochs_newest_first(epochs, browser):
     from tunnelclean_cli.console import inspect_summary
 
@@ -324,6 +326,7 @@ def test_tunnel_index_lists_the_epochs_newest_first(epochs, browser):
     page.close()
 
 
+@pytest.mark.slow       # the two inspect epochs of the browser tests (about 60 s): in make test-all and CI
 def test_report_link_artifact(epochs, prefect_server):
     """The inspect flow publishes a link to report.html as a Prefect artifact."""
     from prefect.client.orchestration import get_client
