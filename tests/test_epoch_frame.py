@@ -215,6 +215,10 @@ def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, ti
         placed = Path(b["run_dir"]) / name
         assert not os.path.samefile(placed, next(Path(a["run_dir"]).glob(f"*{name[7:]}")))
     assert rec_b["frame"]["frame_id"] == ref["frame_id"] and "reference" in rec_b["frame"]["source"]
+    # the fit was "auto": the second epoch takes the first's and says why, not "as asked"
+    assert rec_b["sections_fit"] == "circle"
+    assert "since epoch 2026-01" in rec_b["sections_fit_reason"]
+    assert "as asked" not in rec_b["sections_fit_reason"]
     assert b["comparison"]["alerts"] == 0 and b["comparison"]["fit"] == "circle"
     md = (Path(b["run_dir"]) / "report.md").read_text()
     assert "reference frame" in md and ref["frame_id"] in md

@@ -131,9 +131,15 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
                 f"--alignment, or remove {Path(ref['centreline']).parent} to start a new "
                 "reference")
         check_on_reference(cl, own, str(params.input))
-        fit = params.fit if params.fit != "auto" else ref.get("fit", "auto")
-        return {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": fit,
-                "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False}
+        frame = {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": params.fit,
+                 "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False}
+        if params.fit == "auto" and ref.get("fit"):
+            # every epoch takes the fit the first one chose, and says so (not "as asked")
+            frame["fit"] = ref["fit"]
+            frame["fit_reason"] = (f"{ref['fit']}, the tunnel's fit since "
+                                   f"{ref.get('made_from', 'its first epoch')}"
+                                   + (f" ({ref['fit_reason']})" if ref.get("fit_reason") else ""))
+        return frame
     if given is not None:
         check_on_reference(given, own, str(params.input))
         return {"centreline": str(params.alignment), "frame_id": frame_id(given),
@@ -382,11 +388,13 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
             from tunnelclean.geometry.frame import load_alignment, write_reference
 
             made = {"made_from": f"epoch {epoch}, run {run_id}", "source": frame["source"],
-                    "fit": secs["fit"]}
+                    "fit": secs["fit"], "fit_reason": secs.get("fit_reason", "")}
             ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made)
             if ref["frame_id"] != frame["frame_id"]:
                 steps.log.warning("another run made the tunnel's reference first; this epoch was "
                                   "cut in its own frame and will not compare with the others")
+        if frame.get("fit_reason"):
+            secs["fit_reason"] = frame["fit_reason"]
         steps.log.info("sections cut in %s (frame %s), %s fits: %s", frame["source"],
                        frame["frame_id"], secs["fit"], secs.get("fit_reason", ""))
         summary = build_summary(params.model_copy(update={"input": scan}), res, stage_timings)
