@@ -141,7 +141,7 @@ def synthesize(
         "workers": local_workers(params.workers) if engine == "local" else params.workers,
         "overrides": _parse_sets(set_)})
     if engine == "prefect":
-        with _orchestrator(verbose, log_level):
+        with _quiet_flow(verbose, log_level):
             from tunnelclean_flows.server import api_server
             from tunnelclean_flows.synthesize import run_synthesize
 
@@ -194,11 +194,12 @@ def train(
             model["num_points"] = num_points
         params.model = model
     if engine == "prefect":
-        from tunnelclean_flows.server import api_server
-        from tunnelclean_flows.train import train_flow
+        with _quiet_flow(False, None):      # the epochs' lines are tunnelclean's own
+            from tunnelclean_flows.server import api_server
+            from tunnelclean_flows.train import train_flow
 
-        with api_server():
-            summary = train_flow(params)
+            with api_server():
+                summary = train_flow(params)
     else:
         from tunnelclean.model.train import train as run
 
@@ -244,15 +245,16 @@ def denoise(
         from tunnelclean.io.copc import check_copc
 
         check_copc(params.input)
+    from tunnelclean_cli.console import stage_progress
+
     if engine == "prefect":
-        with _orchestrator(verbose, log_level):
+        with _quiet_flow(verbose, log_level):
             from tunnelclean_flows.denoise import run_denoise
             from tunnelclean_flows.server import api_server
 
-            with api_server():
-                summary = run_denoise(params)
+            with api_server(), stage_progress() as on_event:
+                summary = run_denoise(params, progress=on_event)
     else:
-        from tunnelclean_cli.console import stage_progress
         from tunnelclean.denoise import denoise as run
 
         with stage_progress() as on_event:
@@ -361,11 +363,12 @@ def sections(
     """Slice cross-sections along the axis and fit circles / ellipses / arcs into a Parquet
     table, with the per-degree deviation from the design (or the median section)."""
     if engine == "prefect":
-        from tunnelclean_flows.sections import sections_flow
-        from tunnelclean_flows.server import api_server
+        with _quiet_flow(False, None):      # the result and any error: one JSON, one line
+            from tunnelclean_flows.sections import sections_flow
+            from tunnelclean_flows.server import api_server
 
-        with api_server():
-            res = sections_flow(params)
+            with api_server():
+                res = sections_flow(params)
     else:
         from tunnelclean.section_tables import run_sections
 
@@ -397,7 +400,7 @@ def evaluate(
 ):
     """Run each method on labelled clouds and score it: the method's Table 4 and more."""
     if engine == "prefect":
-        with _orchestrator(verbose, log_level):
+        with _quiet_flow(verbose, log_level):
             from tunnelclean_flows.evaluate import evaluate_flow
             from tunnelclean_flows.server import api_server
 

@@ -26,7 +26,8 @@ def denoise_flow(params: DenoiseParams) -> dict:
     t0 = time.perf_counter()
     stage = prepare_out_dir(params.out, params.overwrite)
     try:
-        run, timings = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [])
+        run, timings = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [],
+                                      progress=_PROGRESS_SINK)
         for kind, path in run.outputs.paths.items():
             os.replace(path, stage / run.outputs.names[kind])
         summary = build_summary(params, run, timings)
@@ -40,6 +41,18 @@ def denoise_flow(params: DenoiseParams) -> dict:
         abandon_stage(stage)          # a no-op after publishing; else removes it, frees the lock
 
 
-def run_denoise(params: DenoiseParams) -> dict:
-    """The flow on a Dask task runner (an existing cluster when ``dask_address`` is set)."""
-    return denoise_flow.with_options(task_runner=dask_runner(params.workers, params.dask_address))(params)
+#: Where this process's denoise flow reports its stages (the CLI's progress display); a flow's
+#: parameters cannot carry a callable, and the flow runs in the process that calls it.
+_PROGRESS_SINK = None
+
+
+def run_denoise(params: DenoiseParams, progress=None) -> dict:
+    """The flow on a Dask task runner (an existing cluster when ``dask_address`` is set);
+    ``progress`` gets each stage's :class:`tunnelclean.denoise.sequence.Progress` events."""
+    global _PROGRESS_SINK
+    _PROGRESS_SINK = progress
+    try:
+        runner = dask_runner(params.workers, params.dask_address)
+        return denoise_flow.with_options(task_runner=runner)(params)
+    finally:
+        _PROGRESS_SINK = None

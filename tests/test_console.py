@@ -195,6 +195,30 @@ def test_inspect_errors_are_one_line_and_a_failed_run_says_failed(tmp_path, pref
     assert "failed" in (runs / "t1" / "index.html").read_text()
 
 
+@pytest.mark.server
+def test_denoise_on_prefect_shows_its_stages_and_fails_in_one_line(tmp_path, prefect_server):
+    """``denoise --engine prefect`` as ``inspect``: each stage's line as it starts, and a cloud
+    that is no tunnel (it fails inside the flow, in a task) ends in one ``error:`` line, exit 2,
+    with no Prefect traceback or ERROR line before it."""
+    import numpy as np
+
+    from tunnelclean.io import PointCloud, write
+
+    rng = np.random.default_rng(0)
+    blob = write(tmp_path / "blob.laz", PointCloud(xyz=rng.normal(0, 3, (20_000, 3))
+                                                  + [512000.0, 5402000.0, 80.0]))
+    env = dict(os.environ, PREFECT_API_URL=prefect_server)
+    bad = subprocess.run([sys.executable, "-m", "tunnelclean_cli", "denoise", str(blob), "--out",
+                          str(tmp_path / "out"), "--engine", "prefect", "--workers", "1"],
+                         cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    lines = [ln for ln in (bad.stdout + bad.stderr).splitlines() if ln.strip()]
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr[-3000:]
+    assert lines[-1].startswith("error: ") and "blob.laz" in lines[-1], bad.stderr[-3000:]
+    assert all(ln.startswith("  ") for ln in lines[:-1]), bad.stderr[-3000:]
+    assert lines[0] == "  ingest ..." and "axis ..." in lines[-2], bad.stderr[-3000:]
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
 def test_the_command_line_turns_telemetry_off_wherever_it_is_run_from():
     env = {k: v for k, v in os.environ.items()
            if k not in ("DO_NOT_TRACK", "PREFECT_SERVER_ANALYTICS_ENABLED")}
