@@ -13,12 +13,13 @@ from conftest import nested
 from tunnelclean.geometry.arcs import chain_from_row, fit_arcs
 from tunnelclean.geometry.axis import Centreline
 from tunnelclean.geometry.sections import fit_sections, slice_sections
-from tunnelclean.section_tables import compare_epochs, write_table
+from tunnelclean.io.tables import write_table
+from tunnelclean.section_tables import compare_epochs
 from tunnelclean.synth import generate
 from tunnelclean.synth.profile import Profile
 from tunnelclean_schemas.sections import CompareParams
 from tunnelclean_schemas.synth import SynthParams
-from tunnelclean_schemas.tables import SECTIONS
+from tunnelclean_schemas.tables import SECTIONS, conform
 
 HORSESHOE = {"kind": "horseshoe", "width": 8.5, "height": 6.4}
 SETTLE, CONVERGE = 0.010, 0.004
@@ -137,7 +138,7 @@ def test_compare_reports_settlement_and_convergence(horseshoe_epochs, tmp_path):
     for k, (_, _, df) in enumerate(horseshoe_epochs):
         d = tmp_path / f"e{k}"
         d.mkdir()
-        paths.append(write_table(df.assign(source="clean", run_id=f"e{k}"), SECTIONS,
+        paths.append(write_table(conform(df.assign(source="clean", run_id=f"e{k}"), SECTIONS),
                                  d / "sections.parquet"))
     res = compare_epochs(CompareParams(old=paths[0], new=paths[1], out=tmp_path / "cmp",
                                        fit="arcs", threshold=0.005))
@@ -164,7 +165,7 @@ def test_compare_reports_settlement_and_convergence(horseshoe_epochs, tmp_path):
 
 def test_sections_table_holds_the_chain(horseshoe_epochs, tmp_path):
     _, secs, df = horseshoe_epochs[0]
-    path = write_table(df.assign(source="raw", run_id="x"), SECTIONS, tmp_path / "s.parquet")
+    path = write_table(conform(df.assign(source="raw", run_id="x"), SECTIONS), tmp_path / "s.parquet")
     back = pq.read_table(path).to_pandas()
     assert pq.read_table(path).schema.equals(SECTIONS, check_metadata=False)
     row = back.iloc[0]

@@ -257,6 +257,7 @@ HOMES = [
     ("axis_sample_step", "tunnelclean.geometry.axis", "tunnelclean.denoise.arrays"),
     ("sample_range", "tunnelclean.geometry.axis", "tunnelclean.denoise.arrays"),
     ("up_axis_vector", "tunnelclean.geometry.up", "tunnelclean_schemas.common"),
+    ("write_table", "tunnelclean.io.tables", "tunnelclean.section_tables"),
 ]
 
 

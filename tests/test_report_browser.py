@@ -467,11 +467,11 @@ def test_report_names_the_bad_file(tmp_path):
         sample_cloud(tmp_path / "x.labelled.laz")
     import pandas as pd
 
-    from tunnelclean.section_tables import write_table
-    from tunnelclean_schemas.tables import SECTIONS
+    from tunnelclean.io.tables import write_table
+    from tunnelclean_schemas.tables import SECTIONS, conform
 
-    write_table(pd.DataFrame({"station": [0.0], "fit": ["circle"], "source": ["clean"],
-                              "status": ["ok"], "r": [2.75]}), SECTIONS,
+    write_table(conform(pd.DataFrame({"station": [0.0], "fit": ["circle"], "source": ["clean"],
+                                      "status": ["ok"], "r": [2.75]}), SECTIONS),
                 tmp_path / "sections.parquet")
     with pytest.raises(MissingFileError, match="x.labelled.laz: no such cloud"):
         write_report(tmp_path, record, {64: "lining"}, [64])

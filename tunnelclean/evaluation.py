@@ -14,12 +14,13 @@ import pandas as pd
 
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean.io import atomic_path, read
+from tunnelclean.io.tables import write_table
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.methods import parse_token
-from tunnelclean_schemas.tables import EVALUATION
+from tunnelclean_schemas.tables import EVALUATION, conform
 
 __all__ = ["evaluate", "method_params", "table4_markdown", "run_one"]
 
@@ -134,9 +135,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
         if pool:
             pool.shutdown()
     df = pd.DataFrame(rows)
-    from tunnelclean.section_tables import write_table
-
-    write_table(df, EVALUATION, out / "evaluation.parquet")
+    write_table(conform(df, EVALUATION), out / "evaluation.parquet")
     with atomic_path(out / "evaluation.csv") as tmp:
         df.to_csv(tmp, index=False)
     with atomic_path(out / "table4.md") as tmp:

@@ -15,13 +15,14 @@ from tunnelclean.geometry.design import DesignCurve, align_design, clearance, de
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
+from tunnelclean.io.tables import write_table
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
                             SECTIONS, conform)
 
 __all__ = ["run_sections", "compare_sources", "compare_epochs", "compare_angles", "source_of",
-           "write_table", "markdown_table", "load_design_curve", "SECTIONS_FILES"]
+           "markdown_table", "load_design_curve", "SECTIONS_FILES"]
 
 #: Every file a sections run may write; ``sections.parquet`` last, the mark of a complete set.
 SECTIONS_FILES = ("centreline.json", "table3.parquet", "table3.md", "along_chainage.png",
@@ -37,15 +38,6 @@ def source_of(path: Path) -> str:
         if f".{tag}." in name:
             return tag
     return "raw"
-
-
-def write_table(df: pd.DataFrame, schema, path: Path) -> Path:
-    import pyarrow.parquet as pq
-
-    table = conform(df, schema)
-    with atomic_path(Path(path)) as tmp:
-        pq.write_table(table, tmp)
-    return Path(path)
 
 
 def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
@@ -196,19 +188,19 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         extras = {k: pd.concat([v, extras2[k]], ignore_index=True)
                   if isinstance(v, pd.DataFrame) else v for k, v in extras.items()}
         table3 = compare_sources(df, df2)
-        write_table(table3, COMPARISON, out / "table3.parquet")
+        write_table(conform(table3, COMPARISON), out / "table3.parquet")
         with atomic_path(out / "table3.md") as tmp:
             tmp.write_text(markdown_table(table3, src, src2))
         result["table3"] = True
     allrows = pd.concat(frames, ignore_index=True)
-    write_table(allrows, SECTIONS, out / "sections.parquet")
-    write_table(extras["deviation"], DEVIATION, out / "deviation.parquet")
+    write_table(conform(allrows, SECTIONS), out / "sections.parquet")
+    write_table(conform(extras["deviation"], DEVIATION), out / "deviation.parquet")
     result["deviation"] = True
     if design is not None:
         result["design"] = {"name": design.name, "shift_m": list(design.shift)} if design.align \
             else {"name": design.name}
     if "clearance" in extras:
-        write_table(extras["clearance"], CLEARANCE, out / "clearance.parquet")
+        write_table(conform(extras["clearance"], CLEARANCE), out / "clearance.parquet")
         result["clearance"] = True
         mine = extras["clearance"][extras["clearance"].source == src]
         result["clearance_breaches"] = int((mine.n_inside > 0).sum())
@@ -371,7 +363,7 @@ def compare_epochs(p: CompareParams) -> dict:
         "d_crown": d_crown, "se_d_crown": se_crown,
         "alert": any_alert, "reason": reason,
     })
-    path = write_table(res, EPOCH_CHANGE, out / "epoch_change.parquet")
+    path = write_table(conform(res, EPOCH_CHANGE), out / "epoch_change.parquet")
     from tunnelclean.report.plots import plot_epoch_change, plot_span_crown
 
     plot_epoch_change(res, out / "epoch_change.png", p.threshold)
@@ -492,7 +484,7 @@ def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: 
         "radius_old": m.radius_old, "radius_new": m.radius_new, "change": change,
         "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new,
         "alert": (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
-    path = write_table(res, ANGLE_CHANGE, out / "angle_change.parquet")
+    path = write_table(conform(res, ANGLE_CHANGE), out / "angle_change.parquet")
     from tunnelclean.report.plots import plot_deviation_map
 
     if len(res):

@@ -11,7 +11,7 @@ from tunnelclean.errors import CorruptFileError, EmptyCloudError
 from tunnelclean.io.cloud import PointCloud
 from tunnelclean.io.common import atomic_path, check_coordinates, check_origin, to_local
 
-__all__ = ["read_npz", "write_npz", "read_parquet", "write_parquet"]
+__all__ = ["read_npz", "write_npz", "read_parquet", "write_parquet", "write_table"]
 
 
 def _local(path, xyz, recorded, dtype, origin=None):
@@ -98,6 +98,17 @@ def write_parquet(path: Path, cloud: PointCloud, classification=None, extra=None
     table = pa.table(cols)
     table = table.replace_schema_metadata(
         {"tunnelclean.origin": json.dumps([float(v) for v in cloud.origin])})
+    with atomic_path(Path(path)) as tmp:
+        pq.write_table(table, tmp)
+    return Path(path)
+
+
+def write_table(table, path: Path) -> Path:
+    """An Arrow table (a result table conformed to its schema,
+    :func:`tunnelclean_schemas.tables.conform`) to Parquet at ``path``, written under a
+    temporary name and renamed: a reader never sees half a table."""
+    import pyarrow.parquet as pq
+
     with atomic_path(Path(path)) as tmp:
         pq.write_table(table, tmp)
     return Path(path)
