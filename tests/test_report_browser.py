@@ -479,3 +479,48 @@ def test_report_names_the_bad_file(tmp_path):
         write_report(tmp_path, {**record, "outputs": {"clean": "x.clean.laz"}}, {64: "lining"},
                      [64])
     assert not (tmp_path / "report.html").exists()
+
+
+def test_a_run_whose_fits_are_all_poor_says_no_fit_is_usable(tmp_path, tube_cloud):
+    """ringo with circles: every station a poor fit. The report's header is not a green "ok"
+    (the guard judges the cleaning, not the sections), the sections row, report.md and the
+    console all say that no fit is usable."""
+    import re
+
+    import numpy as np
+    import pandas as pd
+
+    from tunnelclean.io import write
+    from tunnelclean.io.tables import write_table
+    from tunnelclean.report.html import report_html, sections_headline
+    from tunnelclean.report.markdown import inspection_markdown
+    from tunnelclean_cli.console import inspect_summary
+    from tunnelclean_schemas.tables import SECTIONS, conform
+
+    tube_cloud.attributes["classification"] = np.full(len(tube_cloud.xyz), 64, np.uint8)
+    write(tmp_path / "x.labelled.laz", tube_cloud)
+    sec = conform(pd.DataFrame({"station": [0.0, 2.0, 4.0], "fit": ["circle"] * 3,
+                                "source": ["clean"] * 3, "status": ["poor_fit"] * 3,
+                                "r": [2.7, 2.9, 2.6]}), SECTIONS)
+    write_table(sec, tmp_path / "sections.parquet")
+    record = {"tunnel": "t", "epoch": "e", "run_id": "r", "input": "x.laz", "points": 24_000,
+              "input_sha256": "sha256:" + "0" * 64, "method": {"method": "randla"},
+              "counts_by_class": {"lining": 24_000}, "timings_s": {"denoise": 1.0},
+              "outputs": {"labelled": "x.labelled.laz"}, "sections": "sections.parquet",
+              "sections_fit": "circle", "qa": {"status": "ok", "reasons": [], "surface_removed": 0.01,
+                                                            "stations_flagged": 0, "stations_judged": 2}}
+    page = report_html(tmp_path, record, {64: "lining"}, [64], max_points=2_000)
+    assert "no fit is usable" in page
+    badge = re.search(r"id='sections-badge'>([^<]*)<", page)
+    assert badge and "no usable circle fit of 3 sections" in badge.group(1)
+    assert "<span class='status-ok'>(ok)</span>" not in page
+    head = sections_headline(sec.to_pandas(), "circle")
+    assert (head["stations"], head["ok"], head["poor"]) == (3, 0, 3)
+    md = inspection_markdown(record, sec.to_pandas())
+    assert "0 good and 3 poor circle fits: no fit is usable" in md
+    import json
+
+    (tmp_path / "run.json").write_text(json.dumps(record | {"sections_summary": head}))
+    console = "\n".join(inspect_summary({"run_dir": str(tmp_path), "qa": record["qa"]}))
+    assert "sections:  3 stations of the clean cloud, 0 good and 3 poor circle fits: " \
+           "no fit is usable" in console
