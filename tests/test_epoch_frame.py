@@ -42,7 +42,7 @@ def test_span_and_crown_changes_match_a_truth_no_model_represents(kind, deformat
     assert a.span == pytest.approx(before.span, abs=0.001)
 
 
-@pytest.mark.parametrize("kind", ["circle", "horseshoe", "box"])
+@pytest.mark.parametrize("kind", ["circle", "horseshoe", "multicentre", "box"])
 def test_span_and_crown_standard_errors_match_the_scatter_of_repeated_fits(kind):
     rng = np.random.default_rng(3)
     prof = deformed_profile(kind)
