@@ -70,6 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/report-shot"))
     ap.add_argument("--report", type=Path, help="photograph this report.html (no inspections)")
+    ap.add_argument("--png", type=Path, default=HERE / "img" / "report.png",
+                    help="the picture to write (default: docs/img/report.png)")
     args = ap.parse_args()
     report = args.report
     if report is None:
@@ -78,7 +80,7 @@ def main() -> None:
             inspect(scan, epoch, runs)
         report = max((runs / "demo-line" / "2026-02").glob("*/report.html"))
     print(f"{report}: {report.stat().st_size / 1e6:.1f} MB")
-    screenshot(report, HERE / "img" / "report.png")
+    screenshot(report, args.png)
 
 
 if __name__ == "__main__":
