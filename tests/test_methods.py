@@ -17,8 +17,9 @@ from tunnelclean.labels import get_scheme
 from tunnelclean_cli import app
 from tunnelclean_schemas.denoise import DenoiseParams
 
-#: Every method with the models that ship for it (point-transformer: the shipped wuxi-pt).
-SHIPPED = [("randla", "tunnel"), ("randla", "wuxi"), ("randla", "dpt"),
+#: Every method with the models that ship for it (point-transformer: the shipped wuxi-pt;
+#: unrolled: tunnel-unrolled).
+SHIPPED = [("randla", "tunnel"), ("unrolled", "tunnel"), ("randla", "wuxi"), ("randla", "dpt"),
            ("point-transformer", "wuxi"), ("point-transformer", "dpt"), ("ensemble", "wuxi"),
            ("ensemble", "dpt"), ("geometric", "wuxi"), ("sor", "tunnel"), ("radius", "tunnel")]
 

@@ -229,7 +229,7 @@ def test_damaged_weights_are_refused_before_loading(tmp_path, caplog):
     assert not model.training
 
 
-@pytest.mark.parametrize("name", ["tunnel", "wuxi", "dpt", "wuxi-pt", "dpt-pt"])
+@pytest.mark.parametrize("name", ["tunnel", "tunnel-unrolled", "wuxi", "dpt", "wuxi-pt", "dpt-pt"])
 def test_shipped_models_record_their_weights_hash(name):
     from tunnelclean.model.store import MODELS_DIR
 
