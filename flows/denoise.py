@@ -13,7 +13,7 @@ from tunnelclean.denoise.runners import build_summary, flow_cache_dir
 from tunnelclean.denoise.sequence import RunRequest
 from tunnelclean.io.publish import abandon_stage
 from tunnelclean_flows.pipeline import denoise_stages
-from tunnelclean_flows.runners import dask_runner, deployment_runner
+from tunnelclean_flows.runners import StageSink, deployment_runner, run_here
 from tunnelclean_schemas.denoise import DenoiseParams
 
 __all__ = ["denoise_flow", "run_denoise"]
@@ -27,7 +27,7 @@ def denoise_flow(params: DenoiseParams) -> dict:
     stage = prepare_out_dir(params.out, params.overwrite)
     try:
         run, timings = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [],
-                                      progress=_PROGRESS_SINK)
+                                      progress=STAGES.fn)
         for kind, path in run.outputs.paths.items():
             os.replace(path, stage / run.outputs.names[kind])
         summary = build_summary(params, run, timings)
@@ -41,18 +41,11 @@ def denoise_flow(params: DenoiseParams) -> dict:
         abandon_stage(stage)          # a no-op after publishing; else removes it, frees the lock
 
 
-#: Where this process's denoise flow reports its stages (the CLI's progress display); a flow's
-#: parameters cannot carry a callable, and the flow runs in the process that calls it.
-_PROGRESS_SINK = None
+#: Where this process's denoise flow reports its stages.
+STAGES = StageSink()
 
 
 def run_denoise(params: DenoiseParams, progress=None) -> dict:
     """The flow on a Dask task runner (an existing cluster when ``dask_address`` is set);
     ``progress`` gets each stage's :class:`tunnelclean.denoise.sequence.Progress` events."""
-    global _PROGRESS_SINK
-    _PROGRESS_SINK = progress
-    try:
-        runner = dask_runner(params.workers, params.dask_address)
-        return denoise_flow.with_options(task_runner=runner)(params)
-    finally:
-        _PROGRESS_SINK = None
+    return run_here(denoise_flow, params, STAGES, progress)

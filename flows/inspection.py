@@ -18,7 +18,7 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
                                create_table_artifact)
 
 from tunnelclean_flows.pipeline import denoise_stages, stage
-from tunnelclean_flows.runners import dask_runner, deployment_runner
+from tunnelclean_flows.runners import StageSink, deployment_runner, run_here
 from tunnelclean_schemas.inspect import InspectParams
 from tunnelclean_tasks.sections import compare_task
 from tunnelclean.inspection import (compare_request, find_previous, place, run_inspection,
@@ -125,22 +125,15 @@ class PrefectSteps:
 def inspect_flow(params: InspectParams) -> dict:
     """Run one inspection; returns the run's result (the full record is ``run.json`` in the run
     folder)."""
-    return run_inspection(params, PrefectSteps(params), _PROGRESS_SINK)
+    return run_inspection(params, PrefectSteps(params), STAGES.fn)
 
 
-#: Where this process's inspection reports its stages (the CLI's progress display); a flow's
-#: parameters cannot carry a callable, and the flow runs in the process that calls it.
-_PROGRESS_SINK = None
+#: Where this process's inspection reports its stages.
+STAGES = StageSink()
 
 
 def run_inspect(params: InspectParams, progress=None) -> dict:
     """Run the inspect flow here; ``progress`` gets each stage's
     :class:`tunnelclean.denoise.sequence.Progress` events (the denoise stages, then sections,
     compare and report)."""
-    global _PROGRESS_SINK
-    _PROGRESS_SINK = progress
-    try:
-        runner = dask_runner(params.workers, params.dask_address)
-        return inspect_flow.with_options(task_runner=runner)(params)
-    finally:
-        _PROGRESS_SINK = None
+    return run_here(inspect_flow, params, STAGES, progress)

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["dask_runner", "deployment_runner", "local_workers", "local_cluster_kwargs"]
+__all__ = ["dask_runner", "deployment_runner", "local_workers", "local_cluster_kwargs",
+           "StageSink", "run_here"]
 
 
 def local_workers(requested: int | None = None) -> int:
@@ -38,3 +39,23 @@ def deployment_runner():
     the deployment's ``job_variables.env``), else a local cluster sized to the machine. The CLI
     replaces it by the runner its ``dask_address`` / ``workers`` parameters ask for."""
     return dask_runner(None, os.environ.get("TUNNELCLEAN_DASK_ADDRESS") or None)
+
+
+class StageSink:
+    """Where a flow run in this process reports its stages (the CLI's progress display): a
+    flow's parameters cannot carry a callable, and the flow's body runs in the process that
+    calls it. ``fn`` is the callback of the run in progress (None: nobody listens)."""
+
+    def __init__(self):
+        self.fn = None
+
+
+def run_here(flow, params, sink: StageSink, progress=None):
+    """Run ``flow(params)`` in this process on a Dask task runner (an existing cluster when
+    ``params.dask_address`` is set), ``progress`` receiving the stages it reports to ``sink``."""
+    sink.fn = progress
+    try:
+        runner = dask_runner(params.workers, params.dask_address)
+        return flow.with_options(task_runner=runner)(params)
+    finally:
+        sink.fn = None
