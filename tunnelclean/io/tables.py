@@ -88,7 +88,6 @@ def read_parquet(path: Path, dtype=np.float64, origin=None) -> PointCloud:
 
 def write_parquet(path: Path, cloud: PointCloud, classification=None, extra=None) -> Path:
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     cols = {"x": cloud.xyz[:, 0], "y": cloud.xyz[:, 1], "z": cloud.xyz[:, 2]}
     cols.update({k: v for k, v in cloud.attributes.items() if np.ndim(v) == 1})
@@ -98,9 +97,7 @@ def write_parquet(path: Path, cloud: PointCloud, classification=None, extra=None
     table = pa.table(cols)
     table = table.replace_schema_metadata(
         {"tunnelclean.origin": json.dumps([float(v) for v in cloud.origin])})
-    with atomic_path(Path(path)) as tmp:
-        pq.write_table(table, tmp)
-    return Path(path)
+    return write_table(table, path)
 
 
 def write_table(table, path: Path) -> Path:
