@@ -46,6 +46,19 @@ def nested(base: dict, **kw) -> dict:
     return base
 
 
+def tiny_train_val(root: Path, length: float, resolution: float, seed: int) -> Path:
+    """Two small wuxi training tunnels (seed ``seed``) and one validation tunnel (``seed`` + 1)
+    under ``root/train`` and ``root/val``, uniform density: data for the training tests."""
+    from tunnelclean.synth.batch import synthesize_local
+    from tunnelclean_schemas.synth import SynthesizeParams
+
+    ov = {"length": length, "resolution": resolution, "density.mode": "uniform"}
+    for name, n, sd in (("train", 2, seed), ("val", 1, seed + 1)):
+        synthesize_local(SynthesizeParams(preset="wuxi", n=n, out=root / name, seed=sd,
+                                          workers=1, overrides=ov))
+    return root
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+
+from conftest import tiny_train_val
 import torch
 
 from tunnelclean.errors import ConfigError, ModelFileError
@@ -93,13 +95,7 @@ def test_forward_shapes_and_fused_inference(rng, agg):
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tinydata")
-    ov = {"length": 6.0, "resolution": 0.05, "density.mode": "uniform"}
-    synthesize_local(SynthesizeParams(preset="wuxi", n=2, out=root / "train", seed=1, workers=1,
-                                      overrides=ov))
-    synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=root / "val", seed=2, workers=1,
-                                      overrides=ov))
-    return root
+    return tiny_train_val(tmp_path_factory.mktemp("tinydata"), 6.0, 0.05, seed=1)
 
 
 def _params(tiny_data, out, **kw):

@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import tiny_train_val
+
 from tunnelclean.denoise.runners import denoise
 from tunnelclean.errors import ModelFileError
 from tunnelclean.io import read
 from tunnelclean.model.store import load_model
 from tunnelclean.model.train import train
 from tunnelclean.model.unrolled import UnrolledNet, predict_unrolled, unroll
-from tunnelclean.synth.batch import synthesize_local
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.model import UnrolledConfig
-from tunnelclean_schemas.synth import SynthesizeParams
 from tunnelclean_schemas.train import TrainParams
 
 #: A small grid and network: 10 cm cells, 64 per turn, two U-Net levels.
@@ -64,13 +64,7 @@ def test_every_point_gets_its_own_label_in_input_order(rng):
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("unrolled-data")
-    ov = {"length": 8.0, "resolution": 0.04, "density.mode": "uniform"}
-    synthesize_local(SynthesizeParams(preset="wuxi", n=2, out=root / "train", seed=5, workers=1,
-                                      overrides=ov))
-    synthesize_local(SynthesizeParams(preset="wuxi", n=1, out=root / "val", seed=6, workers=1,
-                                      overrides=ov))
-    return root
+    return tiny_train_val(tmp_path_factory.mktemp("unrolled-data"), 8.0, 0.04, seed=5)
 
 
 def _params(data, out, **kw):
