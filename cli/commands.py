@@ -248,6 +248,7 @@ def denoise(
     from tunnelclean_cli.console import stage_progress
 
     if engine == "prefect":
+        _check_cloud(params.input)       # bad input: one line, before any server starts
         with _quiet_flow(verbose, log_level):
             from tunnelclean_flows.denoise import run_denoise
             from tunnelclean_flows.server import api_server
@@ -488,16 +489,24 @@ def inspect(
     _qa_exit(res, strict)
 
 
+def _check_cloud(path: Path) -> None:
+    """A point-cloud input checked before a flow's server starts: an existing file, and where it
+    is a LAS / LAZ file, a header that matches the file."""
+    from tunnelclean.io import check_input_file, format_of
+
+    check_input_file(path)
+    if format_of(path) == "las":
+        from tunnelclean.io.las import check_header, read_header
+
+        check_header(path, read_header(path))
+
+
 def _check_inspection(params: InspectParams) -> None:
     """What an inspection's inputs can be checked for before a server starts: the scan (a file
     a reader takes, or a folder holding one), the LAS header, the design and the alignment."""
-    from tunnelclean.io import format_of, resolve_scan
+    from tunnelclean.io import resolve_scan
 
-    scan = resolve_scan(params.input)
-    if format_of(scan) == "las":
-        from tunnelclean.io.las import check_header, read_header
-
-        check_header(scan, read_header(scan))
+    _check_cloud(resolve_scan(params.input))
     if params.design is not None:
         from tunnelclean_schemas.design import load_design
 

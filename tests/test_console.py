@@ -217,6 +217,14 @@ def test_denoise_on_prefect_shows_its_stages_and_fails_in_one_line(tmp_path, pre
     assert all(ln.startswith("  ") for ln in lines[:-1]), bad.stderr[-3000:]
     assert lines[0] == "  ingest ..." and "axis ..." in lines[-2], bad.stderr[-3000:]
     assert not (tmp_path / "out" / "summary.json").exists()
+    # a missing scan: one line, exit 2, before any server starts
+    missing = subprocess.run([sys.executable, "-m", "tunnelclean_cli", "denoise",
+                              str(tmp_path / "nope.laz"), "--out", str(tmp_path / "o2"),
+                              "--engine", "prefect"], cwd=REPO, env=env, capture_output=True,
+                             text=True, timeout=300)
+    assert missing.returncode == 2 and "nope.laz" in missing.stderr
+    assert len((missing.stdout + missing.stderr).strip().splitlines()) == 1, missing.stderr
+    assert not (tmp_path / "o2").exists()
 
 
 def test_the_command_line_turns_telemetry_off_wherever_it_is_run_from():
