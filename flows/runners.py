@@ -26,11 +26,26 @@ def dask_runner(workers: int | None = None, address: str | None = None):
     return DaskTaskRunner(cluster_kwargs=local_cluster_kwargs(workers))
 
 
+DASHBOARD_ENV = "TUNNELCLEAN_DASK_DASHBOARD"
+
+
 def local_cluster_kwargs(workers: int | None = None) -> dict:
     """A local Dask cluster without a dashboard: its scheduler's HTTP server (health, metrics)
-    on a free port, not on 8787 (where a busy machine's other cluster warns on the console)."""
+    on a free port, not on 8787 (where a busy machine's other cluster warns on the console).
+    ``$TUNNELCLEAN_DASK_DASHBOARD`` (an address such as ``:8787``) asks for the dashboard there;
+    it needs bokeh, which the project does not install."""
+    asked = os.environ.get(DASHBOARD_ENV, "").strip()
+    if asked:
+        try:
+            import bokeh  # noqa: F401
+        except ImportError:
+            from tunnelclean.errors import ConfigError
+
+            raise ConfigError(f"${DASHBOARD_ENV}={asked} asks for a Dask dashboard, which needs "
+                             "bokeh: pip install 'bokeh>=3.1', or unset the variable") from None
     return {"n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
-            "dashboard_address": None, "scheduler_kwargs": {"dashboard_address": ":0"}}
+            "dashboard_address": asked or None,
+            "scheduler_kwargs": {"dashboard_address": asked or ":0"}}
 
 
 def deployment_runner():

@@ -328,3 +328,24 @@ def test_a_long_sections_stage_reports_its_stations(monkeypatch):
     lines = buf.getvalue().splitlines()
     assert lines == ["  sections ...", "  sections: 3/10 stations fitted (0 s)",
                      lines[2]] and lines[2].startswith("  sections: done in")
+
+
+def test_a_dask_dashboard_is_there_only_when_asked_for(monkeypatch):
+    """No dashboard port by default; $TUNNELCLEAN_DASK_DASHBOARD asks for one at its address,
+    and without bokeh (not a dependency) that is one clear error, not Dask's console notice."""
+    import importlib.util
+
+    from tunnelclean.errors import ConfigError
+    from tunnelclean_flows.runners import DASHBOARD_ENV, local_cluster_kwargs
+
+    monkeypatch.delenv(DASHBOARD_ENV, raising=False)
+    kw = local_cluster_kwargs(1)
+    assert kw["dashboard_address"] is None and kw["scheduler_kwargs"]["dashboard_address"] == ":0"
+    monkeypatch.setenv(DASHBOARD_ENV, ":8799")
+    if importlib.util.find_spec("bokeh") is None:
+        with pytest.raises(ConfigError, match="bokeh"):
+            local_cluster_kwargs(1)
+    else:
+        kw = local_cluster_kwargs(1)
+        assert kw["dashboard_address"] == ":8799"
+        assert kw["scheduler_kwargs"]["dashboard_address"] == ":8799"
