@@ -113,15 +113,19 @@ def test_resumed_unrolled_training_equals_the_uninterrupted_run(trained):
 
 def test_unrolled_method_runs_through_denoise_in_memory_and_streamed(trained, data, tmp_path):
     """--method unrolled with a model the train flow made: every point labelled with a code of
-    the model's scheme, the record names the method and weights, and the streamed route (slab
-    by slab) writes the same labels as the in-memory one."""
+    the model's scheme, the record names the method and weights, the tile reports its steps as
+    it goes, and the streamed route (slab by slab) writes the same labels as the in-memory one."""
     root, _, _ = trained
     f = sorted((data / "val").glob("*.laz"))[0]
     runs = {}
     for stream in ("no", "yes"):
         out = tmp_path / f"run-{stream}"
+        events = []
         s = denoise(DenoiseParams(input=f, out=out, method="unrolled", model=str(root / "a"),
-                                  stream=stream, chunk_size=20_000))
+                                  stream=stream, chunk_size=20_000), progress=events.append)
+        # within the tile, its steps (unroll, grid, point head) come as it runs, in order
+        steps = [(e.done, e.total) for e in events if e.stage == "slabs"]
+        assert [d for d, _ in steps] == list(range(steps[0][1] + 1)) and steps[0][1] >= 3
         runs[stream] = read(next(out.glob("*.labelled.laz"))).attributes["classification"]
         assert s["method"]["method"] == "unrolled" and s["method"]["voxel"] == 0.05
         assert s["qa"]["status"] in ("ok", "suspect")

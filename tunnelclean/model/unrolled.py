@@ -28,6 +28,7 @@ from torch import nn
 
 from tunnelclean.metrics import confusion
 from tunnelclean.model.method import TrainedNetwork
+from tunnelclean.progress import report
 from tunnelclean_schemas.model import UnrolledConfig
 
 __all__ = ["Unrolled", "unroll", "envelope_grid", "UNet2D", "UnrolledNet", "UnrolledItem",
@@ -53,6 +54,9 @@ _CELL_ODD = ("env_x", "cos")
 _POINT_ODD = ("x", "off_t")
 #: Section scale (m) a metro ring's radius: features are relative to it (as the RandLA route).
 SECTION_REF = 2.75
+
+#: Points per step of the point head at prediction (a step of the tile's progress).
+PREDICT_CHUNK = 500_000
 
 
 def cell_channels(cfg: UnrolledConfig) -> tuple:
@@ -449,18 +453,28 @@ def crop_batch(items: list[UnrolledItem], rng: np.random.Generator, rows: int, p
     return grid, uv, pf, it.labels[idx]
 
 
+def predict_steps(n: int, chunk: int = PREDICT_CHUNK) -> int:
+    """The steps of one tile's prediction that :func:`report` counts: the unroll, the grid's
+    network, then the point head in chunks of ``chunk`` points."""
+    return 2 + -(-n // chunk)
+
+
 @torch.inference_mode()
-def predict_unrolled(model: UnrolledNet, u: Unrolled, chunk: int = 500_000,
+def predict_unrolled(model: UnrolledNet, u: Unrolled, chunk: int = PREDICT_CHUNK,
                      device: str | torch.device = "cpu") -> np.ndarray:
-    """Class probabilities ``(n, C)`` of a whole tile's points (float32, input order)."""
+    """Class probabilities ``(n, C)`` of a whole tile's points (float32, input order); reports
+    its steps (the unroll, done before, counts as the first)."""
     model.eval()
-    feat = model.cells(torch.from_numpy(u.grid)[None].to(device))[0]
     n = len(u.uv)
+    total = predict_steps(n, chunk)
+    feat = model.cells(torch.from_numpy(u.grid)[None].to(device))[0]
+    report(2, total)
     out = np.empty((n, model.num_classes), np.float32)
     for a in range(0, n, chunk):
         logits = model.points(feat, torch.from_numpy(u.uv[a:a + chunk]).to(device),
                               torch.from_numpy(u.pfeat[a:a + chunk]).to(device))
         out[a:a + chunk] = torch.softmax(logits, 1).cpu().numpy()
+        report(2 + a // chunk + 1, total)
     return out
 
 
@@ -517,6 +531,9 @@ class UnrolledMethod(TrainedNetwork):
             idx = np.flatnonzero(near)
             pts = local[idx].astype(np.float32)
             order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
-            out[idx[order]] = predict_unrolled(self.model, unroll(pts[order], self.cfg),
-                                               device=self.device)
+            total = predict_steps(len(idx))
+            report(0, total)
+            u = unroll(pts[order], self.cfg)
+            report(1, total)
+            out[idx[order]] = predict_unrolled(self.model, u, device=self.device)
         return out
