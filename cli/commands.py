@@ -8,6 +8,7 @@ import functools
 import json
 import logging
 import sys
+import typing
 from pathlib import Path
 from typing import Optional
 
@@ -182,17 +183,24 @@ def train(
     features: str = _model_option("features", ",".join(default_of(ModelConfig, "features"))),
     frame: str = _model_option("frame"),
     num_points: Optional[int] = _model_option("num_points", None),
+    network_option: Optional[list[str]] = typer.Option(
+        None, "--network-option", metavar="FIELD=VALUE", rich_help_panel="Network (either)",
+        help="any field of the network's configuration (ModelConfig for randla, "
+             "UnrolledConfig for unrolled), e.g. n_theta=256 or widths=16,32,64,128,128; "
+             "repeat for several"),
     engine: str = typer.Option("local", help="local or prefect (the train flow)"),
     verbose: bool = typer.Option(True, "-v/-q", "--verbose/--quiet"),
 ):
     """Train a segmentation model on synthetic data (resumes from its last checkpoint)."""
     _setup_logging(verbose)
+    model: dict = {}
     if params.network == "randla":      # the Network panel shapes RandLA-Net
         model = {"aggregator": aggregator, "features": [f.strip() for f in features.split(",")],
                  "frame": frame}
         if num_points:
             model["num_points"] = num_points
-        params.model = model
+    model.update(_network_options(network_option or [], params.network))
+    params.model = model
     if engine == "prefect":
         with _quiet_flow(False, None):      # the epochs' lines are tunnelclean's own
             from tunnelclean_flows.server import api_server
@@ -316,6 +324,37 @@ def _numbers(text: str | None, option: str, kind=float, example: str = "10,12.5,
 
 def _floats(text: str | None, option: str = "--chainages") -> list[float] | None:
     return _numbers(text, option)
+
+
+def _network_options(items: list[str], network: str) -> dict:
+    """``["n_theta=256", "widths=16,32,64"]`` -> {"n_theta": 256, "widths": [16, 32, 64]},
+    checked against the network's configuration (unknown fields and bad values refused)."""
+    from tunnelclean_schemas.model import ModelConfig, UnrolledConfig
+
+    cls = UnrolledConfig if network == "unrolled" else ModelConfig
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise TunnelcleanError(f"--network-option {item!r}: expected FIELD=VALUE, e.g. "
+                                   "n_theta=256")
+        if key not in cls.model_fields or key in ("network", "num_classes"):
+            known = ", ".join(k for k in cls.model_fields if k not in ("network", "num_classes"))
+            raise TunnelcleanError(f"--network-option {key}: not a field of the {network} "
+                                   f"network's configuration (fields: {known})")
+
+        def value(v: str):
+            try:
+                return json.loads(v)
+            except ValueError:
+                return v
+        listed = typing.get_origin(cls.model_fields[key].annotation) in (list, tuple)
+        out[key] = ([value(v.strip()) for v in text.split(",") if v.strip()]
+                    if "," in text or listed else value(text))
+    if out:       # bad values: one line now, not after the training data are loaded
+        cls.model_validate({**out, "num_classes": 4})
+    return out
 
 
 def _comma_list(text: str, option: str) -> list[str]:

@@ -114,6 +114,37 @@ def test_the_training_command_line_builds_the_same_parameters(monkeypatch, tmp_p
         max_minutes=178, resume=False)
 
 
+def test_train_takes_each_networks_own_options_from_its_configuration(monkeypatch, tmp_path):
+    """--network-option FIELD=VALUE reaches any field of the network's configuration (the
+    unrolled network's too), typed by it; an unknown field or a bad value is one line, before
+    any training starts."""
+    import tunnelclean.model.train as train_mod
+
+    got = {}
+    monkeypatch.setattr(train_mod, "train", lambda params, progress=None: got.setdefault(
+        "params", params) and {"val_miou": 0.9, "best_epoch": 1, "stopped": "epochs",
+                               "wall_s": 1.0})
+    base = ["train", "--data", str(tmp_path / "a"), "--val", str(tmp_path / "b"), "--out",
+            str(tmp_path / "m"), "--network", "unrolled"]
+    r = CliRunner().invoke(app, base + ["--network-option", "n_theta=256", "--network-option",
+                                        "widths=16,32,64", "--network-option", "head=32",
+                                        "--network-option", "env_sharp=false"])
+    assert r.exit_code == 0, r.output
+    assert got["params"].model == {"n_theta": 256, "widths": [16, 32, 64], "head": [32],
+                                   "env_sharp": False}
+    got.clear()
+    r = CliRunner().invoke(app, base[:-2] + ["--network-option", "dims=8,16,32,64,128"])
+    assert r.exit_code == 0, r.output
+    assert got["params"].model["dims"] == [8, 16, 32, 64, 128]
+    assert got["params"].model["aggregator"] == "lfa"          # RandLA-Net's panel still counts
+    for bad, says in (("n_theta", "FIELD=VALUE"), ("dims=8", "not a field of the unrolled"),
+                      ("n_theta=abc", "n_theta")):
+        got.clear()
+        r = CliRunner().invoke(app, base + ["--network-option", bad])
+        assert r.exit_code == 2 and says in r.output and not got, r.output
+        assert len(r.output.strip().splitlines()) == 1
+
+
 def test_the_baselines_defaults_are_the_denoise_parameters():
     d = DenoiseParams.model_fields
     assert BASELINE_DEFAULTS == {k: d[k].default for k in BASELINE_DEFAULTS}
