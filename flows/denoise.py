@@ -15,6 +15,7 @@ from tunnelclean.io.publish import abandon_stage
 from tunnelclean_flows.pipeline import denoise_stages
 from tunnelclean_flows.runners import StageSink, deployment_runner, run_here
 from tunnelclean_schemas.denoise import DenoiseParams
+from tunnelclean_tasks.cached_stages import bound_cache
 
 __all__ = ["denoise_flow", "run_denoise"]
 
@@ -35,6 +36,7 @@ def denoise_flow(params: DenoiseParams) -> dict:
         summary.update(engine="prefect", stage_cache=str(flow_cache_dir(params.out)))
         write_summary(stage, summary)
         publish(stage, params.out)
+        bound_cache(flow_cache_dir(params.out))
         log.info("denoised %d points: %s", summary["points"], summary["counts_by_class"])
         return summary
     finally:

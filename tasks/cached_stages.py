@@ -45,7 +45,7 @@ from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, In
                                           VoxelStage, key_of, relocated)
 from tunnelclean.errors import naming
 
-__all__ = ["stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
+__all__ = ["bound_cache", "cache_limit_bytes", "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
            "ingest_task", "qa_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
            "cache_summary", "cache_note", "prune_cache", "KEEP_RECENT_S"]
@@ -404,9 +404,46 @@ def cache_note(root: str | Path, runs: str | Path | None = None) -> str:
     """One line for the end of a run: where the stage cache is, its size, how to prune it."""
     info = cache_summary(root)
     arg = f" --runs {runs if runs is not None else root}"
-    return (f"stage cache: {root} ({info['bytes'] / 1e9:.2f} GB in {info['entries']} entries); "
-            f"see `tunnelclean cache info{arg}`, free it with `tunnelclean cache prune{arg} "
-            "--max-gb N` or `--older-than DAYS`")
+    limit = cache_limit_bytes()
+    bound = (f"kept under {limit / 1e9:g} GB (${CACHE_MAX_ENV})" if limit is not None
+             else f"no size limit (${CACHE_MAX_ENV}=none)")
+    return (f"stage cache: {root} ({info['bytes'] / 1e9:.2f} GB in {info['entries']} entries, "
+            f"{bound}); see `tunnelclean cache info{arg}`, free it with `tunnelclean cache "
+            f"prune{arg} --max-gb N` or `--older-than DAYS`")
+
+
+#: The stage cache's size limit (GB) after each flow run: ``$TUNNELCLEAN_CACHE_MAX_GB``
+#: (``none``: no limit); entries used within the last hour are kept whatever the limit.
+CACHE_MAX_ENV = "TUNNELCLEAN_CACHE_MAX_GB"
+DEFAULT_CACHE_MAX_GB = 50.0
+
+
+def cache_limit_bytes() -> float | None:
+    """The limit :func:`bound_cache` holds the cache to (bytes; None: unbounded)."""
+    from tunnelclean.errors import ConfigError
+
+    text = os.environ.get(CACHE_MAX_ENV, "").strip()
+    if not text:
+        return DEFAULT_CACHE_MAX_GB * 1e9
+    if text.lower() in ("none", "off", "unlimited"):
+        return None
+    try:
+        gb = float(text)
+    except ValueError:
+        gb = float("nan")
+    if not (gb >= 0 and gb != float("inf")):
+        raise ConfigError(f"${CACHE_MAX_ENV}={text}: give a size in GB of at least 0, or none")
+    return gb * 1e9
+
+
+def bound_cache(root: str | Path) -> dict | None:
+    """After a flow run: prune the least recently used entries of ``root`` beyond the cache's
+    limit (:func:`cache_limit_bytes`), never a run folder's files or what the last hour used
+    (the run that just ended). None when there is no limit or no cache."""
+    limit = cache_limit_bytes()
+    if limit is None or not Path(root).is_dir():
+        return None
+    return prune_cache(root, max_bytes=limit)
 
 
 def prune_cache(root: str | Path, *, max_bytes: float | None = None,

@@ -423,7 +423,7 @@ def test_cache_info_says_what_the_cache_holds(cache):
     assert "0.01 GB in 5 entries" in r.output and "tunnelclean cache prune" in r.output
     from tunnelclean_tasks.cached_stages import cache_note
 
-    assert cache_note(root, runs).startswith(f"stage cache: {root} (0.01 GB in 5 entries)")
+    assert cache_note(root, runs).startswith(f"stage cache: {root} (0.01 GB in 5 entries, ")
 
 
 def _left(root: Path) -> set[str]:
@@ -467,6 +467,33 @@ def test_cache_prune_removes_the_least_recently_used_first(tmp_path):
     assert res["removed_paths"] == [str(b), str(c)]
     assert 1_000_000 < res["bytes_left"] < 1_001_000
     assert a.is_dir()
+
+
+def test_the_cache_is_bounded_after_each_flow_run(tmp_path, monkeypatch):
+    """$TUNNELCLEAN_CACHE_MAX_GB (default 50) holds the cache to its size after a run, least
+    recently used first, never what the last hour used; `none` lifts it; nonsense is one
+    error; the end-of-run line says the limit."""
+    from tunnelclean.errors import ConfigError
+    from tunnelclean_tasks.cached_stages import (CACHE_MAX_ENV, DEFAULT_CACHE_MAX_GB, bound_cache,
+                                                 cache_limit_bytes, cache_note)
+
+    root = tmp_path / "runs" / ".cache"
+    old = _entry(root, "inference", "inference-old", 1_000_000, age_days=3)
+    mid = _entry(root, "inference", "inference-mid", 1_000_000, age_days=2)
+    now = _entry(root, "inference", "inference-now", 1_000_000)        # the run that just ended
+    monkeypatch.delenv(CACHE_MAX_ENV, raising=False)
+    assert cache_limit_bytes() == DEFAULT_CACHE_MAX_GB * 1e9
+    assert bound_cache(root)["removed"] == 0 and "kept under 50 GB" in cache_note(root)
+    monkeypatch.setenv(CACHE_MAX_ENV, "0.0015")
+    res = bound_cache(root)
+    assert res["removed_paths"] == [str(old), str(mid)] and now.is_dir()
+    assert "kept under 0.0015 GB" in cache_note(root)
+    monkeypatch.setenv(CACHE_MAX_ENV, "none")
+    assert bound_cache(root) is None and "no size limit" in cache_note(root)
+    for bad in ("-1", "lots", "inf"):
+        monkeypatch.setenv(CACHE_MAX_ENV, bad)
+        with pytest.raises(ConfigError, match=CACHE_MAX_ENV):
+            bound_cache(root)
 
 
 def test_the_denoise_flows_cache_is_found_beside_its_output_folder(tmp_path):
