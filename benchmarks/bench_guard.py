@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tunnelclean.geometry.axis import axis_sample_step, fit_centreline
-from tunnelclean.denoise.qa import label_groups, qa_of_labels
+from tunnelclean.denoise.qa import label_groups, qa_of_labels, training_shares
 from tunnelclean.io import read
 from tunnelclean.labels import get_scheme
 from tunnelclean.model.patches import section_envelope
@@ -98,7 +98,8 @@ def patches_removed(local: np.ndarray, codes: np.ndarray, quantile: float = 0.75
 
 def synthetic_table(n: int, seed: int) -> None:
     """The guard on ``n`` synthetic tunnels of each preset: their true labels (all must be ok),
-    everything labelled lining (suspect where clutter hangs inside), 95 % of a 4 m ring
+    everything labelled lining (suspect: clutter kept or almost nothing removed, against the
+    default model's training shares), 95 % of a 4 m ring
     relabelled ancillary near the start and in the middle, 45 % of one station's lining
     relabelled ancillary, scattered, and, on rough horseshoes, about half
     the lining removed in patches (all suspect)."""
@@ -106,6 +107,9 @@ def synthetic_table(n: int, seed: int) -> None:
     from tunnelclean_schemas.synth import apply_overrides, load_preset
 
     scheme = get_scheme("full")
+    # the class shares of the default model's training data, as a run with it has them
+    record = Path(__file__).resolve().parents[1] / "data" / "models" / "tunnel" / "record.json"
+    shares = training_shares(json.loads(record.read_text()), scheme)
     cases = {"truth": [], "everything lining": [], "ring at start": [], "ring in middle": [],
              "45 % of a station": [], "half the lining": []}
     ov = {"length": 30.0, "resolution": 0.05}
@@ -130,7 +134,7 @@ def synthetic_table(n: int, seed: int) -> None:
             if preset == "horseshoe":
                 runs["half the lining"] = patches_removed(local, truth)
             for name, codes in runs.items():
-                qa = qa_of_labels(t.xyz, codes, scheme)
+                qa = qa_of_labels(t.xyz, codes, scheme, train_shares=shares)
                 lining = truth == LINING
                 lost = float((codes[lining] != LINING).mean())
                 cases[name].append(qa["status"])

@@ -140,6 +140,28 @@ def test_everything_kept_is_ok_on_a_tunnel_without_clutter():
     assert qa["clutter_share"] < QAThresholds().inside_min_share
 
 
+def test_guard_flags_a_network_that_removes_almost_nothing():
+    """A model that removes nothing, on a tunnel whose clutter lies on the surface (noise
+    clusters, no fittings hanging inside: the clutter rule has nothing to judge), is suspect by
+    its class shares: it removed 0 % where its training data held about 15 % of removed classes.
+    The truth of the same tunnel (about 5 % noise) stays ok with the same shares."""
+    import json
+
+    rec = json.loads((REPO / "data" / "models" / "tunnel" / "record.json").read_text())
+    shares = training_shares(rec, FULL)
+    ov = {**SHORT, **{f"ancillary.{k}.enabled": False for k in (
+        "track", "walkway", "cables", "pipes", "surface_cables", "fixtures")}}
+    t = generate(apply_overrides(load_preset("wuxi"), ov), 8)
+    truth = np.asarray(t.classification)
+    ok = qa_of_labels(t.xyz, truth, FULL, train_shares=shares)
+    assert ok["status"] == "ok", ok["reasons"]
+    bad = qa_of_labels(t.xyz, np.where(truth == 7, LINING, truth), FULL, train_shares=shares)
+    assert bad["clutter_share"] < QAThresholds().inside_min_share        # the clutter rule: mute
+    assert bad["status"] == "suspect"
+    (why,) = bad["reasons"]
+    assert "removed almost nothing" in why and "0.00 %" in why and "training data" in why
+
+
 @pytest.mark.parametrize("preset,seed", [("wuxi", 19), ("any", 13), ("any-rough", 12),
                                          ("any-rough", 20)])
 def test_the_truth_of_synthetic_tunnels_stays_ok(preset, seed):

@@ -109,6 +109,9 @@ class QAThresholds:
     inside_min_share: float = 0.01  # clutter is judged when at least this share of the voxels
                                     # above the floor band
     inside_kept: float = 0.5        # suspect when more than this share of the clutter was kept
+    removed_share_ratio: float = 1 / 30  # suspect if the classes removed hold less than this x
+                                    # their share in the model's training data (a model that
+                                    # removes almost nothing; legitimate runs: >= 0.088 x)
 
 
 def training_shares(record: dict | None, scheme) -> dict | None:
@@ -365,6 +368,13 @@ class SurfaceCheck:
                 f"inside its surface, {100 * clutter:.1f} % of those above the floor) was kept: "
                 f"the method removed little of it (classes removed: "
                 f"{100 * removed_share:.1f} % of the voxels{train})")
+        if self.train_shares:
+            t_removed = sum(v for c, v in self.train_shares.items() if c not in self.scheme.keep)
+            if t_removed > 0 and removed_share < th.removed_share_ratio * t_removed:
+                reasons.append(f"the classes removed are {100 * removed_share:.2f} % of the "
+                               f"voxels, against {100 * t_removed:.1f} % in the model's training "
+                               "data: the method removed almost nothing (every scan holds some "
+                               "noise and fittings)")
         if self.train_shares and "lining" in shares and self.train_shares.get("lining"):
             if shares["lining"] < th.lining_share_ratio * self.train_shares["lining"]:
                 reasons.append(f"lining is {100 * shares['lining']:.1f} % of the voxels, against "
