@@ -234,6 +234,7 @@ def test_invert_arc_closes_the_chain(rng):
     assert np.sqrt(np.mean(chain.distance(xy)[0] ** 2)) == pytest.approx(closed.rmse, rel=1e-3)
 
 
+@pytest.mark.slow       # about 20 s: worker processes; in make test-slow and CI
 def test_many_arcs_fits_run_in_worker_processes_with_the_same_rows(monkeypatch):
     """Chains of arcs take seconds each on a rough lining: 24 or more go to worker processes,
     and give exactly the rows of the fits in this process."""

@@ -27,6 +27,7 @@ def ensemble_data(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow       # about 40 s: trains an ensemble; in make test-slow and CI
 def test_train_ensemble_command_builds_a_method_that_tells_lining_from_clutter(ensemble_data,
                                                                                tmp_path):
     out = tmp_path / "ens"
@@ -48,13 +49,16 @@ def test_train_ensemble_command_builds_a_method_that_tells_lining_from_clutter(e
     assert kept > 0.5 and removed > 0.5 and kept + removed > 1.3
 
 
-def test_an_ensemble_whose_file_was_replaced_is_refused(ensemble_data, tmp_path):
-    from tunnelclean.baselines.ensemble import FILE, EnsembleMethod, train_ensemble
+def test_an_ensemble_whose_file_was_replaced_is_refused(tmp_path):
+    """A copy of the shipped ensemble loads; with its arrays file replaced, it is refused."""
+    import shutil
+
+    from conftest import REPO
+    from tunnelclean.baselines.ensemble import FILE, EnsembleMethod
     from tunnelclean.errors import ModelFileError
 
     out = tmp_path / "ens"
-    train_ensemble([ensemble_data / "train"], [ensemble_data / "val"], out, n_train=1000,
-                   n_search=300, voxel=0.1)
+    shutil.copytree(REPO / "data" / "models" / "ensemble-wuxi", out)
     assert EnsembleMethod(out).scheme.name == "wuxi"
     (out / FILE).write_bytes((out / FILE).read_bytes()[:-10] + b"0123456789")
     with pytest.raises(ModelFileError, match="checksum"):

@@ -56,6 +56,7 @@ def test_baselines_run_through_the_pipeline(small_tunnel, tmp_path, method):
         assert np.mean(pred[lining] == 64) > 0.9 and removed[~lining].mean() > 0.5
 
 
+@pytest.mark.slow       # about 20 s: the evaluate command's tables and figures; in make test-slow and CI
 def test_evaluate_writes_table4_and_figures(small_tunnel, tiny_model, tmp_path):
     res = evaluate(EvaluateParams(clouds=[small_tunnel], out=tmp_path, scheme="wuxi",
                                   methods=["randla", "sor:10:1", "geometric"],
@@ -89,7 +90,9 @@ def test_cli_errors_are_one_line_with_exit_2(tmp_path):
 
 
 @pytest.mark.real
-@pytest.mark.parametrize("model,oa,miou", [("wuxi", 0.93, 0.87), ("tunnel", OA_TUNNEL, MIOU_TUNNEL)])
+@pytest.mark.parametrize("model,oa,miou", [
+    pytest.param("wuxi", 0.93, 0.87, marks=pytest.mark.slow),  # 26 s; make test-slow, CI
+    ("tunnel", OA_TUNNEL, MIOU_TUNNEL)])
 def test_shipped_model_on_the_real_metro_scan(real_dir, tmp_path, model, oa, miou):
     """moshnet-1-1 (real TLS, lining = classes 1..6): the shipped models, trained on synthetic
     data only, beat the method's reported OA 89.68 % / mIoU 80.06 %, and the guard passes."""
@@ -103,6 +106,7 @@ def test_shipped_model_on_the_real_metro_scan(real_dir, tmp_path, model, oa, mio
     assert s["qa"]["status"] == "ok"
 
 
+@pytest.mark.slow       # about 17 s on the real ringo scan; in make test-slow and CI
 @pytest.mark.real
 def test_guard_flags_the_metro_model_on_a_horseshoe_railway_tunnel(real_dir, tmp_path):
     """ringo (real horseshoe double-track railway tunnel, profile scanner): the metro-only model
@@ -112,6 +116,7 @@ def test_guard_flags_the_metro_model_on_a_horseshoe_railway_tunnel(real_dir, tmp
     assert s["qa"]["surface_removed"] > 0.5 and s["qa"]["stations_flagged"] > 20
 
 
+@pytest.mark.slow       # about 35 s: the main job end to end (make demo runs it too); in make test-slow and CI
 def test_main_job_runs_and_scores_against_its_truth(tmp_path):
     r = CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output

@@ -199,7 +199,7 @@ def dask_cluster(tmp_path):
             p.kill()
 
 
-@pytest.mark.slow       # about 45 s, a second Dask check (test_denoise runs the flow on Dask): CI
+@pytest.mark.slow       # about 45 s, a second Dask check (the default set runs inspect flows on Dask): CI
 def test_external_dask_cluster_gives_the_serial_results(small_tunnel, tiny_model, tmp_path,
                                                         prefect_server, dask_cluster):
     from tunnelclean_flows.denoise import run_denoise

@@ -109,6 +109,7 @@ def test_lining_only_needs_labels(tmp_path, rng):
     assert r.exit_code == 2 and "classification" in r.output and "raw.xyz" in r.output
 
 
+@pytest.mark.slow       # about 25 s on the real ringo scan; in make test-slow and CI
 @pytest.mark.real
 def test_ringo_horseshoe_sections_are_flagged_not_faked(real_dir, tmp_path):
     res = run_sections(SectionsParams(input=real_dir / "ringo.laz", out=tmp_path, spacing=0.5,
