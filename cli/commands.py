@@ -19,6 +19,7 @@ from tunnelclean_cli.options import default_of, from_model, help_of
 from tunnelclean_schemas.denoise import DemoParams, DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.inspect import InspectParams, RerunParams
+from tunnelclean_schemas.methods import SHARED_OPTIONS
 from tunnelclean_schemas.model import ModelConfig
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.synth import SynthesizeParams
@@ -223,8 +224,7 @@ DENOISE_PANELS = {
     "Method": ("method", "model", "voxel", "sensor", "device", "stride", "slabs"),
     "Tiles and streaming": ("tile_length", "margin", "curved", "up", "stream", "chunk_size", "workers",
                             "dask_address"),
-    "Baselines": ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold",
-                  "ensemble_model", "trust_pickle"),
+    "Baselines": SHARED_OPTIONS,
 }
 
 

@@ -9,7 +9,7 @@ from pydantic import Field, model_validator
 from tunnelclean.defaults import DEFAULT_MODEL
 from tunnelclean_schemas.common import (UP_HELP, InputFile, OutputDir, SlabStride, Strict, UpAxis,
                                         VoxelSize, check_tiling)
-from tunnelclean_schemas.methods import BUILTIN, MethodName
+from tunnelclean_schemas.methods import BUILTIN, FILTER_OPTIONS, MethodName
 
 __all__ = ["RunOptions", "DenoiseParams", "DemoParams", "MethodName", "METHODS", "SENSOR_VOXEL", "BASELINE_DEFAULTS",
            "Engine", "ENGINES", "check_engine"]
@@ -119,8 +119,7 @@ class DenoiseParams(RunOptions):
 
 
 #: The baselines' parameters when a method spec or an evaluation token leaves them out.
-BASELINE_DEFAULTS = {k: DenoiseParams.model_fields[k].default
-                     for k in ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold")}
+BASELINE_DEFAULTS = {k: DenoiseParams.model_fields[k].default for k in FILTER_OPTIONS}
 
 
 class DemoParams(Strict):

@@ -24,7 +24,7 @@ from pydantic import AfterValidator
 
 from tunnelclean.errors import ConfigError
 
-__all__ = ["MethodKind", "KINDS", "MethodEntry", "SHARED_OPTIONS", "BUILTIN", "REGISTRY",
+__all__ = ["MethodKind", "KINDS", "MethodEntry", "FILTER_OPTIONS", "SHARED_OPTIONS", "BUILTIN", "REGISTRY",
            "register", "unregister", "method_names", "method_entry", "check_method_name",
            "parse_token", "MethodName"]
 
@@ -36,8 +36,9 @@ KINDS: tuple[str, ...] = typing.get_args(MethodKind)
 
 #: The baselines' parameters every built-in method's spec carries, as it did before this table,
 #: so the built-ins' stage-cache keys stay as they were.
-SHARED_OPTIONS = ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold",
-                  "ensemble_model", "trust_pickle")
+#: The filters' own parameters (their defaults: ``BASELINE_DEFAULTS``, from DenoiseParams).
+FILTER_OPTIONS = ("sor_k", "sor_sigma", "radius_nb", "radius_r", "geometric_threshold")
+SHARED_OPTIONS = FILTER_OPTIONS + ("ensemble_model", "trust_pickle")
 
 
 @dataclass(frozen=True)
