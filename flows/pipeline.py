@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from tunnelclean.denoise.sequence import DenoiseRun, ProgressFn, RunRequest, run_sequence
-from tunnelclean_tasks.cached_stages import STAGE_TASKS, damage, method_info_task
+from tunnelclean_tasks.cached_stages import STAGE_TASKS, damage, method_info_task, relay_slabs
 
 __all__ = ["denoise_stages", "stage", "PrefectStageRunner"]
 
@@ -65,6 +65,14 @@ class PrefectStageRunner:
             return t(key, folder, st, *upstream)
 
     def run_tiles(self, jobs):
+        """Submit every tile's voxel and inference tasks, then yield each tile's results in
+        order; the slabs that tiles on Dask workers report go to this run's progress."""
+        from tunnelclean.progress import current_sink
+
+        with relay_slabs(_dask_client(), current_sink()):
+            yield from self._run_tiles(jobs)
+
+    def _run_tiles(self, jobs):
         import time
 
         futures = []
@@ -82,6 +90,19 @@ class PrefectStageRunner:
             t0 = time.perf_counter()
             self.timer.stages["inference"] = self.timer.stages.get("inference", 0.0) + t0 - t1
             yield v, p
+
+
+def _dask_client():
+    """The Dask client of the running flow's task runner (None: not on Dask)."""
+    from prefect.context import FlowRunContext
+
+    ctx = FlowRunContext.get()
+    runner = getattr(ctx, "task_runner", None)
+    try:
+        from prefect_dask import DaskTaskRunner
+    except ImportError:
+        return None
+    return runner.client if isinstance(runner, DaskTaskRunner) else None
 
 
 def denoise_stages(request: RunRequest, cache_root: Path, refresh: list[str],

@@ -24,6 +24,7 @@ used in the last hour; :func:`cache_summary` (``tunnelclean cache info``) says w
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -44,8 +45,9 @@ from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, In
                                           TileFile, TilesResult, TileStage, VoxelResult,
                                           VoxelStage, key_of, relocated)
 from tunnelclean.errors import naming
+from tunnelclean.progress import reporting
 
-__all__ = ["bound_cache", "cache_limit_bytes", "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
+__all__ = ["bound_cache", "cache_limit_bytes", "relay_slabs", "SLABS_TOPIC", "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
            "ingest_task", "qa_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
            "cache_summary", "cache_note", "prune_cache", "KEEP_RECENT_S"]
@@ -252,8 +254,46 @@ def voxel_stage(key: str, cache_dir: str, stage: VoxelStage, tile: TileFile,
 def inference_stage(key: str, cache_dir: str, stage: InferenceStage, voxels: VoxelResult,
                     index: int) -> InferenceResult:
     # get_method caches per worker process: the model is loaded once per worker, not per tile
-    return _build(cache_dir, lambda d: stage.run(StageContext(method=get_method(stage.spec)).at(d),
-                                                 voxels))
+    with reporting(_worker_reporter(index)):    # on a Dask worker: its slabs to the flow
+        return _build(cache_dir, lambda d: stage.run(
+            StageContext(method=get_method(stage.spec)).at(d), voxels))
+
+
+#: The Dask event topic on which tiles running on workers report their slabs.
+SLABS_TOPIC = "tunnelclean-slabs"
+
+
+def _worker_reporter(index: int):
+    """On a Dask worker, a progress sink that posts ``(tile index, done, total)`` as an event
+    the flow's process relays (:func:`relay_slabs`); elsewhere None (reports stay local)."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return None
+    return lambda done, total: worker.log_event(SLABS_TOPIC, (index, int(done), int(total)))
+
+
+@contextlib.contextmanager
+def relay_slabs(client, sink):
+    """While the block runs, the slabs the tiles on ``client``'s workers report go to ``sink``
+    as one count over the tiles reported so far (several run at once)."""
+    if client is None or sink is None:
+        yield
+        return
+    seen: dict[int, tuple[int, int]] = {}
+
+    def on_event(event) -> None:
+        index, done, total = event[1]
+        seen[index] = (done, total)
+        sink(sum(d for d, _ in seen.values()), sum(t for _, t in seen.values()))
+
+    client.subscribe_topic(SLABS_TOPIC, on_event)
+    try:
+        yield
+    finally:
+        client.unsubscribe_topic(SLABS_TOPIC)
 
 
 @_cached("merge")

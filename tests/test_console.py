@@ -315,6 +315,23 @@ def test_a_tiles_slabs_are_reported_while_the_network_runs(small_tunnel, tiny_mo
     assert len(lines) == len(slabs) - 1                            # the last is the tile's line
 
 
+@pytest.mark.server
+def test_a_tiles_slabs_on_dask_workers_reach_the_flows_progress(small_tunnel, tiny_model,
+                                                                tmp_path, prefect_server):
+    """On the Prefect engine the tiles run on Dask workers: their slabs still come to the
+    run's progress (as events the flow relays) while the tile runs, in order."""
+    from tunnelclean_flows.denoise import run_denoise
+    from tunnelclean_schemas.denoise import DenoiseParams
+
+    events = []
+    run_denoise(DenoiseParams(input=small_tunnel, out=tmp_path / "o", model=str(tiny_model),
+                              tile_length=100.0, workers=1), progress=events.append)
+    slabs = [(e.done, e.total) for e in events if e.stage == "slabs"]
+    assert len(slabs) >= 2 and len({t for _, t in slabs}) == 1, slabs     # one tile's slabs
+    done = [d for d, _ in slabs]
+    assert done == sorted(done) and 0 < done[-1] <= slabs[0][1]
+
+
 def test_a_long_sections_stage_reports_its_stations(monkeypatch):
     from tunnelclean_cli import console
     from tunnelclean.denoise.sequence import Progress

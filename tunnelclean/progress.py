@@ -8,7 +8,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 
-__all__ = ["report", "reporting"]
+__all__ = ["report", "reporting", "current_sink"]
 
 _SINK: ContextVar[Callable[[int, int], None] | None] = ContextVar("tunnelclean_progress",
                                                                  default=None)
@@ -19,6 +19,12 @@ def report(done: int, total: int) -> None:
     sink = _SINK.get()
     if sink is not None:
         sink(done, total)
+
+
+def current_sink() -> Callable[[int, int], None] | None:
+    """Where :func:`report` calls go now (a runner that relays reports made elsewhere, e.g. in
+    worker processes, passes them on to it)."""
+    return _SINK.get()
 
 
 @contextlib.contextmanager
