@@ -155,7 +155,8 @@ def _rate_column(unit: str | None = None):
 _STAGE_UNITS = {"inference": "tiles", "slabs": "slabs", "stations": "stations"}
 
 #: Progress within a stage: the stage it is part of, and what its lines count.
-_WITHIN = {"slabs": ("inference", "slabs of the tiles running"), "stations": ("sections", "stations fitted")}
+_WITHIN = {"slabs": ("inference", "slabs of the tiles running"),
+           "stations": ("sections", "stations fitted")}
 
 #: Off a terminal, at most one line per this many seconds about a tile's slabs.
 SLAB_LINE_S = 15.0

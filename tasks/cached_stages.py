@@ -47,7 +47,8 @@ from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, In
 from tunnelclean.errors import naming
 from tunnelclean.progress import reporting
 
-__all__ = ["bound_cache", "cache_limit_bytes", "relay_slabs", "SLABS_TOPIC", "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
+__all__ = ["bound_cache", "cache_limit_bytes", "relay_slabs", "SLABS_TOPIC",
+           "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
            "ingest_task", "qa_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
            "cache_summary", "cache_note", "prune_cache", "KEEP_RECENT_S"]

@@ -238,7 +238,8 @@ def test_model_loaded_once_per_process(tiny_model):
     assert get_method(spec) is get_method(spec)
 
 
-@pytest.mark.slow       # about 35 s: the denoise flow on Dask (inspect's default engine runs it in the default set); in make test-slow and CI
+# about 35 s; inspect's default engine runs this flow on Dask in the default set
+@pytest.mark.slow       # in make test-slow and CI
 @pytest.mark.server
 def test_flow_on_dask_matches_local_run(small_tunnel, tiny_model, tmp_path, prefect_server):
     from tunnelclean_flows.denoise import run_denoise

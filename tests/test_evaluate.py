@@ -116,7 +116,7 @@ def test_guard_flags_the_metro_model_on_a_horseshoe_railway_tunnel(real_dir, tmp
     assert s["qa"]["surface_removed"] > 0.5 and s["qa"]["stations_flagged"] > 20
 
 
-@pytest.mark.slow       # about 35 s: the main job end to end (make demo runs it too); in make test-slow and CI
+@pytest.mark.slow       # about 35 s (make demo runs it too); in make test-slow and CI
 def test_main_job_runs_and_scores_against_its_truth(tmp_path):
     r = CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output

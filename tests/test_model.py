@@ -153,7 +153,8 @@ def test_training_record_names_its_data(tiny_data, tmp_path):
     assert rec["val_files"] == ["wuxi_00000.laz"] and rec["n_val_voxels"] > 0
 
 
-@pytest.mark.slow       # about 25 s: RandLA-Net's exact resume (test_unrolled resumes the same train loop); in make test-slow and CI
+# about 25 s; test_unrolled resumes the same train loop in the default set
+@pytest.mark.slow       # in make test-slow and CI
 def test_resume_equals_uninterrupted(tiny_data, tmp_path):
     torch.set_num_threads(1)
     a = train(_params(tiny_data, tmp_path / "a", epochs=2))
