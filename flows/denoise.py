@@ -15,7 +15,7 @@ from tunnelclean.io.publish import abandon_stage
 from tunnelclean_flows.pipeline import denoise_stages
 from tunnelclean_flows.runners import StageSink, deployment_runner, run_here
 from tunnelclean_schemas.denoise import DenoiseParams
-from tunnelclean_tasks.cached_stages import bound_cache
+from tunnelclean_tasks.cached_stages import bound_cache, cache_limit_bytes
 
 __all__ = ["denoise_flow", "run_denoise"]
 
@@ -25,6 +25,7 @@ def denoise_flow(params: DenoiseParams) -> dict:
     """Clean ``params.input`` into ``params.out``; returns the run summary."""
     log = get_run_logger()
     t0 = time.perf_counter()
+    cache_limit_bytes()         # a bad $TUNNELCLEAN_CACHE_MAX_GB: refused before any work
     stage = prepare_out_dir(params.out, params.overwrite)
     try:
         run, timings = denoise_stages(RunRequest.of(params), flow_cache_dir(params.out), [],

@@ -20,7 +20,7 @@ from prefect.artifacts import (create_link_artifact, create_markdown_artifact,
 from tunnelclean_flows.pipeline import denoise_stages, stage
 from tunnelclean_flows.runners import StageSink, deployment_runner, run_here
 from tunnelclean_schemas.inspect import InspectParams
-from tunnelclean_tasks.cached_stages import bound_cache
+from tunnelclean_tasks.cached_stages import bound_cache, cache_limit_bytes
 from tunnelclean_tasks.sections import compare_task
 from tunnelclean.inspection import (compare_request, find_previous, place, run_inspection,
                                     write_reports)
@@ -126,6 +126,7 @@ class PrefectSteps:
 def inspect_flow(params: InspectParams) -> dict:
     """Run one inspection; returns the run's result (the full record is ``run.json`` in the run
     folder)."""
+    cache_limit_bytes()         # a bad $TUNNELCLEAN_CACHE_MAX_GB: refused before any work
     steps = PrefectSteps(params)
     result = run_inspection(params, steps, STAGES.fn)
     bound_cache(steps.cache)                # the cache's size limit, after the run

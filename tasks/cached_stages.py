@@ -255,7 +255,8 @@ def voxel_stage(key: str, cache_dir: str, stage: VoxelStage, tile: TileFile,
 def inference_stage(key: str, cache_dir: str, stage: InferenceStage, voxels: VoxelResult,
                     index: int) -> InferenceResult:
     # get_method caches per worker process: the model is loaded once per worker, not per tile
-    with reporting(_worker_reporter(index)):    # on a Dask worker: its slabs to the flow
+    sink = _worker_reporter(index)              # on a Dask worker: its slabs to the flow
+    with reporting(sink) if sink else contextlib.nullcontext():
         return _build(cache_dir, lambda d: stage.run(
             StageContext(method=get_method(stage.spec)).at(d), voxels))
 

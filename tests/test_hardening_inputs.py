@@ -494,6 +494,12 @@ def test_the_cache_is_bounded_after_each_flow_run(tmp_path, monkeypatch):
         monkeypatch.setenv(CACHE_MAX_ENV, bad)
         with pytest.raises(ConfigError, match=CACHE_MAX_ENV):
             bound_cache(root)
+    # on the command line: one line, exit 2, before any server starts or output is written
+    scan = tmp_path / "s.xyz"
+    scan.write_text("0 0 0\n")
+    r = CliRunner().invoke(app, ["inspect", str(scan), "--runs", str(tmp_path / "r")])
+    assert r.exit_code == 2 and CACHE_MAX_ENV in r.output and not (tmp_path / "r").exists()
+    assert len(r.output.strip().splitlines()) == 1, r.output
 
 
 def test_the_denoise_flows_cache_is_found_beside_its_output_folder(tmp_path):
