@@ -532,9 +532,9 @@ def _check_cloud(path: Path) -> None:
     """A point-cloud input checked before a flow's server starts: an existing file, and where it
     is a LAS / LAZ file, a header that matches the file; and the stage cache's size limit."""
     from tunnelclean.io import check_input_file, format_of
-    from tunnelclean_tasks.cached_stages import cache_limit_bytes
+    from tunnelclean.denoise.runners import cache_limit_bytes
 
-    cache_limit_bytes()                 # a bad $TUNNELCLEAN_CACHE_MAX_GB
+    cache_limit_bytes()                 # a bad $TUNNELCLEAN_CACHE_MAX_GB (no Prefect import)
     check_input_file(path)
     if format_of(path) == "las":
         from tunnelclean.io.las import check_header, read_header

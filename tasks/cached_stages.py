@@ -44,10 +44,12 @@ from tunnelclean.denoise.sequence import (AxisResult, AxisStage, IngestStage, In
                                           QAStage, StageContext,
                                           TileFile, TilesResult, TileStage, VoxelResult,
                                           VoxelStage, key_of, relocated)
+from tunnelclean.denoise.runners import CACHE_MAX_ENV, DEFAULT_CACHE_MAX_GB, cache_limit_bytes
 from tunnelclean.errors import naming
 from tunnelclean.progress import reporting
 
-__all__ = ["bound_cache", "cache_limit_bytes", "relay_slabs", "SLABS_TOPIC",
+__all__ = ["bound_cache", "cache_limit_bytes", "CACHE_MAX_ENV", "DEFAULT_CACHE_MAX_GB",
+           "relay_slabs", "SLABS_TOPIC",
            "stage_key", "is_built", "damage", "key_of", "axis_stage", "tile_stage", "voxel_stage", "inference_stage",
            "merge_stage", "outputs_stage", "sections_stage", "STAGE_TASKS", "method_info_task",
            "ingest_task", "qa_task", "hash_file_cached", "CacheEntry", "find_cache", "cache_entries",
@@ -452,30 +454,6 @@ def cache_note(root: str | Path, runs: str | Path | None = None) -> str:
     return (f"stage cache: {root} ({info['bytes'] / 1e9:.2f} GB in {info['entries']} entries, "
             f"{bound}); see `tunnelclean cache info{arg}`, free it with `tunnelclean cache "
             f"prune{arg} --max-gb N` or `--older-than DAYS`")
-
-
-#: The stage cache's size limit (GB) after each flow run: ``$TUNNELCLEAN_CACHE_MAX_GB``
-#: (``none``: no limit); entries used within the last hour are kept whatever the limit.
-CACHE_MAX_ENV = "TUNNELCLEAN_CACHE_MAX_GB"
-DEFAULT_CACHE_MAX_GB = 50.0
-
-
-def cache_limit_bytes() -> float | None:
-    """The limit :func:`bound_cache` holds the cache to (bytes; None: unbounded)."""
-    from tunnelclean.errors import ConfigError
-
-    text = os.environ.get(CACHE_MAX_ENV, "").strip()
-    if not text:
-        return DEFAULT_CACHE_MAX_GB * 1e9
-    if text.lower() in ("none", "off", "unlimited"):
-        return None
-    try:
-        gb = float(text)
-    except ValueError:
-        gb = float("nan")
-    if not (gb >= 0 and gb != float("inf")):
-        raise ConfigError(f"${CACHE_MAX_ENV}={text}: give a size in GB of at least 0, or none")
-    return gb * 1e9
 
 
 def bound_cache(root: str | Path) -> dict | None:

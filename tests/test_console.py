@@ -45,6 +45,18 @@ def test_inspect_is_quiet_by_default_verbose_on_request_and_json_parses(
     assert "stations" not in rec["qa"]
 
 
+def test_the_input_checks_before_a_flow_do_not_import_prefect(tmp_path):
+    """Prefect reads its logging settings when first imported: the checks that run before the
+    CLI sets them (for --verbose) must not import it."""
+    scan = tmp_path / "s.xyz"
+    scan.write_text("0 0 0\n1 1 1\n")
+    code = ("import sys; from pathlib import Path; from tunnelclean_cli.commands import "
+            f"_check_cloud; _check_cloud(Path({str(scan)!r})); print('prefect' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.split()[-1] == "False", out.stderr[-2000:]
+
+
 def test_orchestrator_logging_filters_and_restores():
     from tunnelclean_cli.console import console_level, orchestrator_logging
 

@@ -10,6 +10,7 @@ outputs (labelled, clean, noise), then summary.json.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -28,7 +29,8 @@ from tunnelclean.labels import get_scheme
 from tunnelclean_schemas.denoise import DenoiseParams
 
 __all__ = ["denoise", "method_spec", "should_stream", "build_summary", "class_counts",
-           "flow_cache_dir", "tile_warning", "Timer", "peak_rss_mb", "MemoryRunner",
+           "flow_cache_dir", "cache_limit_bytes", "CACHE_MAX_ENV", "DEFAULT_CACHE_MAX_GB",
+           "tile_warning", "Timer", "peak_rss_mb", "MemoryRunner",
            "StreamedRunner"]
 
 log = logging.getLogger(__name__)
@@ -95,6 +97,30 @@ def flow_cache_dir(out) -> Path:
     into the same folder (another model, another voxel) reuses every stage that did not change."""
     out = Path(out)
     return out.parent / f".{out.name}.cache"
+
+
+#: The stage cache's size limit (GB) after each flow run: ``$TUNNELCLEAN_CACHE_MAX_GB``
+#: (``none``: no limit); entries used within the last hour are kept whatever the limit.
+CACHE_MAX_ENV = "TUNNELCLEAN_CACHE_MAX_GB"
+DEFAULT_CACHE_MAX_GB = 50.0
+
+
+def cache_limit_bytes() -> float | None:
+    """The limit :func:`bound_cache` holds the cache to (bytes; None: unbounded)."""
+    from tunnelclean.errors import ConfigError
+
+    text = os.environ.get(CACHE_MAX_ENV, "").strip()
+    if not text:
+        return DEFAULT_CACHE_MAX_GB * 1e9
+    if text.lower() in ("none", "off", "unlimited"):
+        return None
+    try:
+        gb = float(text)
+    except ValueError:
+        gb = float("nan")
+    if not (gb >= 0 and gb != float("inf")):
+        raise ConfigError(f"${CACHE_MAX_ENV}={text}: give a size in GB of at least 0, or none")
+    return gb * 1e9
 
 
 def tile_warning(length: float, p) -> list[str]:
