@@ -3,7 +3,7 @@ and the whole tunnel unrolled (chainage x angle about its axis), kept classes pa
 ones in strong colours.
 
     .venv/bin/python docs/make_removed_figure.py NAME LABELLED.laz [NAME LABELLED.laz ...] \\
-        --out docs/img/unrolled-ringo.png
+        --out docs/img/unrolled-railway-tunnel.png
 
 The generalisation page's picture (the unrolled network's 38-epoch weights against the shipped
 ones on ringo) came from the two ``bench_generalise.py --models unrolled=tunnel-unrolled`` runs'
