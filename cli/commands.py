@@ -326,12 +326,21 @@ def _floats(text: str | None, option: str = "--chainages") -> list[float] | None
     return _numbers(text, option)
 
 
+def _json_or_text(text: str):
+    """``"256"`` -> 256, ``"false"`` -> False, ``"lfa"`` -> "lfa"."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def _network_options(items: list[str], network: str) -> dict:
     """``["n_theta=256", "widths=16,32,64"]`` -> {"n_theta": 256, "widths": [16, 32, 64]},
     checked against the network's configuration (unknown fields and bad values refused)."""
     from tunnelclean_schemas.model import ModelConfig, UnrolledConfig
 
     cls = UnrolledConfig if network == "unrolled" else ModelConfig
+    fields = {k: f for k, f in cls.model_fields.items() if k not in ("network", "num_classes")}
     out = {}
     for item in items:
         key, sep, text = item.partition("=")
@@ -339,19 +348,12 @@ def _network_options(items: list[str], network: str) -> dict:
         if not sep or not key:
             raise TunnelcleanError(f"--network-option {item!r}: expected FIELD=VALUE, e.g. "
                                    "n_theta=256")
-        if key not in cls.model_fields or key in ("network", "num_classes"):
-            known = ", ".join(k for k in cls.model_fields if k not in ("network", "num_classes"))
+        if key not in fields:
             raise TunnelcleanError(f"--network-option {key}: not a field of the {network} "
-                                   f"network's configuration (fields: {known})")
-
-        def value(v: str):
-            try:
-                return json.loads(v)
-            except ValueError:
-                return v
-        listed = typing.get_origin(cls.model_fields[key].annotation) in (list, tuple)
-        out[key] = ([value(v.strip()) for v in text.split(",") if v.strip()]
-                    if "," in text or listed else value(text))
+                                   f"network's configuration (fields: {', '.join(fields)})")
+        listed = typing.get_origin(fields[key].annotation) in (list, tuple)
+        out[key] = ([_json_or_text(v.strip()) for v in text.split(",") if v.strip()]
+                    if "," in text or listed else _json_or_text(text))
     if out:       # bad values: one line now, not after the training data are loaded
         cls.model_validate({**out, "num_classes": 4})
     return out

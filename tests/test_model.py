@@ -7,10 +7,9 @@ import json
 
 import numpy as np
 import pytest
-
-from conftest import tiny_train_val
 import torch
 
+from conftest import tiny_train_val
 from tunnelclean.errors import ConfigError, ModelFileError
 from tunnelclean.model.patches import build_layers, collate, make_patch, make_tile
 from tunnelclean.model.randlanet import RandLANet, count_parameters

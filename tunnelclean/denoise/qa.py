@@ -357,24 +357,23 @@ class SurfaceCheck:
         clutter = inside / above if above else 0.0
         clutter_kept = inside_kept / inside if inside else 0.0
         removed_share = float(sum(v for c, v in shares.items() if c not in self.scheme.keep))
+        # the same share in the model's training data (None: no training record)
+        t_removed = (sum(v for c, v in self.train_shares.items() if c not in self.scheme.keep)
+                     if self.train_shares else None)
         if clutter >= th.inside_min_share and clutter_kept > th.inside_kept:
-            train = ""
-            if self.train_shares:
-                t = sum(v for c, v in self.train_shares.items() if c not in self.scheme.keep)
-                train = f", against {100 * t:.1f} % in the model's training data"
+            train = ("" if t_removed is None
+                     else f", against {100 * t_removed:.1f} % in the model's training data")
             reasons.append(
                 f"{100 * clutter_kept:.0f} % of the clutter far inside the section (voxels more "
                 f"than {th.inside_depth:g} m and {100 * th.inside_scale:g} % of its radius "
                 f"inside its surface, {100 * clutter:.1f} % of those above the floor) was kept: "
                 f"the method removed little of it (classes removed: "
                 f"{100 * removed_share:.1f} % of the voxels{train})")
-        if self.train_shares:
-            t_removed = sum(v for c, v in self.train_shares.items() if c not in self.scheme.keep)
-            if t_removed > 0 and removed_share < th.removed_share_ratio * t_removed:
-                reasons.append(f"the classes removed are {100 * removed_share:.2f} % of the "
-                               f"voxels, against {100 * t_removed:.1f} % in the model's training "
-                               "data: the method removed almost nothing (every scan holds some "
-                               "noise and fittings)")
+        if t_removed and removed_share < th.removed_share_ratio * t_removed:
+            reasons.append(f"the classes removed are {100 * removed_share:.2f} % of the "
+                           f"voxels, against {100 * t_removed:.1f} % in the model's training "
+                           "data: the method removed almost nothing (every scan holds some "
+                           "noise and fittings)")
         if self.train_shares and "lining" in shares and self.train_shares.get("lining"):
             if shares["lining"] < th.lining_share_ratio * self.train_shares["lining"]:
                 reasons.append(f"lining is {100 * shares['lining']:.1f} % of the voxels, against "
