@@ -9,7 +9,8 @@ Prints, for every model:
   set per profile family of the ``any`` preset (sensors drawn as in training), one per sensor
   model (families drawn as in training), and one of rough unlined rock (the ``any-rough``
   preset's horseshoe and NATM kinds with its sensors); mIoU in the model's own class scheme, and the guard's
-  verdict (how many runs came out ``suspect``);
+  verdict (how many runs came out ``suspect``); then, below the mean, one set of the ``any-artefacts``
+  preset (bulk grain for UAV, fading lines for the laser scanners, beside the clusters);
 - moshnet-1-1 (real metro TLS, labelled): OA / mIoU of lining (classification 1..6) vs other;
 - ringo (real horseshoe railway tunnel, profile scanner, unlabelled): the guard's figures, the
   share of the surface kept (envelope voxels, above the floor, kept) and the share of the voxels
@@ -34,12 +35,14 @@ def make_sets(out: Path, n: int, length: float) -> dict[str, list[Path]]:
 
     p = load_preset("any")
     rough = load_preset("any-rough")
+    art = load_preset("any-artefacts")
     sets: dict[str, list[Path]] = {}
     groups = [("family", v.name, p, [v], p.sensors) for v in p.variants] + \
              [("sensor", s.name, p, p.variants, [s]) for s in p.sensors] + \
              [("rough", "unlined-rock", rough,
                [v for v in rough.variants if (v.set.get("rock") or {}).get("octaves", 1) > 1],
-               rough.sensors)]
+               rough.sensors)] + \
+             [("artefacts", "grain-and-streaks", art, art.variants, art.sensors)]
     for k, (kind, name, p, variants, sensors) in enumerate(groups):
         folder = out / f"{kind}-{name}"
         folder.mkdir(parents=True, exist_ok=True)
@@ -191,18 +194,25 @@ def main():
         print(f"synthetic test sets ({a.n} x {a.length:g} m each, seeds 5000+):", flush=True)
         syn = synthetic(models, sets, a.out / "runs")
         result["synthetic"] = {f"{m} | {s}": v for (m, s), v in syn.items()}
-        names = list(sets)
+        # the mean is over the sets of the models' table (13 and rough rock); the artefacts set (noise
+        # types no shipped model was trained on) is printed below it
+        names = [n for n in sets if not n.startswith("artefacts")]
         print("\n| test set | " + " | ".join(f"{m} mIoU / lining IoU (%)" for m in models) + " |")
         print("|---|" + "---:|" * len(models))
-        for n in names:
+        def row(n):
             print(f"| {n} | " + " | ".join(
                 f"{100 * syn[(m, n)]['miou']:.2f} / {100 * syn[(m, n)]['iou']['lining']:.2f}"
                 + (f" ({syn[(m, n)]['suspect']} suspect)" if syn[(m, n)]["suspect"] else "")
                 for m in models) + " |")
+
+        for n in names:
+            row(n)
         print("| mean | " + " | ".join(
             f"{100 * np.mean([syn[(m, n)]['miou'] for n in names]):.2f} / "
             f"{100 * np.mean([syn[(m, n)]['iou']['lining'] for n in names]):.2f}"
             for m in models) + " |")
+        for n in (n for n in sets if n not in names):
+            row(n)
     if a.only != "synth":
         if not a.real.is_dir():
             print(f"real scans not found at {a.real}: skipped")

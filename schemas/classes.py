@@ -22,7 +22,7 @@ CLASS_CODES = {"lining": 64, "pavement": 2, "noise": 7, "ancillary": 65}
 COMPONENTS = {
     "lining": 0, "pavement": 1, "track_bed": 2, "rail": 3, "sleeper": 4, "pipe": 5, "cable": 6,
     "bracket": 7, "cable_tray": 8, "walkway": 9, "box": 10, "pole": 11, "noise_cluster": 12,
-    "edge_noise": 13, "stray": 14, "joint": 15, "bolt_pocket": 16,
+    "edge_noise": 13, "stray": 14, "joint": 15, "bolt_pocket": 16, "grain": 17, "streak": 18,
 }
 
 #: What each component is, in the four base classes.
@@ -30,7 +30,8 @@ COMPONENT_CLASS = {
     "lining": "lining", "pavement": "pavement", "track_bed": "pavement", "rail": "ancillary",
     "sleeper": "ancillary", "pipe": "ancillary", "cable": "ancillary", "bracket": "ancillary",
     "cable_tray": "ancillary", "walkway": "ancillary", "box": "ancillary", "pole": "ancillary",
-    "noise_cluster": "noise", "edge_noise": "noise", "stray": "noise",
+    "noise_cluster": "noise", "edge_noise": "noise", "stray": "noise", "grain": "noise",
+    "streak": "noise",
     # joint grooves (1-2 cm) are part of the lining and below any model's voxel size; bolt
     # pockets (recesses of 8-18 cm) are not the intrados surface a deformation fit should use
     "joint": "lining", "bolt_pocket": "ancillary",

@@ -187,6 +187,58 @@ def test_edge_noise_concentrates_at_the_pavement_junction():
     assert np.median(np.abs(edge[:, 2] + 2.0)) < 0.5 < np.median(np.abs(plain[:, 2] + 2.0))
 
 
+def test_bulk_grain_floats_in_patches_in_front_of_the_lining():
+    p = _params(noise__grain_ratio=0.03, noise__grain_depth=(0.03, 0.2), length=20.0)
+    t = generate(p, 4)
+    grain = t.xyz[comp_mask(t, "grain")]
+    lin = t.xyz[comp_mask(t, "lining")]
+    assert len(grain) == round(0.03 * len(lin))
+    assert np.all(t.classification[comp_mask(t, "grain")] == 7)      # noise
+    r = np.hypot(grain[:, 1], grain[:, 2])
+    assert r.min() >= 2.75 - 0.2 - 1e-6 and r.max() <= 2.75 - 0.03 + 1e-6   # inside, off the surface
+
+    # in patches: the grain covers far fewer cells of the unrolled lining than as many lining
+    # points drawn at random would
+    def cells(pts):
+        return len(np.unique(np.stack([np.floor(pts[:, 0] / 0.25),
+                                       np.floor(2.75 * np.arctan2(pts[:, 2], pts[:, 1]) / 0.25)], 1),
+                             axis=0))
+    uniform = lin[np.random.default_rng(0).choice(len(lin), len(grain), replace=False)]
+    assert cells(grain) < 0.5 * cells(uniform)
+
+
+def test_fading_lines_run_from_objects_to_the_lining_and_fade():
+    p = _params(noise__streak_ratio=0.01, length=20.0,
+                ancillary__pipes={"enabled": True, "count": (3, 3), "standoff": (0.25, 0.3)},
+                ancillary__shadows=False)
+    t = generate(p, 5)
+    streak = t.xyz[comp_mask(t, "streak")]
+    anc = t.xyz[comp_mask(t, "pipe")]
+    surface = len(t.xyz) - len(streak) - comp_mask(t, "stray").sum()
+    assert len(streak) == pytest.approx(0.01 * surface, rel=0.01)
+    assert np.all(t.classification[comp_mask(t, "streak")] == 7)     # noise
+    assert np.hypot(streak[:, 1], streak[:, 2]).max() < 2.75 + 0.01  # they end on the lining
+    from scipy.spatial import cKDTree
+    d, _ = cKDTree(anc).query(streak)
+    assert d.max() < 1.5 + 0.05                                       # within a streak's length
+    # densest at the edge, thinning with distance (exp(-t / 0.4))
+    near, far = (d < 0.1).sum(), ((d > 0.2) & (d < 0.3)).sum()
+    assert near > 1.5 * far > 0
+
+
+def test_grain_is_drawn_after_the_surfaces_and_objects():
+    # turning grain on leaves every surface, object and cluster point as it was (only the stray
+    # points, drawn after it, differ); with both types off nothing is drawn for them at all
+    p = apply_overrides(load_preset("any"), {"length": 8.0})
+    a = generate(p, 21)
+    assert not np.isin(a.component, [COMPONENTS["grain"], COMPONENTS["streak"]]).any()
+    c = generate(apply_overrides(p, {"noise.grain_ratio": 0.02}), 21)
+    keep = ~np.isin(a.component, [COMPONENTS["stray"]])
+    keep_c = ~np.isin(c.component, [COMPONENTS["stray"], COMPONENTS["grain"]])
+    assert np.array_equal(a.xyz[keep], c.xyz[keep_c])
+    assert comp_mask(c, "grain").sum() > 0
+
+
 def test_unknown_keys_and_presets_are_errors(tmp_path):
     with pytest.raises(Exception, match="lenght"):
         SynthParams.model_validate({"lenght": 5})

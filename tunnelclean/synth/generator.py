@@ -15,7 +15,8 @@ import numpy as np
 from tunnelclean.labels import get_scheme
 from tunnelclean.synth.alignment import Alignment
 from tunnelclean.synth.ancillary import Part, Scene, build_ancillary
-from tunnelclean.synth.noise import cluster_sizes_until, noise_clusters
+from tunnelclean.synth.noise import (cluster_sizes_until, fading_lines, grain_patches,
+                                     noise_clusters)
 from tunnelclean.synth.profile import Profile
 from tunnelclean.synth.surfaces import GridSurface, poisson_cavities
 from tunnelclean_schemas.classes import COMPONENTS
@@ -506,6 +507,8 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
             noise_parts.append(Part(pts[:n_edge_pts], COMPONENTS["edge_noise"]))
             pts = pts[n_edge_pts:]
         noise_parts.append(Part(pts, COMPONENTS["noise_cluster"]))
+    noise_parts += _artefacts(nz_, profile, parts, L, res, len(lin),
+                              len(lin) + len(pav) + sum(len(p.pts) for p in parts), rock, rng)
     if density.lines:
         # line scanners record noise only where they measure, like everything else
         for part in noise_parts:
@@ -554,6 +557,28 @@ def generate(params: SynthParams, seed) -> SyntheticTunnel:
     if "arcs" in profile.params:
         truth["profile_params"]["arcs"] = [list(a) for a in profile.params["arcs"]]
     return SyntheticTunnel(xyz=xyz, component=comp, classification=classification, truth=truth)
+
+
+def _artefacts(nz_, profile, parts, length, res, n_lining, n_surface, rock, rng):
+    """Bulk grain and fading lines (both off unless the preset asks; no draw is made then, so
+    samples of presets without them stay as they were)."""
+    out: list[Part] = []
+    if nz_.grain_ratio:
+        target = int(round(sample(nz_.grain_ratio, rng) * n_lining))
+        offset = None if rock is None else (lambda s, u, k: rock(s, u + 1000.0 * k))
+        pts = grain_patches(target, profile.pieces, [p.u[-1] for p in profile.pieces], length,
+                            res, nz_.grain_radius, nz_.grain_depth, nz_.grain_density, rng, offset)
+        out.append(Part(pts, COMPONENTS["grain"]))
+    if nz_.streak_ratio:
+        target = int(round(sample(nz_.streak_ratio, rng) * n_surface))
+        # every object point may start one (for a pipe or a cable nearly every point is near its
+        # silhouette); the beam behind an object's edge ends on the lining
+        obj = np.concatenate([p.pts for p in parts]) if parts else np.zeros((0, 3))
+        pts = fading_lines(target, obj, length, profile.pavement_z + nz_.streak_scanner_height,
+                           20.0, nz_.streak_length, nz_.streak_fade, max(0.01, res), rng,
+                           profile.inside)
+        out.append(Part(pts, COMPONENTS["streak"]))
+    return out
 
 
 def _edge_centres(n, profile, surfaces, holes, kind, length, width, rng):
