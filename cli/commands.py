@@ -420,6 +420,31 @@ def sections(
 
 @app.command()
 @friendly
+def salvage(
+    src: Path = typer.Argument(..., help="a truncated LAS file (its header counts more points "
+                               "than it holds)"),
+    out: Path = typer.Option(..., "--out", help="the new .las / .laz file for the points it "
+                             "holds"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier salvage"),
+):
+    """Write the points a truncated LAS file holds into a new, consistent file (header counts and
+    bounds of the points present) and OUT.salvage.json beside it (the source's SHA-256, the
+    points claimed, held and lost), so that a run can use them knowingly. The damaged file is
+    never changed; a whole file gets no copy."""
+    from tunnelclean.io.las import salvage_las
+
+    res = salvage_las(src, out, overwrite=overwrite)
+    if res["lost"] <= 0:
+        typer.echo(f"{src}: whole ({res['held']:,} points, as its header says); nothing salvaged, "
+                   "use it as it is")
+        return
+    typer.echo(f"salvaged {res['held']:,} of {res['claimed']:,} points into {out} "
+               f"({res['lost']:,} lost, {100 * res['lost_share']:.1f} %; record: "
+               f"{out.name}.salvage.json)")
+
+
+@app.command()
+@friendly
 @from_model(CompareParams, arguments=["old", "new"], exclude=["overwrite"])
 def compare(params):
     """Per-station change in radius, centre and ovalisation (arcs: span and crown) between two

@@ -412,3 +412,49 @@ def test_copc_names_every_dimension_it_leaves_out(tmp_path, caplog, tube_cloud):
     assert "noise_prob" in caplog.text and "reflectance" in caplog.text
     with laspy.CopcReader.open(out) as reader:
         assert reader.header.point_count == len(tube_cloud)
+
+
+def test_salvage_writes_the_points_a_truncated_las_holds_and_what_was_lost(tmp_path):
+    from tunnelclean.io import read
+
+    full = _las(tmp_path / "full.las", n=3000)
+    cut = tmp_path / "cut.las"
+    data = full.read_bytes()
+    cut.write_bytes(data[:len(data) - 1000 * 30])        # 1,000 records of 30 bytes gone
+    before = cut.read_bytes()
+    out = tmp_path / "saved" / "cut.salvaged.las"
+    r = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "2,000 of 3,000 points" in r.output and "1,000 lost" in r.output
+    saved, whole = read(out), read(full)
+    assert len(saved) == 2000 and saved.las.header.point_count == 2000
+    assert np.array_equal(saved.xyz, whole.xyz[:2000])                  # as measured, in order
+    assert np.allclose(saved.las.header.maxs, whole.xyz[:2000].max(0), atol=1e-3)
+    rec = json.loads((out.parent / "cut.salvaged.las.salvage.json").read_text())
+    assert (rec["claimed"], rec["held"], rec["lost"]) == (3000, 2000, 1000)
+    assert rec["source_sha256"] == "sha256:" + hashlib.sha256(before).hexdigest()
+    assert cut.read_bytes() == before                                  # the damaged file is kept
+    # the salvaged file runs; the truncated one is still refused, and says how to go on
+    r = CliRunner().invoke(app, ["denoise", str(out), "--out", str(tmp_path / "o"),
+                                 "--method", "sor"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["denoise", str(cut), "--out", str(tmp_path / "o2"),
+                                 "--method", "sor"])
+    assert r.exit_code == 2 and "tunnelclean salvage" in r.output
+    # a second salvage does not overwrite unless told; the input is never the output; a whole
+    # file gets no copy
+    again = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(out)])
+    assert again.exit_code == 2 and "--overwrite" in again.output
+    onto = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(cut)])
+    assert onto.exit_code == 2 and cut.read_bytes() == before
+    ok = CliRunner().invoke(app, ["salvage", str(full), "--out", str(tmp_path / "w.las")])
+    assert ok.exit_code == 0 and "whole" in ok.output and not (tmp_path / "w.las").exists()
+
+
+def test_salvage_of_a_laz_cut_short_says_why_it_cannot(tmp_path):
+    full = _las(tmp_path / "full.laz", n=3000)
+    cut = tmp_path / "cut.laz"
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    r = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(tmp_path / "s.laz")])
+    assert r.exit_code == 2 and "cut.laz" in r.output and "chunk table" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "s.laz").exists()

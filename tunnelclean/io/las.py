@@ -16,6 +16,7 @@ from tunnelclean.io.common import (MAX_COORDINATE, atomic_path, check_coordinate
                                    to_local)
 
 __all__ = ["read_las", "write_las", "iter_las_chunks", "las_header_for", "read_header", "check_header",
+           "salvage_las",
            "LEGACY_TO_MODERN_FORMAT", "SCAN_ANGLE_UNIT", "to_modern_format",
            "CLASS_NAMES", "class_lookup_vlr", "add_class_lookup", "read_class_lookup"]
 
@@ -60,6 +61,17 @@ def check_header(path: Path, header) -> None:
     """Refuse a header whose scales or offsets are not usable numbers, or whose point count is
     more than an uncompressed file holds (a truncated copy: laspy would log an error and return
     the points present), before any point is read."""
+    _check_numbers(path, header)
+    if getattr(header, "are_points_compressed", False):
+        return            # LAZ: a truncated file fails to decompress (CorruptFileError)
+    size = Path(path).stat().st_size
+    record = header.point_format.size
+    held = max(0, size - int(header.offset_to_point_data)) // record if record else 0
+    if header.point_count > held:
+        raise _truncated(path, header.point_count, held)
+
+
+def _check_numbers(path: Path, header) -> None:
     scales = np.asarray(header.scales, dtype=np.float64)
     offsets = np.asarray(header.offsets, dtype=np.float64)
     if not (np.isfinite(scales).all() and (scales > 0).all() and (scales <= 1e3).all()):
@@ -70,13 +82,6 @@ def check_header(path: Path, header) -> None:
         raise CorruptFileError(path, f"the header's offsets {offsets.tolist()} are not finite "
                                f"coordinates within {MAX_COORDINATE:g} m",
                                "the header is damaged; re-export the file")
-    if getattr(header, "are_points_compressed", False):
-        return            # LAZ: a truncated file fails to decompress (CorruptFileError)
-    size = Path(path).stat().st_size
-    record = header.point_format.size
-    held = max(0, size - int(header.offset_to_point_data)) // record if record else 0
-    if header.point_count > held:
-        raise _truncated(path, header.point_count, held)
 
 
 def read_header(path: Path):
@@ -192,7 +197,81 @@ def _truncated(path: Path, claimed: int, held: int) -> CorruptFileError:
     return CorruptFileError(
         path, f"truncated: the header says {claimed:,} points, the file holds {held:,} "
         f"({claimed - held:,} missing)",
-        "copy or export the file again; the points present cannot be told complete")
+        "copy or export the file again; to go on with the points it holds, write them to a "
+        f"new file first: tunnelclean salvage {path} --out SALVAGED{Path(path).suffix}")
+
+
+def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
+    """Write the whole point records a truncated LAS / LAZ file holds into ``dst``, a new file
+    whose header counts and bounds are those of the points present, and a record of what was
+    lost beside it (``<dst name>.salvage.json``). Both are written atomically.
+
+    Records are read in file order until the file ends (LAS) or stops decoding (LAZ: what
+    decodes; a LAZ file cut short has lost its chunk table, at its end, and lazrs decodes none of
+    it: CorruptFileError). Returns the record: ``claimed`` (the header's count),
+    ``held``, ``lost``; nothing is written when the file is whole (``lost`` 0) or holds no point.
+    """
+    import hashlib
+    import json
+
+    import laspy
+
+    from tunnelclean._version import code_version
+    from tunnelclean.errors import ConfigError
+    from tunnelclean.io.common import check_input_file
+
+    src, dst = Path(src), Path(dst)
+    check_input_file(src)
+    if dst.suffix.lower() not in (".las", ".laz"):
+        raise ConfigError(f"{dst}: the salvaged copy must be a .las or .laz file")
+    if dst.resolve() == src.resolve():
+        raise ConfigError(f"{dst}: is the damaged input itself; write the salvaged copy to a "
+                          "new file")
+    side = dst.with_name(f"{dst.name}.salvage.json")
+    if not overwrite and (dst.exists() or side.exists()):
+        raise ConfigError(f"{dst if dst.exists() else side}: exists; pass --overwrite to replace "
+                          "it")
+    header = read_header(src)
+    _check_numbers(src, header)
+    parts, stopped = [], None
+    quiet = logging.getLogger("laspy.lasreader")       # "could only read N of M": said below
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        with laspy.open(src, laz_backend=_laz_backend()) as reader:
+            for rec in reader.chunk_iterator(50_000):
+                if not len(rec):
+                    break
+                parts.append(rec.array.copy())
+    except Exception as exc:             # LAZ: the chunk that fails to decompress ends it
+        stopped = f"{type(exc).__name__}: {exc}"
+    finally:
+        quiet.setLevel(level)
+    held = int(sum(len(a) for a in parts))
+    record = {"source": str(src), "source_bytes": src.stat().st_size,
+              "source_sha256": "sha256:" + hashlib.sha256(src.read_bytes()).hexdigest(),
+              "claimed": int(header.point_count), "held": held,
+              "lost": int(header.point_count) - held, "decoding_stopped": stopped,
+              "salvaged": str(dst), "code_version": code_version()}
+    if held == 0 and stopped is not None:
+        raise CorruptFileError(src, f"no point decodes ({stopped})",
+                               "a LAZ file cut short has lost its chunk table (written at its "
+                               "end), without which the decoder reads nothing; copy or export "
+                               "the file again")
+    if held == 0:
+        raise EmptyCloudError(src, "no whole point record survives; nothing to salvage")
+    if record["lost"] <= 0:
+        return record
+    points = laspy.ScaleAwarePointRecord(np.concatenate(parts), header.point_format,
+                                         header.scales, header.offsets)
+    check_coordinates(src, _xyz_of(points, header, np.float64, np.zeros(3)), np.zeros(3))
+    las = laspy.LasData(header=copy.deepcopy(header), points=points)
+    with atomic_path(dst) as tmp:
+        las.write(tmp, do_compress=dst.suffix.lower() == ".laz", laz_backend=_laz_backend())
+    record["lost_share"] = record["lost"] / record["claimed"]
+    with atomic_path(side) as tmp:
+        tmp.write_text(json.dumps(record, indent=1))
+    return record
 
 
 def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 0.001):
