@@ -138,13 +138,13 @@ class NoiseParams(Strict):
     stray_ratio: NonNegRange = 0.0        # isolated stray points anywhere in the tunnel volume / surface pts
     # bulk grain: loose points in front of the lining, in round patches (photogrammetry over dusty
     # or badly textured lining); off unless asked for
-    grain_ratio: NonNegRange = 0.0            # grain points / lining points
+    grain_ratio: FractionRange = 0.0          # grain points / lining points
     grain_radius: PositiveRange = (0.3, 1.5)  # patch radius (m)
     grain_depth: NonNegRange = (0.03, 0.2)    # how far in front of the surface (m), uniform
     grain_density: FractionRange = (0.05, 0.5)   # patch points per m^2, as a share of 1 / res^2
     # fading lines: mixed-pixel streaks behind objects' edges along the scanner's rays, thinning
     # with distance and ending on the lining; off unless asked for
-    streak_ratio: NonNegRange = 0.0           # streak points / surface points
+    streak_ratio: FractionRange = 0.0         # streak points / surface points
     streak_length: PositiveRange = (0.2, 1.5)  # m
     streak_fade: Positive = 0.4               # m: a point t along a streak is kept w.p. exp(-t / fade)
     streak_scanner_height: Positive = 1.6     # m above the pavement, on the centre plane

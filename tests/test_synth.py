@@ -205,6 +205,9 @@ def test_bulk_grain_floats_in_patches_in_front_of_the_lining():
                              axis=0))
     uniform = lin[np.random.default_rng(0).choice(len(lin), len(grain), replace=False)]
     assert cells(grain) < 0.5 * cells(uniform)
+    # patches that cannot hold a point end the draw instead of looping for ever
+    empty = generate(_params(noise__grain_ratio=0.03, noise__grain_density=0.0, length=4.0), 4)
+    assert not comp_mask(empty, "grain").any()
 
 
 def test_fading_lines_run_from_objects_to_the_lining_and_fade():

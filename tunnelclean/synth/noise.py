@@ -59,7 +59,8 @@ def noise_clusters(centres: np.ndarray, normals: np.ndarray, tangents: np.ndarra
 
 def grain_patches(target: int, pieces, weights, length: float, res: float, radius, depth,
                   density, rng: np.random.Generator, surface_offset=None):
-    """Bulk grain: ``target`` points scattered in front of the lining, in round patches.
+    """Bulk grain: ``target`` points scattered in front of the lining, in round patches (fewer
+    when 10,000 patches in a row are too small or too thin to hold a point).
 
     A patch is a disc of radius ~ U(radius) on one lining piece (in chainage and arc length, so
     it follows the curve), holding ``density`` (~ U) of the surface's own points per square metre
@@ -73,15 +74,17 @@ def grain_patches(target: int, pieces, weights, length: float, res: float, radiu
     radius, depth, density = _lohi(radius), _lohi(depth), _lohi(density)
     w = np.asarray(weights, float)
     w = w / w.sum()
-    out, total = [], 0
-    while total < target:
+    out, total, empty = [], 0, 0
+    while total < target and empty < 10_000:     # (patches too small to hold a point: stop)
         k = int(rng.choice(len(pieces), p=w))
         piece = pieces[k]
         r = float(rng.uniform(*radius))
         n = int(rng.poisson(np.pi * r * r * rng.uniform(*density) / res ** 2))
         n = min(n, target - total)
         if n == 0:
+            empty += 1
             continue
+        empty = 0
         s0, u0 = rng.uniform(0, length), rng.uniform(0, piece.u[-1])
         rho, phi = r * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
         s = np.clip(s0 + rho * np.cos(phi), 0, length)
@@ -92,7 +95,7 @@ def grain_patches(target: int, pieces, weights, length: float, res: float, radiu
             d = d - surface_offset(s, u, k)
         out.append(np.column_stack([s, xz - nrm * d[:, None]]))
         total += n
-    return np.concatenate(out)
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def fading_lines(target: int, seeds: np.ndarray, length: float, scanner_z: float,
@@ -132,7 +135,7 @@ def fading_lines(target: int, seeds: np.ndarray, length: float, scanner_z: float
         pts = pts[inside(pts[:, 1], pts[:, 2])][: target - total]
         out.append(pts)
         total += len(pts)
-    return np.concatenate(out)
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def _lohi(v) -> tuple[float, float]:
