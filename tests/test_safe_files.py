@@ -420,18 +420,20 @@ def test_salvage_writes_the_points_a_truncated_las_holds_and_what_was_lost(tmp_p
     full = _las(tmp_path / "full.las", n=3000)
     cut = tmp_path / "cut.las"
     data = full.read_bytes()
-    cut.write_bytes(data[:len(data) - 1000 * 30])        # 1,000 records of 30 bytes gone
+    # cut inside a record, as a copy that stops at any byte is: 1,000 records of 30 bytes and
+    # 7 bytes of the one before gone; that one is lost, every whole record before it is kept
+    cut.write_bytes(data[:len(data) - 1000 * 30 - 7])
     before = cut.read_bytes()
     out = tmp_path / "saved" / "cut.salvaged.las"
     r = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(out)])
     assert r.exit_code == 0, r.output
-    assert "2,000 of 3,000 points" in r.output and "1,000 lost" in r.output
+    assert "1,999 of 3,000 points" in r.output and "1,001 lost" in r.output
     saved, whole = read(out), read(full)
-    assert len(saved) == 2000 and saved.las.header.point_count == 2000
-    assert np.array_equal(saved.xyz, whole.xyz[:2000])                  # as measured, in order
-    assert np.allclose(saved.las.header.maxs, whole.xyz[:2000].max(0), atol=1e-3)
+    assert len(saved) == 1999 and saved.las.header.point_count == 1999
+    assert np.array_equal(saved.xyz, whole.xyz[:1999])                  # as measured, in order
+    assert np.allclose(saved.las.header.maxs, whole.xyz[:1999].max(0), atol=1e-3)
     rec = json.loads((out.parent / "cut.salvaged.las.salvage.json").read_text())
-    assert (rec["claimed"], rec["held"], rec["lost"]) == (3000, 2000, 1000)
+    assert (rec["claimed"], rec["held"], rec["lost"]) == (3000, 1999, 1001)
     assert rec["source_sha256"] == "sha256:" + hashlib.sha256(before).hexdigest()
     assert cut.read_bytes() == before                                  # the damaged file is kept
     # the salvaged file runs; the truncated one is still refused, and says how to go on
@@ -449,6 +451,26 @@ def test_salvage_writes_the_points_a_truncated_las_holds_and_what_was_lost(tmp_p
     assert onto.exit_code == 2 and cut.read_bytes() == before
     ok = CliRunner().invoke(app, ["salvage", str(full), "--out", str(tmp_path / "w.las")])
     assert ok.exit_code == 0 and "whole" in ok.output and not (tmp_path / "w.las").exists()
+
+
+def test_salvage_does_not_copy_the_extended_vlrs_the_cut_took_with_it(tmp_path):
+    import laspy
+
+    from tunnelclean.io.las import salvage_las
+
+    las = laspy.read(_las(tmp_path / "full.las", n=3000))
+    from laspy.vlrs.vlrlist import VLRList
+
+    las.evlrs = VLRList([laspy.VLR("survey", 7, "after the points", b"y" * 400)])
+    las.write(tmp_path / "full.las")
+    data = (tmp_path / "full.las").read_bytes()
+    (tmp_path / "cut.las").write_bytes(data[:len(data) - 800 * 30])   # the EVLR and ~785 records
+    start = laspy.open(tmp_path / "full.las").header.offset_to_point_data
+    held = (len(data) - 800 * 30 - start) // 30
+    rec = salvage_las(tmp_path / "cut.las", tmp_path / "s.las")
+    assert rec["evlrs_lost"] == 1 and rec["held"] == held and 2000 < held < 2300
+    out = laspy.read(tmp_path / "s.las")
+    assert len(out.points) == held and not out.evlrs            # no empty record made up
 
 
 def test_salvage_of_a_laz_cut_short_says_why_it_cannot(tmp_path):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import os
 import threading
 from collections import OrderedDict
 from collections.abc import Iterator
@@ -206,12 +207,14 @@ def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
     whose header counts and bounds are those of the points present, and a record of what was
     lost beside it (``<dst name>.salvage.json``). Both are written atomically.
 
-    Records are read in file order until the file ends (LAS) or stops decoding (LAZ: what
-    decodes; a LAZ file cut short has lost its chunk table, at its end, and lazrs decodes none of
-    it: CorruptFileError). Returns the record: ``claimed`` (the header's count),
-    ``held``, ``lost``; nothing is written when the file is whole (``lost`` 0) or holds no point.
+    A LAS file's whole records are read straight from its bytes, up to the last record the file
+    holds in full (a cut inside a record loses only that record); a LAZ file is decoded chunk by
+    chunk until it stops (a LAZ file cut short has lost its chunk table, at its end, and lazrs
+    decodes none of it: CorruptFileError). Extended VLRs, written after the points, are lost with
+    the end of the file and are not copied. Returns the record: ``claimed`` (the header's count),
+    ``held``, ``lost``, ``evlrs_lost``; nothing is written when the file is whole (``lost`` 0) or
+    holds no point.
     """
-    import hashlib
     import json
 
     import laspy
@@ -233,27 +236,15 @@ def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
                           "it")
     header = read_header(src)
     _check_numbers(src, header)
-    parts, stopped = [], None
-    quiet = logging.getLogger("laspy.lasreader")       # "could only read N of M": said below
-    level = quiet.level
-    quiet.setLevel(logging.CRITICAL)
-    try:
-        with laspy.open(src, laz_backend=_laz_backend()) as reader:
-            for rec in reader.chunk_iterator(50_000):
-                if not len(rec):
-                    break
-                parts.append(rec.array.copy())
-    except Exception as exc:             # LAZ: the chunk that fails to decompress ends it
-        stopped = f"{type(exc).__name__}: {exc}"
-    finally:
-        quiet.setLevel(level)
-    held = int(sum(len(a) for a in parts))
-    record = {"source": str(src), "source_bytes": src.stat().st_size,
-              "source_sha256": "sha256:" + hashlib.sha256(src.read_bytes()).hexdigest(),
+    compressed = bool(getattr(header, "are_points_compressed", False))
+    array, stopped = (_laz_records(src) if compressed else (_las_records(src, header), None))
+    held = len(array)
+    size = src.stat().st_size
+    record = {"source": str(src), "source_bytes": size, "source_sha256": _sha256(src),
               "claimed": int(header.point_count), "held": held,
               "lost": int(header.point_count) - held, "decoding_stopped": stopped,
               "salvaged": str(dst), "code_version": code_version()}
-    if held == 0 and stopped is not None:
+    if held == 0 and compressed:
         raise CorruptFileError(src, f"no point decodes ({stopped})",
                                "a LAZ file cut short has lost its chunk table (written at its "
                                "end), without which the decoder reads nothing; copy or export "
@@ -262,16 +253,73 @@ def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
         raise EmptyCloudError(src, "no whole point record survives; nothing to salvage")
     if record["lost"] <= 0:
         return record
-    points = laspy.ScaleAwarePointRecord(np.concatenate(parts), header.point_format,
-                                         header.scales, header.offsets)
+    points = laspy.ScaleAwarePointRecord(array, header.point_format, header.scales,
+                                         header.offsets)
     check_coordinates(src, _xyz_of(points, header, np.float64, np.zeros(3)), np.zeros(3))
-    las = laspy.LasData(header=copy.deepcopy(header), points=points)
-    with atomic_path(dst) as tmp:
-        las.write(tmp, do_compress=dst.suffix.lower() == ".laz", laz_backend=_laz_backend())
+    out_header = copy.deepcopy(header)
+    record["evlrs_lost"] = int(getattr(header, "number_of_evlrs", 0) or 0)
+    out_header.evlrs = None
     record["lost_share"] = record["lost"] / record["claimed"]
-    with atomic_path(side) as tmp:
-        tmp.write_text(json.dumps(record, indent=1))
+    las = laspy.LasData(header=out_header, points=points)
+    # the copy whole before its record is written, an earlier salvage's record gone before the
+    # new copy lands: a salvaged file never stands beside another salvage's record
+    side_tmp = side.with_name(f".{side.name}.partial")
+    try:
+        with atomic_path(dst) as tmp:
+            las.write(tmp, do_compress=dst.suffix.lower() == ".laz", laz_backend=_laz_backend())
+            side_tmp.write_text(json.dumps(record, indent=1))
+            side.unlink(missing_ok=True)
+        os.replace(side_tmp, side)
+    finally:
+        side_tmp.unlink(missing_ok=True)
     return record
+
+
+def _las_records(src: Path, header) -> np.ndarray:
+    """The whole point records of an uncompressed LAS, straight from its bytes: as many as the
+    file holds in full, at most the header's count."""
+    size = header.point_format.size
+    start = int(header.offset_to_point_data)
+    n = min(int(header.point_count), max(0, src.stat().st_size - start) // size) if size else 0
+    with open(src, "rb") as f:
+        f.seek(start)
+        buf = f.read(n * size)
+    return np.frombuffer(buf, dtype=header.point_format.dtype(), count=n).copy()
+
+
+def _laz_records(src: Path) -> tuple[np.ndarray, str | None]:
+    """The point records a LAZ decodes, chunk by chunk until it stops, and why it stopped."""
+    import laspy
+
+    parts, stopped, dtype = [], None, None
+    quiet = logging.getLogger("laspy.lasreader")       # "could only read N of M": said by salvage
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        with laspy.open(src, laz_backend=_laz_backend()) as reader:
+            dtype = reader.header.point_format.dtype()
+            for rec in reader.chunk_iterator(50_000):
+                if not len(rec):
+                    break
+                parts.append(rec.array.copy())
+    except Exception as exc:             # the chunk that fails to decompress ends it
+        stopped = f"{type(exc).__name__}: {exc}"
+    finally:
+        quiet.setLevel(level)
+    if not parts:
+        return np.zeros(0, dtype=dtype or np.uint8), stopped
+    return np.concatenate(parts), stopped
+
+
+def _sha256(path: Path, block: int = 1 << 24) -> str:
+    """``sha256:<hex>`` of a file, read in blocks (a multi-GB scan is never held whole)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return "sha256:" + h.hexdigest()
 
 
 def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 0.001):
