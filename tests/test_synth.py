@@ -222,8 +222,14 @@ def test_fading_lines_run_from_objects_to_the_lining_and_fade():
     assert np.all(t.classification[comp_mask(t, "streak")] == 7)     # noise
     assert np.hypot(streak[:, 1], streak[:, 2]).max() < 2.75 + 0.01  # they end on the lining
     from scipy.spatial import cKDTree
-    d, _ = cKDTree(anc).query(streak)
+    d, near_obj = cKDTree(anc).query(streak)
     assert d.max() < 1.5 + 0.05                                       # within a streak's length
+    # behind the object as the scanner sees it: farther from the scanner (on the centre plane,
+    # streak_scanner_height above the pavement) than the object point each streak starts from
+    scanner = np.array([0.0, p.profile.pavement_z + p.noise.streak_scanner_height])
+    behind = (np.linalg.norm(streak[:, 1:] - scanner, axis=1)
+              > np.linalg.norm(anc[near_obj, 1:] - scanner, axis=1))
+    assert behind.mean() > 0.75          # 0.88 here; streaks run towards the scanner: 0.06
     # densest at the edge, thinning with distance (exp(-t / 0.4))
     near, far = (d < 0.1).sum(), ((d > 0.2) & (d < 0.3)).sum()
     assert near > 1.5 * far > 0
