@@ -17,6 +17,7 @@ from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, 
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
 from tunnelclean.io.tables import write_table
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
+from tunnelclean.progress import current_sink, reporting
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
                             SECTIONS, conform)
@@ -182,8 +183,12 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
         src2 = p.compare_source or source_of(p.compare_with)
         if src2 == src:
             src2 = f"{src2}-2"
-        df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
-                                             p.compare_lining_only, design, fit)
+        # one count over both clouds: the second's stations follow the first's (a bar that
+        # restarted at 0 read as the same work done again)
+        outer, first = current_sink(), len(secs)
+        with reporting(None if outer is None else (lambda d, t: outer(first + d, first + t))):
+            df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
+                                                 p.compare_lining_only, design, fit)
         frames.append(df2)
         extras = {k: pd.concat([v, extras2[k]], ignore_index=True)
                   if isinstance(v, pd.DataFrame) else v for k, v in extras.items()}
