@@ -524,3 +524,22 @@ def test_a_run_whose_fits_are_all_poor_says_no_fit_is_usable(tmp_path, tube_clou
     console = "\n".join(inspect_summary({"run_dir": str(tmp_path), "qa": record["qa"]}))
     assert "sections:  3 stations of the clean cloud, 0 good and 3 poor circle fits: " \
            "no fit is usable" in console
+    # compared with an epoch that had no good fit either: no "nan mm" anywhere, and run.json is
+    # JSON that any reader parses (no NaN token)
+    from tunnelclean.io.common import strict_json
+    from tunnelclean.report.html import tunnel_index_html
+
+    cmp = {"previous_epoch": "e0", "alerts": 0, "stations": 3, "stations_fit_ok": 0,
+           "max_abs_dr_mm": float("nan"), "median_d_crown_mm": float("nan"),
+           "median_d_span_mm": float("nan"), "max_abs_d_span_mm": float("nan"),
+           "max_abs_d_crown_mm": float("nan")}
+    rec2 = record | {"comparison": cmp, "status": "complete", "sections_summary": head}
+    md = inspection_markdown(rec2, sec.to_pandas())
+    run = tmp_path / "t" / "e" / "r"
+    run.mkdir(parents=True)
+    text = strict_json(rec2)
+    (run / "run.json").write_text(text)
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in run.json"))
+    index = tunnel_index_html(tmp_path / "t")
+    for out in (md, index):
+        assert "nan mm" not in out.lower() and "max |dr|: none" in out

@@ -480,3 +480,14 @@ def test_salvage_of_a_laz_cut_short_says_why_it_cannot(tmp_path):
     r = CliRunner().invoke(app, ["salvage", str(cut), "--out", str(tmp_path / "s.laz")])
     assert r.exit_code == 2 and "cut.laz" in r.output and "chunk table" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "s.laz").exists()
+
+
+def test_records_are_json_every_reader_parses():
+    """run.json and summary.json hold "no value" as null: Python writes NaN and Infinity by
+    default, which JSON (a browser's JSON.parse, jq 1.6) refuses."""
+    from tunnelclean.io.common import strict_json
+
+    text = strict_json({"d": float("nan"), "r": [float("inf"), 1.5, np.float32(2.0)],
+                        "n": np.int64(3), "ok": np.bool_(True), "p": Path("a/b")})
+    back = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} written"))
+    assert back == {"d": None, "r": [None, 1.5, 2.0], "n": 3, "ok": True, "p": "a/b"}

@@ -31,7 +31,7 @@ from typing import Protocol
 from tunnelclean.denoise.sequence import DenoiseRun, Progress, ProgressFn, RunRequest, key_of
 from tunnelclean.errors import ConfigError
 from tunnelclean.io import file_hash, resolve_scan
-from tunnelclean.io.common import check_room
+from tunnelclean.io.common import check_room, strict_json
 from tunnelclean.io.publish import space_needed
 from tunnelclean.progress import reporting
 from tunnelclean_schemas.inspect import InspectParams
@@ -201,7 +201,7 @@ def write_reports(run: Path, record: dict, max_points: int) -> dict:
 
 def _write_record(run: Path, record: dict) -> None:
     tmp = run / ".run.json.tmp"
-    tmp.write_text(json.dumps(record, indent=1, default=str))
+    tmp.write_text(strict_json(record))
     os.replace(tmp, run / "run.json")
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from tunnelclean.errors import OutputExistsError
 from tunnelclean.io import PointCloud, atomic_path, format_of, write
+from tunnelclean.io.common import strict_json
 from tunnelclean.io.las import (LEGACY_TO_MODERN_FORMAT, _laz_backend, add_class_lookup,
                                 to_modern_format)
 from tunnelclean.io.publish import open_stage, publish_stage
@@ -242,7 +243,7 @@ def add_copc(out: Path, summary: dict) -> Path:
         on_disk = dict(summary)
     on_disk["outputs"] = {**on_disk.get("outputs", {}), "copc": name}
     with atomic_path(out / "summary.json") as tmp:
-        tmp.write_text(json.dumps(on_disk, indent=1, default=str))
+        tmp.write_text(strict_json(on_disk))
     return out / name
 
 
@@ -303,4 +304,4 @@ class OutputSet:
 def write_summary(folder: Path, summary: dict) -> None:
     """``summary.json`` of a run into ``folder`` (every route)."""
     with atomic_path(Path(folder) / "summary.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=1, default=str))
+        tmp.write_text(strict_json(summary))

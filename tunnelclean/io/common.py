@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -165,6 +166,26 @@ def file_hash(path: Path, algorithm: str = "sha256", chunk: int = 1 << 22) -> st
         while block := f.read(chunk):
             h.update(block)
     return f"{algorithm}:{h.hexdigest()}"
+
+
+def strict_json(obj, indent: int | None = 1) -> str:
+    """JSON that every reader parses: non-finite floats (NaN, inf: "no value here") written as
+    null, not as the NaN / Infinity that Python accepts and JSON does not; anything else not
+    JSON-native as its string."""
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, (float, np.floating)):
+            return float(v) if np.isfinite(v) else None
+        if isinstance(v, np.integer):
+            return int(v)
+        if isinstance(v, np.bool_):
+            return bool(v)
+        return v
+
+    return json.dumps(clean(obj), indent=indent, default=str, allow_nan=False)
 
 
 def check_not_a_directory(path: str | Path) -> Path:

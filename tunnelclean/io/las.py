@@ -221,7 +221,7 @@ def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
 
     from tunnelclean._version import code_version
     from tunnelclean.errors import ConfigError
-    from tunnelclean.io.common import check_input_file
+    from tunnelclean.io.common import check_input_file, file_hash
 
     src, dst = Path(src), Path(dst)
     check_input_file(src)
@@ -240,7 +240,7 @@ def salvage_las(src: Path, dst: Path, overwrite: bool = False) -> dict:
     array, stopped = (_laz_records(src) if compressed else (_las_records(src, header), None))
     held = len(array)
     size = src.stat().st_size
-    record = {"source": str(src), "source_bytes": size, "source_sha256": _sha256(src),
+    record = {"source": str(src), "source_bytes": size, "source_sha256": file_hash(src),
               "claimed": int(header.point_count), "held": held,
               "lost": int(header.point_count) - held, "decoding_stopped": stopped,
               "salvaged": str(dst), "code_version": code_version()}
@@ -309,17 +309,6 @@ def _laz_records(src: Path) -> tuple[np.ndarray, str | None]:
     if not parts:
         return np.zeros(0, dtype=dtype or np.uint8), stopped
     return np.concatenate(parts), stopped
-
-
-def _sha256(path: Path, block: int = 1 << 24) -> str:
-    """``sha256:<hex>`` of a file, read in blocks (a multi-GB scan is never held whole)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(block):
-            h.update(chunk)
-    return "sha256:" + h.hexdigest()
 
 
 def las_header_for(xyz_world: np.ndarray, point_format: int = 6, scale: float = 0.001):

@@ -22,6 +22,7 @@ import numpy as np
 from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 from tunnelclean.errors import InputFileError, MissingFileError
 from tunnelclean.io.common import atomic_path
+from tunnelclean.report.markdown import finite_number, max_dr_text
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
            "sample_cloud", "tunnel_frame", "sections_headline", "sections_text", "primary_fit",
@@ -459,7 +460,7 @@ def _facts(record: dict, sec, run: Path) -> str:
                 if (prev / REPORT_NAME).is_file() else "")
         rows.append(("compared with", f"epoch {_e(cmp.get('previous_epoch'))}{link}: "
                      f"<b>{int(cmp.get('alerts', 0))} alert(s)</b> over {cmp.get('stations')} "
-                     f"stations, max |dr| {cmp.get('max_abs_dr_mm', float('nan')):.1f} mm"))
+                     f"stations, {max_dr_text(cmp)}"))
     else:
         rows.append(("compared with", "no earlier epoch of this tunnel"))
     p = record.get("params") or {}
@@ -826,10 +827,10 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
         change = "first epoch"
         if cmp:
             change = (f"vs {_e(cmp.get('previous_epoch'))}: <b>{alerts} alert(s)</b> over "
-                      f"{cmp.get('stations')} stations, max |dr| "
-                      f"{cmp.get('max_abs_dr_mm', float('nan')):.1f} mm")
+                      f"{cmp.get('stations')} stations, {max_dr_text(cmp)}")
             change += "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
-                              for k in ("d_span", "d_crown") if f"max_abs_{k}_mm" in cmp)
+                              for k in ("d_span", "d_crown")
+                              if finite_number(cmp, f"max_abs_{k}_mm"))
         secs = ""
         if summ:
             secs = f"{summ.get('ok', '')} of {summ.get('stations', '')}"

@@ -32,6 +32,20 @@ def qa_line(qa: dict | None) -> str:
     return line
 
 
+def finite_number(d: dict, key: str) -> bool:
+    """``d[key]`` is a number and finite (a record read back from run.json holds null there)."""
+    v = d.get(key)
+    return isinstance(v, (int, float)) and bool(np.isfinite(v))
+
+
+def max_dr_text(cmp: dict) -> str:
+    """"max |dr| X mm" of a comparison, or why there is none (no station whose fit is ok in
+    both epochs: NaN is not a number a reader should see)."""
+    if not finite_number(cmp, "max_abs_dr_mm"):
+        return "max |dr|: none (no station with a good fit in both epochs)"
+    return f"max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
+
+
 def code(text) -> str:
     """``text`` as one Markdown code span, whatever backticks it holds (a file name with
     backticks must not end the span and let the rest through as Markdown or HTML)."""
@@ -69,13 +83,14 @@ def inspection_markdown(record: dict, sec) -> str:
     cmp = record.get("comparison")
     if cmp:
         d = ""
-        if np.isfinite(cmp.get("median_d_crown_mm", np.nan)):
+        if finite_number(cmp, "median_d_crown_mm"):
             d = (f", median d_crown {cmp['median_d_crown_mm']:+.1f} mm, median d_span "
                  f"{cmp['median_d_span_mm']:+.1f} mm")
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
-                     f"{cmp['stations']} stations{d}, max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
-                     + (f", max |d_span| {cmp['max_abs_d_span_mm']:.1f} mm, max |d_crown| "
-                        f"{cmp['max_abs_d_crown_mm']:.1f} mm" if "max_abs_d_span_mm" in cmp else ""))
+                     f"{cmp['stations']} stations{d}, {max_dr_text(cmp)}"
+                     + "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
+                               for k in ("d_span", "d_crown")
+                               if finite_number(cmp, f"max_abs_{k}_mm")))
     else:
         lines.append("- no earlier epoch of this tunnel to compare with")
     return "\n".join(lines) + "\n"
