@@ -239,8 +239,10 @@ def denoise(
     strict: bool = typer.Option(False, help="exit with status 3 when the guard finds the run "
                                 "suspect (outputs are still written)"),
     copc: bool = typer.Option(False, "--copc", help="also write <stem>.labelled.copc.laz (COPC, "
-                              "for QGIS and web viewers; needs the [copc] extra)"),
-    verbose: bool = typer.Option(False, "-v", "--verbose"),
+                              "for QGIS and web viewers; needs copclib: "
+                              "pip install 'tunnelclean\\[copc]')"),
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="INFO log lines (with --engine "
+                                 "prefect also Prefect's and Dask's)"),
     log_level: Optional[str] = LOG_LEVEL,
 ):
     """Segment a tunnel cloud and write labelled, clean and noise clouds plus summary.json."""

@@ -273,6 +273,11 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
                      f"{cmp['median_d_span_mm']:+.1f} mm")
         lines.append(text)
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
+    run_s = record.get("total_s", res.get("total_s"))
     if wall is not None:
-        lines.append(f"  time:      {wall:.1f} s")
+        text = f"  time:      {wall:.1f} s"
+        if isinstance(run_s, (int, float)) and wall - run_s >= 1.0:
+            # run.json's total_s is the run itself; the command also started the server / flow
+            text += f" (the run {run_s:.1f} s, as run.json says; the rest: starting up)"
+        lines.append(text)
     return lines

@@ -171,6 +171,11 @@ def test_inspect_summary_lists_the_run_folder(tmp_path):
                    "guard:     suspect (surface removed 40.0 %, 3 of 9 stations flagged)",
                    "with epoch d: 2 alert(s)", "time:      2.0 s"):
         assert needle in text, text
+    # the command's own time counts the server's start too; the line says which is run.json's
+    import time
+
+    text = "\n".join(inspect_summary(res, started=time.perf_counter() - 12.0))
+    assert "time:      12.0 s (the run 2.0 s, as run.json says; the rest: starting up)" in text
 
 
 @pytest.mark.server
