@@ -268,9 +268,13 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
     if cmp:
         text = (f"  compared:  with epoch {cmp.get('previous_epoch')}: "
                 f"{cmp.get('alerts', 0)} alert(s) over {cmp.get('stations', 0)} stations")
-        if cmp.get("median_d_crown_mm") is not None and cmp["median_d_crown_mm"] == cmp["median_d_crown_mm"]:
-            text += (f"; median crown change {cmp['median_d_crown_mm']:+.1f} mm, span change "
-                     f"{cmp['median_d_span_mm']:+.1f} mm")
+        from tunnelclean.report.markdown import finite_number
+
+        text += "".join(f"{'; median' if i == 0 else ','} {what} change "
+                        f"{cmp[f'median_{k}_mm']:+.1f} mm"
+                        for i, (k, what) in enumerate(
+                            (k, w) for k, w in (("d_crown", "crown"), ("d_span", "span"))
+                            if finite_number(cmp, f"median_{k}_mm")))
         lines.append(text)
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
     run_s = record.get("total_s", res.get("total_s"))

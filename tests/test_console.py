@@ -176,6 +176,14 @@ def test_inspect_summary_lists_the_run_folder(tmp_path):
 
     text = "\n".join(inspect_summary(res, started=time.perf_counter() - 12.0))
     assert "time:      12.0 s (the run 2.0 s, as run.json says; the rest: starting up)" in text
+    # span and crown can each be missing (NaN: no local fit there): the other is still said
+    both = {**res, "comparison": {"previous_epoch": "d", "alerts": 0, "median_d_crown_mm": -5.04,
+                                  "median_d_span_mm": -1.26}}
+    assert "; median crown change -5.0 mm, span change -1.3 mm" in "\n".join(inspect_summary(both))
+    crown = {**res, "comparison": {"previous_epoch": "d", "alerts": 0, "median_d_crown_mm": -5.04,
+                                   "median_d_span_mm": float("nan")}}
+    text = "\n".join(inspect_summary(crown))
+    assert "; median crown change -5.0 mm" in text and "nan" not in text.lower()
 
 
 @pytest.mark.server

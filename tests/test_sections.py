@@ -173,15 +173,18 @@ def test_section_plot_draws_the_cleaned_cloud_on_top_whichever_is_the_input(epoc
     assert seen["n_top"] < seen["n_under"]
 
 
-def test_progress_of_two_clouds_counts_on_and_does_not_restart(epochs, tmp_path):
-    """An inspection fits the clean cloud's stations, then the raw cloud's: the reported count
-    goes on from the first cloud's stations (a bar back at 0 read as the same work again)."""
+@pytest.mark.parametrize("fit", ["circle", "both"])
+def test_progress_of_two_clouds_counts_on_and_does_not_restart(epochs, tmp_path, fit):
+    """An inspection fits the clean cloud's stations, then the raw cloud's (and with ``both``
+    circles, then ellipses): the reported count goes on over every fit (a bar back at 0 read as
+    the same work again)."""
     from tunnelclean.progress import reporting
 
     seen = []
     with reporting(lambda done, total: seen.append((done, total))):
         res = run_sections(SectionsParams(input=epochs[0], out=tmp_path / "o", spacing=3.0,
-                                          compare_with=epochs[1], source="a", compare_source="b"))
+                                          compare_with=epochs[1], source="a", compare_source="b",
+                                          fit=fit))
     done = [d for d, _ in seen]
     assert done == sorted(done) and seen[-1][0] == seen[-1][1]
     n = len(pd.read_parquet(res["sections"]))

@@ -97,10 +97,14 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     if design_radius is None and design is not None and design.circle is not None:
         design_radius = design.circle
     rows = []
-    for f in fits:
-        rows += fit_sections(sections, fit=f, robust=robust, design_radius=design_radius,
-                             mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse,
-                             n_arcs=p.n_arcs, invert=p.invert)
+    outer = current_sink()
+    for k, f in enumerate(fits):      # one count over the fits (``both``: circles, then ellipses)
+        sink = None if outer is None else \
+            (lambda d, t, k=k: outer(k * t + d, len(fits) * t))
+        with reporting(sink):
+            rows += fit_sections(sections, fit=f, robust=robust, design_radius=design_radius,
+                                 mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse,
+                                 n_arcs=p.n_arcs, invert=p.invert)
     df = pd.DataFrame(rows)
     df["source"] = source
     df["input_hash"] = file_hash(path)
@@ -185,7 +189,7 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
             src2 = f"{src2}-2"
         # one count over both clouds: the second's stations follow the first's (a bar that
         # restarted at 0 read as the same work done again)
-        outer, first = current_sink(), len(secs)
+        outer, first = current_sink(), len(df)      # the first cloud's fits
         with reporting(None if outer is None else (lambda d, t: outer(first + d, first + t))):
             df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
                                                  p.compare_lining_only, design, fit)

@@ -83,9 +83,8 @@ def inspection_markdown(record: dict, sec) -> str:
     cmp = record.get("comparison")
     if cmp:
         d = ""
-        if finite_number(cmp, "median_d_crown_mm"):
-            d = (f", median d_crown {cmp['median_d_crown_mm']:+.1f} mm, median d_span "
-                 f"{cmp['median_d_span_mm']:+.1f} mm")
+        d = "".join(f", median {k} {cmp[f'median_{k}_mm']:+.1f} mm" for k in ("d_crown", "d_span")
+                    if finite_number(cmp, f"median_{k}_mm"))
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
                      f"{cmp['stations']} stations{d}, {max_dr_text(cmp)}"
                      + "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
