@@ -114,6 +114,16 @@ def test_planes_balls_and_scattered_points_are_still_refused(shape):
         fit_axis(xyz + GEO)
 
 
+@pytest.mark.parametrize("units", [1000.0, 100.0])
+def test_a_cloud_in_millimetres_or_centimetres_is_refused_and_told_why(units):
+    """A 5.5 m metro ring in mm (or cm) reads as a 5,500 (550) m section: refused at the axis,
+    before thousands of tiles, with the units named (the guard blamed the model instead)."""
+    xyz = _tube() - GEO
+    with pytest.raises(NotATunnelError, match="millimetres or centimetres"):
+        fit_axis(xyz * units + GEO)
+    assert fit_axis(xyz * 4.0 + GEO).length > 20      # a 22 m wide cavern is still a tunnel
+
+
 # --- far stray points --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("dist", [200.0, 1000.0, 1e7])

@@ -227,6 +227,12 @@ class Centreline:
         return c
 
 
+#: The largest cross-section (smaller of width and height, m) taken for a tunnel: a cloud in
+#: millimetres or centimetres reads 100-1000 times larger than its metres and would otherwise
+#: be cut into thousands of tiles and judged a failure of the model.
+MAX_SECTION_M = 80.0
+
+
 def _robust_centre(x: np.ndarray, z: np.ndarray, q: float = 0.5):
     lo_x, hi_x = np.percentile(x, [q, 100 - q])
     lo_z, hi_z = np.percentile(z, [q, 100 - q])
@@ -298,6 +304,11 @@ def fit_axis(xyz: np.ndarray, curved: bool | str = "auto", slice_step: float = 2
         raise NotATunnelError(
             f"extent along the axis {length:.2f} m, cross-section {w:.2f} x {h:.2f} m: "
             "not a tunnel (too short or too thin)")
+    if min(w, h) > MAX_SECTION_M:
+        raise NotATunnelError(
+            f"cross-section {w:,.0f} x {h:,.0f} (in the cloud's units), larger than any tunnel "
+            f"(limit {MAX_SECTION_M:.0f} m; the widest are about 20 m): the coordinates look like "
+            "millimetres or centimetres; tunnelclean reads metres: export the cloud in metres")
     step = max(slice_step, length / 200.0)
     rows = slice_centres(local, step, min_points=max(20, int(len(sub) * step / length / 4)))
     if len(rows) < 2:
