@@ -121,3 +121,28 @@ def test_a_bad_up_axis_is_one_line_and_exit_2(tunnel_and_copy, tmp_path):
     assert res.exit_code == 2
     assert "up axis 'sideways'" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "o").exists()
+
+
+def test_sections_warn_when_the_axis_climbs_like_a_wrong_up(tmp_path):
+    """A y-up scan of a tunnel running 15 degrees off the x axis, read as z-up, has an axis that
+    climbs 15 degrees: sections says so and names --up (told --up y, or for the z-up scan, no
+    warning); its angles would otherwise turn without a sign."""
+    from tunnelclean.section_tables import run_sections
+    from tunnelclean_schemas.sections import SectionsParams
+
+    rng = np.random.default_rng(5)
+    n = 40_000
+    s, th = rng.uniform(0, 16, n), rng.uniform(-0.8 * np.pi, 0.8 * np.pi, n)
+    local = np.c_[s, 2.75 * np.cos(th), 2.75 * np.sin(th)]        # along x, z up
+    a = np.radians(15.0)
+    yaw = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    z_up = local @ yaw.T
+    y_up = z_up[:, [0, 2, 1]] * [1, 1, -1]                           # y up, right-handed
+    out = {}
+    for name, xyz, up in (("z", z_up, "z"), ("y", y_up, "z"), ("y-told", y_up, "y")):
+        path = write(tmp_path / f"{name}.laz", PointCloud(xyz=xyz + [500.0, 800.0, 50.0]))
+        out[name] = run_sections(SectionsParams(input=path, out=tmp_path / f"o-{name}", up=up,
+                                                spacing=4.0))
+    assert "warnings" not in out["z"] and "warnings" not in out["y-told"]
+    (w,) = out["y"]["warnings"]
+    assert "climbs 15 degrees" in w and "--up" in w

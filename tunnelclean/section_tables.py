@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 
 from tunnelclean.errors import InputFileError, OutputExistsError, naming
-from tunnelclean.geometry.axis import Centreline, axis_sample_step, fit_centreline
+from tunnelclean.geometry.axis import (Centreline, axis_sample_step, fit_centreline,
+                                       steep_axis_note)
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
@@ -181,6 +182,10 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
     result = {"run_id": run_id, "fit": fit, "fit_reason": extras["fit_reason"],
               "frame_id": frame_id(cl),
               "frame": "given" if p.centreline else "own axis"}
+    steep = None if p.centreline else steep_axis_note(cl)
+    if steep:
+        log.warning("%s: %s", Path(p.input).name, steep)
+        result["warnings"] = [steep]
     other_secs = None
     src2 = None
     if p.compare_with:

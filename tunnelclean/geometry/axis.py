@@ -458,6 +458,24 @@ def _extend(centre: np.ndarray, before: float, after: float) -> np.ndarray:
 AXIS_SAMPLE = 200_000
 
 
+#: Steeper than this (degrees) an axis is unusual for a road or rail tunnel (a few degrees at
+#: most): the cloud's up is more likely another axis than z.
+STEEP_AXIS_DEG = 10.0
+
+
+def steep_axis_note(cl: Centreline) -> str | None:
+    """A warning when the centreline climbs more than :data:`STEEP_AXIS_DEG` against its up (a
+    y-up cloud read as z-up tilts its axis by the scan's own slope, and every angle of the
+    sections turns with it), else None."""
+    t = np.asarray(cl.tangent, dtype=np.float64)
+    grade = float(np.degrees(np.arcsin(np.clip(np.abs(t @ np.asarray(cl.ref_up)), 0, 1)).max()))
+    if grade <= STEEP_AXIS_DEG:
+        return None
+    return (f"the axis climbs {grade:.0f} degrees against the cloud's up, steeper than road or "
+            "rail tunnels; if the cloud's up is not z, give it with --up (the sections' angles, "
+            "crown and springlines follow the up)")
+
+
 def axis_sample_step(n: int) -> int:
     """Every k-th point (by input index) feeds the axis fit: the same sample in memory or streamed."""
     return max(1, int(np.ceil(n / AXIS_SAMPLE)))
