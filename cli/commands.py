@@ -28,6 +28,31 @@ from tunnelclean_schemas.train import EnsembleTrainParams, TrainParams
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Clean tunnel point clouds and measure lining deformation.")
 
+
+def _usage_error_line(exc) -> None:
+    """A mistyped command line (a missing option, a value of the wrong type, an unknown
+    option) as one ``error:`` line, as every other bad input, instead of Typer's usage box."""
+    if type(exc).__name__ == "NoArgsIsHelpError":     # the help was shown: nothing to add
+        return
+    ctx = getattr(exc, "ctx", None)
+    where = ctx.command_path if ctx is not None else "tunnelclean"
+    text = " ".join(exc.format_message().split())
+    typer.echo(f"error: {text} (see {where} --help)", err=True)
+
+
+def _one_line_usage_errors() -> None:
+    # Typer prints a click usage error through rich_utils.rich_format_error (looked up at the
+    # time of the error); without that hook, click's own few plain lines stay
+    try:
+        from typer import rich_utils
+    except ImportError:
+        return
+    if hasattr(rich_utils, "rich_format_error"):
+        rich_utils.rich_format_error = _usage_error_line
+
+
+_one_line_usage_errors()
+
 log = logging.getLogger("tunnelclean")
 
 

@@ -161,3 +161,17 @@ def test_sections_by_ring_needs_no_spacing(tube_cloud, tmp_path):
 
     p = SectionsParams(input=write(tmp_path / "t.laz", tube_cloud), out=tmp_path / "s", by_ring=True)
     assert p.spacing == 1.0 and p.station_spacing is None
+
+
+@pytest.mark.parametrize("args, says", [
+    (["denoise", "x.laz"], "Missing option '--out'"),
+    (["denoise", "x.laz", "--out", "o", "--voxel", "abc"], "'--voxel'"),
+    (["denoise", "x.laz", "--out", "o", "--bogus", "1"], "No such option: --bogus"),
+    (["sections"], "Missing argument"),
+    (["nosuch"], "No such command 'nosuch'"),
+])
+def test_a_mistyped_command_line_is_one_line_too(args, says):
+    """Typer's usage box (six lines in a frame) becomes one error line naming the command's help,
+    with click's exit code 2."""
+    line = _fails_in_one_line(args, says)
+    assert line.endswith("--help)")
