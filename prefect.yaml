@@ -136,9 +136,9 @@ deployments:
 
   - name: watch-inbox
     entrypoint: flows/watch.py:watch_inbox
-    description: Announce new scans in the inbox (every 5 minutes).
+    description: Announce new scans in metro line 2's inbox, the folder its monthly inspection reads (every 5 minutes).
     parameters:
-      params: {inbox: inbox, tunnel: metro-line-2}
+      params: {inbox: inbox/metro-line-2, tunnel: metro-line-2}
     schedules:
       - interval: 300
     work_pool: *pool

@@ -10,6 +10,14 @@ import os
 os.environ.setdefault("DO_NOT_TRACK", "1")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 
+import logging  # noqa: E402
+
+# Prefect's background services warn at the interpreter's exit while they flush the last events
+# to the server ("WARNING EventsWorker: Still processing items"): noise after the command's own
+# result, whatever its verbosity; their errors still show.
+for _service in ("EventsWorker", "APILogWorker"):
+    logging.getLogger(_service).setLevel(logging.ERROR)
+
 from tunnelclean_cli.commands import app  # noqa: E402
 
 __all__ = ["app"]

@@ -97,6 +97,11 @@ def friendly(fn):
         except ValidationError as exc:
             typer.secho(f"error: invalid parameters: {_validation_text(exc)}", err=True, fg="red")
             raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            typer.secho("interrupted (Ctrl-C); run the same command again to go on: the stages "
+                        "that finished come from the cache where the command has one", err=True,
+                        fg="red")
+            raise typer.Exit(130) from None
         except Exception as exc:        # a disk that fills in a writer outside atomic_path
             from tunnelclean.io.common import is_disk_full
 

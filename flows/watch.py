@@ -21,6 +21,11 @@ def watch_inbox(params: WatchParams) -> list[str]:
     """Emit ``tunnelclean.scan.arrived`` once per new, settled file; returns the files announced."""
     log = get_run_logger()
     inbox = Path(params.inbox)
+    if not inbox.is_dir():
+        # a schedule that starts before the first scan's folder exists: nothing to announce,
+        # said once per run (not a crash every 5 minutes)
+        log.warning("inbox %s does not exist (yet): no scan to announce", inbox.absolute())
+        return []
     state = Path(params.state) if params.state else inbox / ".tunnelclean-seen.json"
     seen = set(json.loads(state.read_text())) if state.exists() else set()
     now = time.time()

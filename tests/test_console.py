@@ -391,3 +391,28 @@ def test_a_dask_dashboard_is_there_only_when_asked_for(monkeypatch):
         kw = local_cluster_kwargs(1)
         assert kw["dashboard_address"] == ":8799"
         assert kw["scheduler_kwargs"]["dashboard_address"] == ":8799"
+
+
+def test_ctrl_c_is_one_line_exit_130_and_the_record_says_interrupted(tmp_path, monkeypatch,
+                                                                     tube_cloud):
+    from typer.testing import CliRunner
+
+    import tunnelclean.section_tables as st
+    from tunnelclean.inspection import record_failure
+    from tunnelclean.io import write
+    from tunnelclean_cli import app
+
+    def stopped(params):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(st, "run_sections", stopped)
+    scan = write(tmp_path / "t.laz", tube_cloud)
+    r = CliRunner().invoke(app, ["sections", str(scan), "--out", str(tmp_path / "o")])
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 130 and len(lines) == 1 and lines[0].startswith("interrupted"), r.output
+    run = tmp_path / "runs" / "t" / "e" / "r"
+    run.mkdir(parents=True)
+    record_failure(run, {"status": "running", "epoch": "e", "run_id": "r"}, KeyboardInterrupt(),
+                   0.0)
+    rec = json.loads((run / "run.json").read_text())
+    assert rec["status"] == "failed" and rec["error"].startswith("interrupted")

@@ -108,3 +108,18 @@ def test_an_inspection_without_the_clean_cloud_is_refused(small_tunnel, tmp_path
 
     with pytest.raises(ValidationError, match="clean"):
         _params(small_tunnel, tmp_path / "runs", outputs=["labelled"])
+
+
+def test_the_record_keeps_path_parameters_absolute(tmp_path, monkeypatch):
+    """A deployment runs in its own folder: run --from (and anyone reading run.json) must find
+    the scan and the runs folder from anywhere, so relative paths are recorded absolute."""
+    from tunnelclean.inspection import absolute_paths
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "my-model").mkdir()
+    got = absolute_paths({"input": "inbox/a.laz", "runs": "runs", "design": None,
+                          "model": "my-model", "tunnel": "line-2"})
+    assert got["input"] == str(tmp_path / "inbox" / "a.laz")
+    assert got["runs"] == str(tmp_path / "runs") and got["design"] is None
+    assert got["model"] == str(tmp_path / "my-model") and got["tunnel"] == "line-2"
+    assert absolute_paths({"model": "tunnel"})["model"] == "tunnel"     # a shipped name stays

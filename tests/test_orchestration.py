@@ -237,3 +237,5 @@ def test_inbox_watcher_announces_each_new_scan_once(tmp_path, prefect_server):
     assert watch_inbox(p) == []                       # remembered
     (inbox / "scan2.laz").write_bytes(b"y")
     assert [Path(f).name for f in watch_inbox(p)] == ["scan2.laz"]
+    # an inbox that does not exist yet (a fresh deployment): nothing announced, no crash
+    assert watch_inbox(WatchParams(inbox=tmp_path / "not-yet", tunnel="line-2")) == []

@@ -42,3 +42,32 @@ def test_two_runs_finishing_at_once_both_reach_the_index(tmp_path, monkeypatch):
     b.join(10)
     page = (tunnel / "index.html").read_text()
     assert "run-a" in page and "run-b" in page
+
+
+def test_a_killed_run_is_marked_interrupted_not_left_running(tmp_path):
+    """A run whose process died (SIGKILL, a stopped worker) left run.json at "running": the next
+    index lists it as failed, "interrupted", and rewrites its record; a run whose process lives,
+    or that runs on another machine, is left as it is."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from tunnelclean.report.html import write_tunnel_index
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()                                   # a pid that no longer runs
+    tunnel = tmp_path / "runs" / "t1"
+    cases = {"killed": (gone.pid, socket.gethostname()), "alive": (os.getpid(), socket.gethostname()),
+             "elsewhere": (gone.pid, "another-host")}
+    for name, (pid, host) in cases.items():
+        d = tunnel / "2026-01" / name
+        d.mkdir(parents=True)
+        (d / "run.json").write_text(json.dumps({"status": "running", "epoch": "2026-01",
+                                                "run_id": name, "pid": pid, "host": host}))
+    page = write_tunnel_index(tunnel).read_text()
+    rec = {n: json.loads((tunnel / "2026-01" / n / "run.json").read_text()) for n in cases}
+    assert rec["killed"]["status"] == "failed" and "interrupted" in rec["killed"]["error"]
+    assert rec["alive"]["status"] == rec["elsewhere"]["status"] == "running"
+    assert "killed" in page and "interrupted" in page
+    assert "alive" not in page and "elsewhere" not in page

@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import shutil
+import socket
 import time
 import uuid
 from dataclasses import dataclass
@@ -59,6 +60,24 @@ def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
         if best is None or (r["epoch"], r["finished"]) > (best[0], best[1]):
             best = (r["epoch"], r["finished"], rj.parent)
     return best[2] if best else None
+
+
+#: The path parameters of an inspection, recorded absolute so that ``run --from`` (or anyone
+#: reading run.json) finds them from any working directory (a deployment runs in its own).
+PATH_PARAMS = ("input", "runs", "design", "alignment")
+
+
+def absolute_paths(params: dict) -> dict:
+    """``params`` with its relative path parameters (and a model given as a folder that exists)
+    made absolute against the current directory."""
+    out = dict(params)
+    for k in PATH_PARAMS:
+        if out.get(k):
+            out[k] = str(Path(out[k]).absolute())
+    m = out.get("model")
+    if isinstance(m, str) and m and not Path(m).is_absolute() and Path(m).exists():
+        out["model"] = str(Path(m).absolute())
+    return out
 
 
 def lining_codes(scheme_name: str) -> list[int] | None:
@@ -212,7 +231,10 @@ def record_failure(run: Path, record: dict, exc: BaseException, t0: float,
     from tunnelclean.report.html import write_tunnel_index
 
     text = " ".join(str(exc).split()) or type(exc).__name__
-    record.update(status="failed", error=f"{type(exc).__name__}: {text}"[:2000],
+    error = f"{type(exc).__name__}: {text}"[:2000]
+    if isinstance(exc, KeyboardInterrupt):
+        error = "interrupted (Ctrl-C or SIGINT) before the run finished"
+    record.update(status="failed", error=error,
                   total_s=time.perf_counter() - t0,
                   finished=dt.datetime.now(dt.timezone.utc).isoformat())
     try:
@@ -360,8 +382,10 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
     run = runs / params.tunnel / epoch / run_id
     run.mkdir(parents=True)
     record = {"tunnel": params.tunnel, "epoch": epoch, "run_id": run_id, "input": str(scan),
-              "params": params.model_dump(mode="json"), "status": "running",
-              "engine": steps.engine, "code_version": code_version()}
+              "params": absolute_paths(params.model_dump(mode="json")), "status": "running",
+              "engine": steps.engine, "code_version": code_version(),
+              # who runs it: a later index marks the run interrupted once that process is gone
+              "host": socket.gethostname(), "pid": os.getpid()}
     _write_record(run, record)
     try:
         timings = {}

@@ -21,7 +21,7 @@ import numpy as np
 
 from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 from tunnelclean.errors import InputFileError, MissingFileError
-from tunnelclean.io.common import atomic_path
+from tunnelclean.io.common import atomic_path, strict_json
 from tunnelclean.report.markdown import finite_number, max_dr_text
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
@@ -785,6 +785,34 @@ def write_report(run_dir: str | Path, record: dict, class_names: dict[int, str],
 # -- the tunnel's index ------------------------------------------------------------------------
 
 
+def _mark_if_abandoned(rj: Path, rec: dict) -> dict:
+    """A record still ``running`` whose process, on this machine, is gone (killed: SIGKILL, a
+    power cut, a worker stopped) is rewritten as failed, "interrupted", so the index lists it
+    and it does not look alive forever; a run on another host, or whose process lives, is left
+    as it is."""
+    import os
+    import socket
+
+    pid, host = rec.get("pid"), rec.get("host")
+    if not isinstance(pid, int) or host != socket.gethostname():
+        return rec
+    try:
+        os.kill(pid, 0)
+        return rec                         # alive (or another user's process): still running
+    except PermissionError:
+        return rec
+    except ProcessLookupError:
+        pass
+    rec = {**rec, "status": "failed", "error": f"interrupted: its process ({pid} on {host}) "
+           "ended before the run finished; run it again (finished stages come from the cache)"}
+    try:
+        with atomic_path(rj) as tmp:
+            tmp.write_text(strict_json(rec))
+    except OSError as err:
+        log.warning("%s: could not mark the interrupted run: %s", rj, err)
+    return rec
+
+
 def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
     """The complete and failed runs under ``runs/<tunnel>/`` (folder, record) and the unreadable
     records."""
@@ -796,6 +824,8 @@ def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
             log.warning("%s: unreadable run record, left out of the index", rj)
             bad.append(rj)
             continue
+        if isinstance(rec, dict) and rec.get("status") == "running":
+            rec = _mark_if_abandoned(rj, rec)
         if isinstance(rec, dict) and rec.get("status") in ("complete", "failed"):
             runs.append((rj.parent, rec))
     runs.sort(key=lambda r: (str(r[1].get("epoch", "")), str(r[1].get("finished", ""))),
