@@ -175,3 +175,39 @@ def test_a_mistyped_command_line_is_one_line_too(args, says):
     with click's exit code 2."""
     line = _fails_in_one_line(args, says)
     assert line.endswith("--help)")
+
+
+@pytest.mark.parametrize("spec, says", [
+    ("0:other,1-6:lynning", "no class 'lynning'"),
+    ("garbage", "'garbage' is not VALUES:CLASS"),
+    ("0:other,9-2:lining", "not a range"),
+])
+def test_a_bad_label_mapping_is_a_clear_error(spec, says):
+    from tunnelclean.labels import get_scheme, parse_labels
+
+    with pytest.raises(ConfigError, match=says) as err:
+        parse_labels(spec, get_scheme("wuxi"))
+    assert "lining" in str(err.value) and "other" in str(err.value)       # the scheme's classes
+
+
+def test_training_setup_checks(tmp_path):
+    """A fine-tune from a model takes that model's scheme; resuming a folder that trained
+    another setup is refused with what differs (it resumed silently, or crashed on the weights'
+    shapes)."""
+    import json
+
+    from tunnelclean.model.train import _check_same_setup, _scheme_of_model
+    from tunnelclean_schemas.model import model_preset
+
+    assert _scheme_of_model("wuxi") == "wuxi" and _scheme_of_model(None) is None
+    cfg = model_preset("cpu", num_classes=2)
+    files = [tmp_path / "a.laz", tmp_path / "b.laz"]
+    (tmp_path / "record.json").write_text(json.dumps({
+        "network": "randla", "model": cfg.model_dump(mode="json"), "voxel": 0.04,
+        "train_files": ["a.laz", "b.laz"], "val_files": ["v.laz"]}))
+    _check_same_setup(tmp_path, "randla", cfg, 0.04, files, [tmp_path / "v.laz"])   # the same
+    with pytest.raises(ConfigError, match="train_files differ.*--no-resume"):
+        _check_same_setup(tmp_path, "randla", cfg, 0.04, files[:1], [tmp_path / "v.laz"])
+    other = model_preset("cpu", num_classes=2, num_points=2048)
+    with pytest.raises(ConfigError, match="model, voxel differ"):
+        _check_same_setup(tmp_path, "randla", other, 0.02, files, [tmp_path / "v.laz"])

@@ -189,3 +189,17 @@ def test_progress_of_two_clouds_counts_on_and_does_not_restart(epochs, tmp_path,
     assert done == sorted(done) and seen[-1][0] == seen[-1][1]
     n = len(pd.read_parquet(res["sections"]))
     assert seen[-1][1] == n and n > 2                   # every station of both clouds counted
+
+
+def test_compare_of_tables_with_no_common_source_names_both(epochs, tmp_path):
+    """One table of the cleaned cloud (source clean), one of a raw scan (source raw): the error
+    names what each holds and how to cut them alike (it said 'source None')."""
+    from tunnelclean.errors import InputFileError
+    from tunnelclean_schemas.sections import CompareParams
+
+    a = run_sections(SectionsParams(input=epochs[0], out=tmp_path / "a", spacing=3.0,
+                                    source="clean"))
+    b = run_sections(SectionsParams(input=epochs[1], out=tmp_path / "b", spacing=3.0,
+                                    source="raw", centreline=tmp_path / "a" / "centreline.json"))
+    with pytest.raises(InputFileError, match="shares no source.*raw.*clean.*--source"):
+        compare_epochs(CompareParams(old=a["sections"], new=b["sections"], out=tmp_path / "c"))

@@ -69,9 +69,33 @@ def run_one(job: dict) -> dict:
 
     t0 = time.perf_counter()
     s = denoise(DenoiseParams(input=job["cloud"], out=job["out"], overwrite=True, **job["kw"]))
+    _stop_joblib_workers()
     return {"labelled": str(Path(job["out"]) / s["outputs"]["labelled"]),
             "wall_s": time.perf_counter() - t0, "peak_rss_mb": s["peak_rss_mb"],
             "scheme": s["scheme"]}
+
+
+def _stop_joblib_workers() -> None:
+    """Stop the worker processes joblib (loky) keeps after an estimator's parallel predict (the
+    ensemble's): an isolated method's process waits for them at its exit, up to loky's idle
+    timeout of 300 s, before the next method may start."""
+    import sys
+
+    mod = sys.modules.get("joblib.externals.loky.reusable_executor")
+    executor = getattr(mod, "_executor", None) if mod is not None else None
+    if executor is not None:
+        executor.shutdown(wait=True, kill_workers=True)
+
+
+def _warn_unlabelled(files, truths, labels: str) -> None:
+    """Say how many points the scores leave out because ``--labels`` maps their values to no
+    class (they are not scored, neither right nor wrong)."""
+    for f, truth in zip(files, truths):
+        n = int((truth < 0).sum())
+        if n:
+            log.warning("%s: %s of %s points have values that --labels %r maps to no class; "
+                        "they are left out of the scores", Path(f).name, f"{n:,}",
+                        f"{len(truth):,}", labels)
 
 
 def _files(p: EvaluateParams) -> dict[str, list[Path]]:
@@ -97,6 +121,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
     try:
         for gname, files in groups.items():
             truths = [to_idx(read(f).attributes["classification"]) for f in files]
+            _warn_unlabelled(files, truths, p.labels)
             for m in p.methods:
                 kw = method_params(m, p.scheme, p.models)
                 cm = np.zeros((scheme.num_classes,) * 2, dtype=np.int64)

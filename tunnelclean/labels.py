@@ -69,14 +69,17 @@ def parse_labels(spec: str, scheme: ClassScheme) -> Callable[[np.ndarray], np.nd
     if spec == "codes":
         return scheme.codes_to_index
     lut = np.full(65536, -1, dtype=np.int64)
+    hint = (f"give VALUES:CLASS pairs, e.g. '0:other,1-6:lining', with classes of scheme "
+            f"{scheme.name!r}: {', '.join(scheme.classes)}")
     for part in spec.split(","):
-        vals, name = part.split(":")
-        if "-" in vals:
-            lo, hi = (int(v) for v in vals.split("-"))
-            rng = range(lo, hi + 1)
-        else:
-            rng = [int(vals)]
-        idx = scheme.index(name.strip())
-        for v in rng:
-            lut[v] = idx
+        try:
+            vals, name = part.split(":")
+            lo, hi = (int(v) for v in vals.split("-")) if "-" in vals else (int(vals),) * 2
+        except ValueError:
+            raise ConfigError(f"--labels {spec!r}: {part!r} is not VALUES:CLASS; {hint}") from None
+        if not 0 <= lo <= hi <= 65535:
+            raise ConfigError(f"--labels {spec!r}: {vals!r} is not a range of values 0-65535")
+        if name.strip() not in scheme.classes:
+            raise ConfigError(f"--labels {spec!r}: no class {name.strip()!r}; {hint}")
+        lut[lo:hi + 1] = scheme.index(name.strip())
     return lambda codes: lut[np.asarray(codes, dtype=np.int64)]

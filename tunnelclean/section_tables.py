@@ -319,10 +319,18 @@ def compare_epochs(p: CompareParams) -> dict:
     # one source on both sides: an inspection's table holds the clean cloud's fits and the raw's
     common = [s for s in dict.fromkeys(new.source) if s in set(old.source)]
     src = p.source or (common[0] if common else None)
+    held = {name: sorted(set(df.source.dropna())) for name, df in (("old", old), ("new", new))}
+    if src is None:
+        raise InputFileError(p.new, f"shares no source with {p.old} (its fits are of "
+                             f"{', '.join(held['new'])}; the other's of {', '.join(held['old'])})",
+                             "cut both with the same --source (e.g. sections --source clean), "
+                             "or pass compare --source of one of them")
     for name, df in (("old", old), ("new", new)):
         if src not in set(df.source):
-            raise InputFileError(getattr(p, name), f"has no {fit} fits of source {src!r}",
-                                 "pass the source both tables hold")
+            raise InputFileError(getattr(p, name), f"has no {fit} fits of source {src!r} (it "
+                                 f"holds {', '.join(held[name])})",
+                                 "cut both with the same --source, or pass the source both "
+                                 "tables hold")
         df.drop(df[df.source != src].index, inplace=True)
     by_ring = old.ring.notna().all() and new.ring.notna().all()
     old = old.groupby("ring" if by_ring else "station", as_index=False).first() if by_ring else old

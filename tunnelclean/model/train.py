@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from tunnelclean._version import code_version
-from tunnelclean.errors import ConfigError
+from tunnelclean.errors import ConfigError, TunnelcleanError
 from tunnelclean.io.common import atomic_path
 from tunnelclean.labels import get_scheme
 from tunnelclean.metrics import confusion, scores
@@ -176,6 +176,39 @@ def _trained_on(params: TrainParams, info: dict, base_rec: dict | None) -> str:
     return f"fine-tuned from {params.init_from} on {[str(d) for d in params.data]}"
 
 
+def _scheme_of_model(name_or_path: str | None) -> str | None:
+    """The class scheme a model to fine-tune from was trained in (its record), or None."""
+    if not name_or_path:
+        return None
+    import json
+
+    from tunnelclean.model.store import RECORD, resolve_model_dir
+
+    try:
+        return json.loads((resolve_model_dir(name_or_path) / RECORD).read_text()).get("scheme")
+    except (OSError, ValueError, AttributeError, TunnelcleanError):
+        return None          # load_model below says what is wrong with it
+
+
+def _check_same_setup(out: Path, network: str, cfg, voxel: float, train_files, val_files) -> None:
+    """Resuming continues the run the folder holds: the same network, configuration, voxel and
+    data, or the record would describe epochs that were trained on something else."""
+    import json
+
+    try:
+        prev = json.loads((out / "record.json").read_text())
+    except (OSError, ValueError):
+        return                             # no record yet: the checkpoint load checks the shapes
+    now = {"network": network, "model": cfg.model_dump(mode="json"), "voxel": voxel,
+           "train_files": [p.name for p in train_files], "val_files": [p.name for p in val_files]}
+    differ = [k for k, v in now.items() if k in prev and prev[k] != v]
+    if differ:
+        raise ConfigError(f"{out}: holds a training run of another setup ({', '.join(differ)} "
+                          "differ from this command's); resuming needs the same network, "
+                          "configuration, voxel and data: pass --no-resume to start over in it, "
+                          "or another --out")
+
+
 def train(params: TrainParams, progress=None) -> dict:
     """Train (or resume) and return the training record; writes weights, record, log and plot."""
     t_start = time.perf_counter()
@@ -187,9 +220,11 @@ def train(params: TrainParams, progress=None) -> dict:
     hashes: dict[str, str] = {}              # every sample's content hash, read once
     info = dataset_info(params.data, hashes)
     vinfo = dataset_info(params.val, hashes)
-    scheme_name = params.scheme or info["scheme"]
+    scheme_name = params.scheme or info["scheme"] or _scheme_of_model(params.init_from)
     if scheme_name is None:
-        raise ConfigError("cannot tell the class scheme of the data; pass scheme")
+        raise ConfigError("cannot tell the class scheme of the data (labelled clouds, not the "
+                          "generator's folders); pass --scheme, e.g. --scheme wuxi, or "
+                          "--init-from a model of that scheme")
     if vinfo["scheme"] not in (None, scheme_name):
         raise ConfigError(f"validation data is scheme {vinfo['scheme']!r}, training {scheme_name!r}")
     scheme = get_scheme(scheme_name)
@@ -216,6 +251,8 @@ def train(params: TrainParams, progress=None) -> dict:
     train_files = list_samples(params.data)
     val_files = list_samples(params.val)[: params.max_val_tiles]
     repeats = check_separate(train_files, val_files, hashes)
+    if params.resume and (out / LAST).exists():
+        _check_same_setup(out, network, cfg, voxel, train_files, val_files)
     t0 = time.perf_counter()
     workers = max(1, min(os.cpu_count() or 1, 4))
     tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers,
@@ -240,7 +277,11 @@ def train(params: TrainParams, progress=None) -> dict:
     last = out / LAST
     if params.resume and last.exists():
         ck = torch.load(last, map_location=device, weights_only=True)
-        model.load_state_dict(ck["model"])
+        try:
+            model.load_state_dict(ck["model"])
+        except RuntimeError:
+            raise ConfigError(f"{last}: a checkpoint of another network configuration; pass "
+                              "--no-resume to start over in this folder, or another --out") from None
         opt.load_state_dict(ck["optim"])
         sched.load_state_dict(ck["sched"])
         history = [dict(h) for h in ck["history"]]
