@@ -82,7 +82,6 @@ def inspection_markdown(record: dict, sec) -> str:
                          f"{record.get('sections_fit_reason') or head['fit']}")
     cmp = record.get("comparison")
     if cmp:
-        d = ""
         d = "".join(f", median {k} {cmp[f'median_{k}_mm']:+.1f} mm" for k in ("d_crown", "d_span")
                     if finite_number(cmp, f"median_{k}_mm"))
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
