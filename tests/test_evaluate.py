@@ -30,6 +30,21 @@ def test_label_mapping_spec():
     assert g(np.array([2, 64, 7, 65])).tolist() == [0, 1, 2, 2]
 
 
+def test_the_geometric_baseline_labels_in_the_evaluated_scheme():
+    """evaluate --scheme full (or dpt) gives the geometric filter that scheme, pavement class
+    included (it labelled in the 2-class scheme and scored pavement 0)."""
+    from tunnelclean.baselines import build_baseline
+    from tunnelclean.denoise.methods import MethodSpec
+    from tunnelclean.evaluation import method_params
+
+    for scheme in ("full", "dpt", "wuxi"):
+        kw = method_params("geometric", scheme, {})
+        f = build_baseline(MethodSpec(method="geometric", model=kw["model"]))
+        assert f.scheme.name == scheme
+    assert "pavement" in build_baseline(MethodSpec(method="geometric", model="full")).scheme.classes
+    assert build_baseline(MethodSpec(method="geometric", model="tunnel")).scheme.name == "wuxi"
+
+
 @pytest.mark.parametrize("method", ["sor", "radius", "geometric"])
 def test_baselines_run_through_the_pipeline(small_tunnel, tmp_path, method):
     from tunnelclean.baselines.filters import RadiusFilter, SORFilter

@@ -32,11 +32,13 @@ def radius_filter(spec):
 
 def geometric_filter(spec):
     """The hand-coded robust-profile filter (residual threshold ``geometric_threshold`` m), in
-    the dpt scheme with ``--model dpt``, else wuxi."""
+    the scheme ``--model`` names (dpt, full, wuxi: evaluate passes its ``--scheme``), else
+    wuxi (lining vs other)."""
     from tunnelclean.baselines.geometric import GeometricFilter
+    from tunnelclean.labels import SCHEMES
 
     o = _options(spec)
-    scheme = o.get("scheme") or ("dpt" if spec.model == "dpt" else "wuxi")
+    scheme = o.get("scheme") or (str(spec.model) if str(spec.model) in SCHEMES else "wuxi")
     return GeometricFilter(o["geometric_threshold"], scheme=scheme)
 
 
