@@ -203,3 +203,11 @@ def test_compare_of_tables_with_no_common_source_names_both(epochs, tmp_path):
                                     source="raw", centreline=tmp_path / "a" / "centreline.json"))
     with pytest.raises(InputFileError, match="shares no source.*raw.*clean.*--source"):
         compare_epochs(CompareParams(old=a["sections"], new=b["sections"], out=tmp_path / "c"))
+
+
+def test_report_rows_never_show_minus_zero():
+    from tunnelclean.report.markdown import section_rows
+
+    rows = section_rows(pd.DataFrame({"station": [-1e-9, 2.0], "status": ["ok", "ok"],
+                                      "r": [2.75, float("nan")]}))
+    assert str(rows[0]["station"]) == "0.0" and rows[1]["r"] is None

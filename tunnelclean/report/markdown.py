@@ -97,4 +97,7 @@ def inspection_markdown(record: dict, sec) -> str:
 def section_rows(sec, limit: int = 500) -> list[dict]:
     """The first ``limit`` section fits as plain records (rounded to 0.01 mm; NaN as None)."""
     head = sec[[c for c in SECTION_COLUMNS if c in sec]].head(limit)
-    return head.round(5).astype(object).where(head.notna(), None).to_dict("records")
+    rounded = head.round(5)
+    num = rounded.select_dtypes("number").columns
+    rounded[num] = rounded[num] + 0.0          # -0.0 (a station a hair below 0) reads as 0.0
+    return rounded.astype(object).where(head.notna(), None).to_dict("records")
