@@ -270,11 +270,11 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
                 f"{cmp.get('alerts', 0)} alert(s) over {cmp.get('stations', 0)} stations")
         from tunnelclean.report.markdown import finite_number
 
-        text += "".join(f"{'; median' if i == 0 else ','} {what} change "
-                        f"{cmp[f'median_{k}_mm']:+.1f} mm"
-                        for i, (k, what) in enumerate(
-                            (k, w) for k, w in (("d_crown", "crown"), ("d_span", "span"))
-                            if finite_number(cmp, f"median_{k}_mm")))
+        medians = [f"{what} change {cmp[f'median_{k}_mm']:+.1f} mm"
+                   for k, what in (("d_crown", "crown"), ("d_span", "span"))
+                   if finite_number(cmp, f"median_{k}_mm")]
+        if medians:
+            text += "; median " + ", ".join(medians)
         lines.append(text)
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
     run_s = record.get("total_s", res.get("total_s"))

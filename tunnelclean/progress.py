@@ -8,7 +8,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 
-__all__ = ["report", "reporting", "current_sink"]
+__all__ = ["report", "reporting", "current_sink", "counted_within"]
 
 _SINK: ContextVar[Callable[[int, int], None] | None] = ContextVar("tunnelclean_progress",
                                                                  default=None)
@@ -35,3 +35,14 @@ def reporting(sink: Callable[[int, int], None] | None) -> Iterator[None]:
         yield
     finally:
         _SINK.reset(token)
+
+
+@contextlib.contextmanager
+def counted_within(before: int, after: int = 0) -> Iterator[None]:
+    """Within the block, :func:`report` calls reach the current sink as part of one longer
+    count: ``before`` items already done ahead of the block, ``after`` still to come behind it
+    (one bar over several passes, never back at 0)."""
+    outer = _SINK.get()
+    sink = None if outer is None else (lambda d, t: outer(before + d, before + t + after))
+    with reporting(sink):
+        yield

@@ -18,7 +18,7 @@ from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, 
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
 from tunnelclean.io.tables import write_table
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
-from tunnelclean.progress import current_sink, reporting
+from tunnelclean.progress import counted_within
 from tunnelclean_schemas.sections import CompareParams, SectionsParams
 from tunnelclean_schemas.tables import (ANGLE_CHANGE, CLEARANCE, COMPARISON, DEVIATION, EPOCH_CHANGE,
                             SECTIONS, conform)
@@ -98,11 +98,9 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     if design_radius is None and design is not None and design.circle is not None:
         design_radius = design.circle
     rows = []
-    outer = current_sink()
+    n = len(sections)
     for k, f in enumerate(fits):      # one count over the fits (``both``: circles, then ellipses)
-        sink = None if outer is None else \
-            (lambda d, t, k=k: outer(k * t + d, len(fits) * t))
-        with reporting(sink):
+        with counted_within(k * n, (len(fits) - 1 - k) * n):
             rows += fit_sections(sections, fit=f, robust=robust, design_radius=design_radius,
                                  mask_fn=mask, min_points=p.min_points, poor_rmse=p.poor_rmse,
                                  n_arcs=p.n_arcs, invert=p.invert)
@@ -194,8 +192,7 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
             src2 = f"{src2}-2"
         # one count over both clouds: the second's stations follow the first's (a bar that
         # restarted at 0 read as the same work done again)
-        outer, first = current_sink(), len(df)      # the first cloud's fits
-        with reporting(None if outer is None else (lambda d, t: outer(first + d, first + t))):
+        with counted_within(len(df)):        # after the first cloud's fits
             df2, other_secs, extras2 = _fits_for(p, p.compare_with, src2, cl, run_id,
                                                  p.compare_lining_only, design, fit)
         frames.append(df2)

@@ -180,24 +180,22 @@ def _scheme_of_model(name_or_path: str | None) -> str | None:
     """The class scheme a model to fine-tune from was trained in (its record), or None."""
     if not name_or_path:
         return None
-    import json
-
-    from tunnelclean.model.store import RECORD, resolve_model_dir
+    from tunnelclean.model.store import read_json_record, resolve_model_dir
 
     try:
-        return json.loads((resolve_model_dir(name_or_path) / RECORD).read_text()).get("scheme")
-    except (OSError, ValueError, AttributeError, TunnelcleanError):
+        return read_json_record(resolve_model_dir(name_or_path)).get("scheme")
+    except TunnelcleanError:
         return None          # load_model below says what is wrong with it
 
 
 def _check_same_setup(out: Path, network: str, cfg, voxel: float, train_files, val_files) -> None:
     """Resuming continues the run the folder holds: the same network, configuration, voxel and
     data, or the record would describe epochs that were trained on something else."""
-    import json
+    from tunnelclean.model.store import read_json_record
 
     try:
-        prev = json.loads((out / "record.json").read_text())
-    except (OSError, ValueError):
+        prev = read_json_record(out)
+    except TunnelcleanError:
         return                             # no record yet: the checkpoint load checks the shapes
     now = {"network": network, "model": cfg.model_dump(mode="json"), "voxel": voxel,
            "train_files": [p.name for p in train_files], "val_files": [p.name for p in val_files]}

@@ -222,18 +222,18 @@ def plot_epoch_change(res, path: Path, threshold: float) -> Path:
         a.grid(alpha=0.3)
     ax[0].axhline(-1000 * threshold, color="r", ls="--", lw=1)
     al = res.alert.astype(bool)
-    reason = res.reason.fillna("").astype(str) if "reason" in res else None
+    reason = res.reason.fillna("").astype(str)
     # each panel marks the alerts of its own quantity (a span or crown alert is drawn in
     # span_crown.png, not as a red dot inside the radius panel's threshold lines)
     for k, (what, values) in enumerate((("radius", res.dr), ("centre", res.centre_shift))):
-        mine = al & (reason.str.contains(what) if reason is not None else (k == 0))
+        mine = al & reason.str.contains(what)
         if mine.any():
             ax[k].scatter(x[mine], 1000 * values[mine], c="r", zorder=5, label=f"{what} alert")
             ax[k].legend()
     ax[0].set_ylabel("radius change (mm)")
     ax[1].set_ylabel("centre shift (mm)")
     ax[1].set_xlabel("chainage (m)")
-    others = int((al & ~(reason.str.contains("radius|centre"))).sum()) if reason is not None else 0
+    others = int((al & ~reason.str.contains("radius|centre")).sum())
     ax[0].set_title(f"change between epochs: {int(al.sum())} alert(s) at threshold "
                     f"{1000 * threshold:.1f} mm"
                     + (f" ({others} of span or crown: span_crown.png)" if others else ""))
