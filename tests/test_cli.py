@@ -211,3 +211,23 @@ def test_training_setup_checks(tmp_path):
     other = model_preset("cpu", num_classes=2, num_points=2048)
     with pytest.raises(ConfigError, match="model, voxel differ"):
         _check_same_setup(tmp_path, "randla", other, 0.02, files, [tmp_path / "v.laz"])
+
+
+def test_refused_runs_leave_no_output_folder_and_name_the_scan(scene):
+    """evaluate with a bad --labels and train without its data leave no empty output folder;
+    inspect of a cloud in millimetres names the scan in its one line, as denoise does."""
+    d, inp = scene
+    _fails_in_one_line(["evaluate", inp, "--labels", "0:nope", "--scheme", "wuxi",
+                        "--methods", "sor", "--out", d / "ev"], "no class 'nope'")
+    _fails_in_one_line(["train", "--data", d / "nothere", "--val", d / "nothere2",
+                        "--out", d / "m"], "nothere")
+    assert not (d / "ev").exists() and not (d / "m").exists()
+    from tunnelclean.io import PointCloud, read, write
+
+    c = read(inp)
+    mm = write(d / "mm.laz", PointCloud(xyz=(c.world - c.world.min(0)) * 1000.0))
+    r = CliRunner().invoke(app, ["inspect", str(mm), "--tunnel", "t", "--epoch", "e1",
+                                 "--runs", str(d / "runs"), "--engine", "local"])
+    errors = [ln for ln in r.output.splitlines() if ln.startswith("error: ")]   # beside progress
+    assert r.exit_code == 2 and len(errors) == 1 and "Traceback" not in r.output, r.output
+    assert "mm.laz:" in errors[0] and "millimetres" in errors[0]

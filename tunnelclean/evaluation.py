@@ -112,9 +112,9 @@ def _files(p: EvaluateParams) -> dict[str, list[Path]]:
 
 def evaluate(p: EvaluateParams, progress=None) -> dict:
     out = Path(p.out)
-    out.mkdir(parents=True, exist_ok=True)
     scheme = get_scheme(p.scheme)
-    to_idx = parse_labels(p.labels, scheme)
+    to_idx = parse_labels(p.labels, scheme)       # a bad mapping refused before any folder
+    out.mkdir(parents=True, exist_ok=True)
     rows, preds = [], {}
     groups = _files(p)
     pool = ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1) if p.isolate else None

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Protocol
 
 from tunnelclean.denoise.sequence import DenoiseRun, Progress, ProgressFn, RunRequest, key_of
-from tunnelclean.errors import ConfigError
+from tunnelclean.errors import ConfigError, naming
 from tunnelclean.io import file_hash, resolve_scan
 from tunnelclean.io.common import check_room, strict_json
 from tunnelclean.io.publish import space_needed
@@ -390,8 +390,9 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
     try:
         timings = {}
         ts = time.perf_counter()
-        res, stage_timings = steps.denoise(RunRequest.of(params, input=scan), run,
-                                           progress or (lambda e: None))
+        with naming(scan):         # "not a tunnel" names the scan, as denoise's error does
+            res, stage_timings = steps.denoise(RunRequest.of(params, input=scan), run,
+                                               progress or (lambda e: None))
         timings["denoise"] = time.perf_counter() - ts
         names = names_for(scan, res.outputs.names)
         for kind, path in res.outputs.paths.items():

@@ -211,7 +211,6 @@ def train(params: TrainParams, progress=None) -> dict:
     """Train (or resume) and return the training record; writes weights, record, log and plot."""
     t_start = time.perf_counter()
     out = Path(params.out)
-    out.mkdir(parents=True, exist_ok=True)
     if params.threads:
         torch.set_num_threads(params.threads)
     device = resolve_device(params.device)
@@ -251,6 +250,7 @@ def train(params: TrainParams, progress=None) -> dict:
     repeats = check_separate(train_files, val_files, hashes)
     if params.resume and (out / LAST).exists():
         _check_same_setup(out, network, cfg, voxel, train_files, val_files)
+    out.mkdir(parents=True, exist_ok=True)     # after the checks: a refused run leaves no folder
     t0 = time.perf_counter()
     workers = max(1, min(os.cpu_count() or 1, 4))
     tiles = load_tiles(train_files, scheme, voxel, cfg.features, workers=workers,
