@@ -425,7 +425,7 @@ def _windows(text: str | None, option: str = "--exclude-angles") -> list[tuple[f
                      "lining_codes": lambda t: _numbers(t, "--lining-codes", int, "64,65"),
                      "exclude_angles": _windows},
             panels={"Stations": ["spacing", "chainages", "by_ring", "ring_field", "centreline",
-                                 "curved", "up", "thickness"],
+                                 "levels_from", "curved", "up", "thickness"],
                     "Fit": ["fit", "n_arcs", "invert", "robust", "lining_only", "lining_codes",
                             "exclude_angles", "poor_rmse", "min_points"],
                     "Compare": ["compare_with", "compare_source", "compare_lining_only"],

@@ -275,6 +275,9 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
                    if finite_number(cmp, f"median_{k}_mm")]
         if medians:
             text += "; median " + ", ".join(medians)
+        if cmp.get("span_crown_not_compared"):
+            text += (f"; span or crown not compared at {cmp['span_crown_not_compared']} "
+                     "(measured at positions far apart)")
         lines.append(text)
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
     run_s = record.get("total_s", res.get("total_s"))

@@ -48,6 +48,11 @@ class SectionsParams(Strict):
     centreline: Path | None = Field(None, description="the reference frame: a centreline.json "
                                     "of another run, or an alignment file of centreline points "
                                     "('x y z' or 'chainage x y z' per line)")
+    levels_from: InputFile | None = Field(
+        None, description="sections.parquet of the reference epoch, cut in the same frame "
+        "(--centreline): where this scan's own extreme (a wall's widest level, the crown's apex) "
+        "lies more than 0.5 m from the reference's, measure there instead (a nearly straight "
+        "wall), so that both epochs measure one chord")
     up: UpAxis = Field("z", description=UP_HELP)
     curved: Literal["auto", "yes", "no"] = Field("auto", description="fit a curved axis: auto, "
                                                  "yes or no")

@@ -34,13 +34,18 @@ SECTIONS = pa.schema([
     # lining (m), normal angles of the joints (deg), all with SEs; (arc_x0, arc_y0) where the
     # chain starts. Every fit: span = greatest width across, crown = up coordinate of the roof's
     # apex (m), each from a local fit where it is (geometry.extremes), NaN where the points do not
-    # reach them (never extrapolated).
+    # reach them (never extrapolated); crown_x (across) and span_y_left / span_y_right (heights of
+    # the -x and +x walls' measurements) say where they were measured, extremes_at_reference
+    # whether one of them is the reference epoch's (sections --levels-from: this section's own
+    # extreme lay more than 0.5 m from it, or was not found) rather than its own extreme.
     ("n_arcs", pa.int32()), ("invert", pa.bool_()),
     ("arc_x_c", _fl), ("arc_y_c", _fl), ("arc_r", _fl),
     ("se_arc_x_c", _fl), ("se_arc_y_c", _fl), ("se_arc_r", _fl),
     ("arc_start_deg", _fl), ("arc_length", _fl), ("joint_deg", _fl), ("se_joint_deg", _fl),
     ("arc_x0", _f), ("arc_y0", _f),
     ("span", _f), ("se_span", _f), ("crown", _f), ("se_crown", _f),
+    ("crown_x", _f), ("span_y_left", _f), ("span_y_right", _f),
+    ("extremes_at_reference", pa.bool_()),
 ])
 
 #: Per (section, degree): the measured lining's radial distance from the pole (the design's
@@ -80,6 +85,10 @@ EPOCH_CHANGE = pa.schema([
     ("ovalisation_old", _f), ("ovalisation_new", _f), ("dovalisation", _f), ("se_dovalisation", _f),
     ("span_old", _f), ("span_new", _f), ("d_span", _f), ("se_d_span", _f),
     ("crown_old", _f), ("crown_new", _f), ("d_crown", _f), ("se_d_crown", _f),
+    # where the two epochs measured a wall or the crown at positions more than
+    # geometry.extremes.POSITION_TOLERANCE apart (own extremes of a nearly straight wall), the change is
+    # the positions', not the tunnel's: d_span / d_crown are NaN and this says why
+    ("span_crown_note", pa.string()),
     ("alert", pa.bool_()), ("reason", pa.string()),
 ])
 

@@ -64,6 +64,104 @@ def test_an_open_crown_or_a_cut_wall_is_nan_not_an_extrapolation():
     assert np.isnan(side.span) and np.isfinite(side.crown)
 
 
+def _leaning_box(lean, converge=0.0):
+    """The box profile with both walls leaning out at the top by ``lean`` m per 2 m of height
+    (about mid-height) and moved in by ``converge``: nearly straight walls, whose outermost level
+    jumps from top to bottom when the lean reverses."""
+    from tunnelclean.synth.deformed import DeformedProfile
+
+    base = deformed_profile("box")
+    xy = base.xy.copy()
+    w = np.clip(np.abs(xy[:, 0]) - 3.0, 0.0, 1.0) ** 2         # the walls, not the roof
+    xy[:, 0] += np.sign(xy[:, 0]) * w * (lean * (xy[:, 1] - 2.5) / 2.0 - converge)
+    return DeformedProfile(xy, base.spring, base.crown, float(np.ptp(xy[:, 0])))
+
+
+def _chord_change(before, after, y_left, y_right):
+    """Truth: the change of the width between the walls at the given heights (the polylines)."""
+    def x_at(prof, y, sign):
+        wall = prof.xy[sign * prof.xy[:, 0] > 3.5]
+        o = np.argsort(wall[:, 1])
+        return float(np.interp(y, wall[o, 1], wall[o, 0]))
+    return ((x_at(after, y_right, 1) - x_at(before, y_right, 1))
+            - (x_at(after, y_left, -1) - x_at(before, y_left, -1)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_later_epoch_is_measured_where_the_reference_was(seed):
+    """Walls that lean 2 mm the other way and converge 4 mm: each epoch's own outermost level
+    lies metres from the other's (the widest chords are different chords); measured at the
+    reference's wall heights, the change is the chord's, within 0.5 mm of the truth."""
+    rng = np.random.default_rng(seed)
+    before, after = _leaning_box(0.002), _leaning_box(-0.002, 0.004)
+    a, xy_b = measure_span_crown(_section(before, rng)), _section(after, rng)
+    own = measure_span_crown(xy_b)
+    assert abs(own.span_y_right - a.span_y_right) > 1.0 and not own.at_reference
+    b = measure_span_crown(xy_b, at=(a.crown_x, a.span_y_left, a.span_y_right))
+    assert b.at_reference and (b.span_y_left, b.span_y_right) == (a.span_y_left, a.span_y_right)
+    truth = _chord_change(before, after, a.span_y_left, a.span_y_right)
+    assert truth < -0.009                       # the lean adds to the convergence up there
+    assert b.span - a.span == pytest.approx(truth, abs=0.0005)
+    assert b.crown - a.crown == pytest.approx(after.crown - before.crown, abs=0.0005)
+    # a smooth wall's own extreme stays near the reference's: measured there, as without one
+    s_before = measure_span_crown(_section(deformed_profile("horseshoe"), rng))
+    xy_s = _section(deformed_profile("horseshoe", "settle_converge", 0.010), rng)
+    kept = measure_span_crown(xy_s, at=(s_before.crown_x, s_before.span_y_left,
+                                        s_before.span_y_right))
+    assert not kept.at_reference and kept.span == measure_span_crown(xy_s).span
+
+
+def _box_epoch(path, profile, seed):
+    rng = np.random.default_rng(seed)
+    xyz, lining = tunnel_points(profile, 2.0, 0.01, 0.001, rng, floor=True)
+    cls = np.where(lining, 64, 2).astype(np.uint8)
+    return write(path, PointCloud(xyz=xyz + np.array([0.0, 0.0, 40.0]),
+                                  attributes={"classification": cls}))
+
+
+def test_sections_levels_from_measure_the_reference_chords_and_compare_skips_others(tmp_path):
+    before, after = _leaning_box(0.002), _leaning_box(-0.002, 0.004)
+    a, b = _box_epoch(tmp_path / "a.las", before, 1), _box_epoch(tmp_path / "b.las", after, 2)
+    sa = run_sections(SectionsParams(input=a, out=tmp_path / "sa", lining_only=True,
+                                     plots=False, fit="arcs"))
+    ref_cl = tmp_path / "sa" / "centreline.json"
+    own = run_sections(SectionsParams(input=b, out=tmp_path / "own", lining_only=True,
+                                      plots=False, fit="arcs", centreline=ref_cl))
+    res = compare_epochs(CompareParams(old=sa["sections"], new=own["sections"],
+                                       out=tmp_path / "c-own"))
+    ch = pq.read_table(res["table"]).to_pandas()
+    # own extremes metres apart: no span change is made up, and no span alert fires
+    apart = ch.span_crown_note.str.contains("span not compared", na=False)
+    assert apart.sum() >= 1 and res["span_crown_not_compared"] == int(apart.sum())
+    assert ch.d_span[apart].isna().all()
+    assert not ch.reason[apart].str.contains("span").any()
+    r = CliRunner().invoke(app, ["sections", str(b), "--out", str(tmp_path / "at"),
+                                 "--lining-only", "--fit", "arcs", "--centreline", str(ref_cl),
+                                 "--levels-from", sa["sections"]])
+    assert r.exit_code == 0, r.output
+    at = pq.read_table(tmp_path / "at" / "sections.parquet").to_pandas()
+    ref = pq.read_table(sa["sections"]).to_pandas().set_index("station")
+    measured = at[at.span.notna()]
+    assert len(measured) >= 2 and measured.extremes_at_reference.all()
+    res = compare_epochs(CompareParams(old=sa["sections"], new=tmp_path / "at" / "sections.parquet",
+                                       out=tmp_path / "c-at"))
+    ch = pq.read_table(res["table"]).to_pandas().dropna(subset=["d_span"])
+    assert len(ch) >= 2 and res["span_crown_not_compared"] == 0
+    for _, row in ch.iterrows():
+        lv = ref.loc[row.station]
+        # section heights from the frame's origin, the profile's from the floor (z = 40 m); the
+        # section's +x wall is the world's +x wall where the frame's left points along +x
+        h_left, h_right = lv.span_y_left + lv.frame_oz - 40.0, lv.span_y_right + lv.frame_oz - 40.0
+        if lv.frame_lx < 0:
+            h_left, h_right = h_right, h_left
+        truth = _chord_change(before, after, h_left, h_right)
+        assert row.d_span == pytest.approx(truth, abs=0.0005)
+    # levels in another frame mean nothing there: refused, naming the file
+    r = CliRunner().invoke(app, ["sections", str(b), "--out", str(tmp_path / "x"),
+                                 "--lining-only", "--levels-from", sa["sections"]])
+    assert r.exit_code == 2 and "sections.parquet" in r.output and "frame" in r.output
+
+
 def _epoch(path, kind, deformation="none", size=0.0, seed=0, length=3.0, shift=(0, 0, 0)):
     """A georeferenced, yawed straight tunnel: lining (64) and floor (2), 1 cm, 1 mm noise."""
     rng = np.random.default_rng(seed)
@@ -220,6 +318,14 @@ def test_inspections_of_one_tunnel_share_its_first_epochs_frame(small_tunnel, ti
     assert "since epoch 2026-01" in rec_b["sections_fit_reason"]
     assert "as asked" not in rec_b["sections_fit_reason"]
     assert b["comparison"]["alerts"] == 0 and b["comparison"]["fit"] == "circle"
+    # the first epoch's sections are the reference's span and crown positions (the same bytes:
+    # the second epoch's own extremes are the same, so it measured at them)
+    sec_ref = pq.read_table(runs / "t1" / "reference" / "sections.parquet").to_pandas()
+    sec_b = pq.read_table(Path(b["run_dir"]) / "sections.parquet").to_pandas()
+    cols = ["crown_x", "span_y_left", "span_y_right"]
+    assert np.allclose(sec_b[cols], sec_ref[cols], equal_nan=True)
+    assert not sec_b.extremes_at_reference.any()
+    assert b["comparison"]["span_crown_not_compared"] == 0
     md = (Path(b["run_dir"]) / "report.md").read_text()
     assert "reference frame" in md and ref["frame_id"] in md
 

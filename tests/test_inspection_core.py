@@ -123,3 +123,27 @@ def test_the_record_keeps_path_parameters_absolute(tmp_path, monkeypatch):
     assert got["runs"] == str(tmp_path / "runs") and got["design"] is None
     assert got["model"] == str(tmp_path / "my-model") and got["tunnel"] == "line-2"
     assert absolute_paths({"model": "tunnel"})["model"] == "tunnel"     # a shipped name stays
+
+
+def test_later_epochs_measure_span_and_crown_from_the_references_positions(small_tunnel,
+                                                                           tmp_path):
+    """The tunnel's reference holds its first epoch's sections: a later inspection's sections
+    are given them (--levels-from), and their content is part of the stage key (another
+    reference's positions are another result)."""
+    from types import SimpleNamespace
+
+    from tunnelclean.inspection import sections_request
+
+    params = _params(small_tunnel, tmp_path / "runs")
+    res = SimpleNamespace(method=SimpleNamespace(scheme="full"), keys={"outputs": "k"},
+                          ingest=SimpleNamespace(sha256="s"))
+    levels = tmp_path / "sections.parquet"
+    levels.write_bytes(b"first")
+    frame = {"centreline": "c.json", "frame_id": "f", "fit": "circle", "levels": str(levels)}
+    a = sections_request(params, res, tmp_path / "c.laz", small_tunnel, frame)
+    assert a.params["levels_from"] == str(levels)
+    levels.write_bytes(b"other")
+    assert sections_request(params, res, tmp_path / "c.laz", small_tunnel, frame).key != a.key
+    first = sections_request(params, res, tmp_path / "c.laz", small_tunnel,
+                             {**frame, "levels": None})
+    assert "levels_from" not in first.params and first.key != a.key

@@ -151,7 +151,8 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
                 "reference")
         check_on_reference(cl, own, str(params.input))
         frame = {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": params.fit,
-                 "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False}
+                 "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False,
+                 "levels": ref.get("levels")}
         if params.fit == "auto" and ref.get("fit"):
             # every epoch takes the fit the first one chose, and says so (not "as asked")
             frame["fit"] = ref["fit"]
@@ -162,9 +163,11 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
     if given is not None:
         check_on_reference(given, own, str(params.input))
         return {"centreline": str(params.alignment), "frame_id": frame_id(given),
-                "fit": params.fit, "source": f"the alignment {params.alignment}", "new": True}
+                "fit": params.fit, "source": f"the alignment {params.alignment}", "new": True,
+                "levels": None}
     return {"centreline": own_centreline, "frame_id": frame_id(own), "fit": params.fit,
-            "source": "this scan's own axis (the tunnel's first inspection)", "new": True}
+            "source": "this scan's own axis (the tunnel's first inspection)", "new": True,
+            "levels": None}
 
 
 @dataclass(frozen=True)
@@ -184,6 +187,8 @@ def sections_request(params: InspectParams, res: DenoiseRun, clean: Path, scan: 
            "thickness": params.section_thickness, "by_ring": params.by_ring,
            "fit": frame["fit"], "design_radius": params.design_radius,
            "centreline": frame["centreline"]}
+    if frame.get("levels"):     # span and crown where the tunnel's first epoch measured them
+        sec["levels_from"] = frame["levels"]
     lining = lining_codes(res.method.scheme)
     if lining:          # the clean cloud also holds the pavement / track bed: fit the lining alone
         sec.update(lining_only=True, lining_codes=lining)
@@ -192,7 +197,8 @@ def sections_request(params: InspectParams, res: DenoiseRun, clean: Path, scan: 
     if params.design is not None:       # the key holds the design file's content
         sec["design"] = str(params.design)
     key = key_of("sections", res.keys["outputs"], res.ingest.sha256,
-                 {**{k: file_hash(v) if k == "design" else v for k, v in sec.items()
+                 {**{k: file_hash(v) if k in ("design", "levels_from") else v
+                     for k, v in sec.items()
                      if k not in ("input", "compare_with", "centreline")},
                   "frame_id": frame["frame_id"]})
     return SectionsRequest(sec, key)
@@ -414,10 +420,17 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
 
             made = {"made_from": f"epoch {epoch}, run {run_id}", "source": frame["source"],
                     "fit": secs["fit"], "fit_reason": secs.get("fit_reason", "")}
-            ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made)
+            ref = write_reference(runs / params.tunnel, load_alignment(frame["centreline"]), made,
+                                  levels=run / "sections.parquet")
             if ref["frame_id"] != frame["frame_id"]:
                 steps.log.warning("another run made the tunnel's reference first; this epoch was "
                                   "cut in its own frame and will not compare with the others")
+        elif not frame.get("levels"):
+            from tunnelclean.geometry.frame import add_reference_levels
+
+            if add_reference_levels(runs / params.tunnel, run / "sections.parquet"):
+                steps.log.info("the tunnel's reference had no span and crown positions; later "
+                               "epochs measure them where this one did")
         if frame.get("fit_reason"):
             secs["fit_reason"] = frame["fit_reason"]
         steps.log.info("sections cut in %s (frame %s), %s fits: %s", frame["source"],

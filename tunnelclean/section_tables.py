@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from tunnelclean.errors import InputFileError, OutputExistsError, naming
 from tunnelclean.geometry.axis import (Centreline, axis_sample_step, fit_centreline,
                                        steep_axis_note)
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
+from tunnelclean.geometry.extremes import POSITION_TOLERANCE
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
@@ -52,6 +54,48 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
         return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
 
 
+POSITIONS = ("crown_x", "span_y_left", "span_y_right")
+
+
+def reference_positions(path, cl: Centreline):
+    """Where a reference epoch measured span and crown (``sections --levels-from``): a function
+    of a source and a section giving its (crown_x, span_y_left, span_y_right), or None where
+    the reference has no such station (then the section's own extremes). Stations match by
+    ring, else by chainage within 1 mm (one frame, one spacing: the same chainages). The
+    reference must be cut in ``cl``'s frame: positions in another frame mean nothing here."""
+    ref = _read_sections(Path(path))
+    missing = [c for c in POSITIONS if c not in ref]
+    if missing:
+        raise InputFileError(path, "records no span and crown positions (cut by an older "
+                             "version)", "re-run sections on the reference epoch, then pass its "
+                             "sections.parquet")
+    frames, mine = _frames(ref), frame_id(cl)
+    if frames and frames != {mine}:
+        raise InputFileError(path, f"was cut in frame {', '.join(sorted(frames))}, this run in "
+                             f"{mine}", f"cut this scan with --centreline "
+                             f"{Path(path).parent / 'centreline.json'}")
+    tables = {}
+    for src, sub in ref.groupby("source", sort=False):
+        sub = sub.dropna(subset=["station"]).groupby("station", as_index=False).first()
+        tables[src] = sub
+    order = list(dict.fromkeys(["clean", *tables]))
+
+    def at(source: str, sec) -> tuple | None:
+        sub = tables.get(source)
+        if sub is None:
+            sub = next((tables[s] for s in order if s in tables), None)
+        if sub is None or not len(sub):
+            return None
+        if sec.ring is not None and "ring" in sub and sub.ring.notna().any():
+            hit = sub[sub.ring == sec.ring]
+        else:
+            hit = sub[(sub.station - sec.station).abs() <= 1e-3]
+        if hit.empty:
+            return None
+        return tuple(float(hit.iloc[0][c]) for c in POSITIONS)
+    return at
+
+
 def load_design_curve(path) -> DesignCurve | None:
     """The design profile of a YAML file as a curve (None without a file)."""
     if path is None:
@@ -86,6 +130,9 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
         rings = np.asarray(cloud.attributes[p.ring_field])[keep]
     sections = slice_sections(xyz[keep], cl, spacing=p.station_spacing, chainages=p.chainages,
                               rings=rings, thickness=p.thickness, min_points=p.min_points)
+    if p.levels_from is not None:         # span and crown where the reference measured them
+        at = reference_positions(p.levels_from, cl)
+        sections = [replace(sec, at=at(source, sec)) for sec in sections]
     mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
     if design is not None and design.align and design.shift == (0.0, 0.0):
         design = align_design(design, sections, mask)
@@ -353,6 +400,24 @@ def compare_epochs(p: CompareParams) -> dict:
     d_span, d_crown = col("span_new") - col("span_old"), col("crown_new") - col("crown_old")
     se_span = np.hypot(col("se_span_new"), col("se_span_old"))
     se_crown = np.hypot(col("se_crown_new"), col("se_crown_old"))
+    # measured at positions far apart (two epochs' own extremes of a nearly straight wall): the
+    # change would be the positions', not the tunnel's
+    moved = lambda c: (col(f"{c}_new") - col(f"{c}_old")).abs()  # noqa: E731
+    wall = np.fmax(moved("span_y_left"), moved("span_y_right"))
+    apart_span = (wall > POSITION_TOLERANCE).to_numpy()
+    apart_crown = (moved("crown_x") > POSITION_TOLERANCE).to_numpy()
+    note = np.array([
+        "; ".join(t for t, on in ((f"span not compared: walls measured {w:.2f} m apart in "
+                                   "height", a), (f"crown not compared: measured {c:.2f} m "
+                                                  "apart across", b)) if on)
+        for w, c, a, b in zip(wall, moved("crown_x"), apart_span, apart_crown)], dtype=object)
+    d_span, se_span = d_span.where(~apart_span), se_span.where(~apart_span)
+    d_crown, se_crown = d_crown.where(~apart_crown), se_crown.where(~apart_crown)
+    if apart_span.any() or apart_crown.any():
+        log.warning("%s: span or crown not compared at %d stations, measured at positions more "
+                    "than %.2f m apart in the two epochs; cut the later epoch with --levels-from "
+                    "%s to measure it where the earlier one was (inspect does)", p.new,
+                    int((apart_span | apart_crown).sum()), POSITION_TOLERANCE, p.old)
 
     def alert(change, se):
         return ((change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)).to_numpy()
@@ -379,7 +444,7 @@ def compare_epochs(p: CompareParams) -> dict:
         "se_dovalisation": se_dov,
         "span_old": col("span_old"), "span_new": col("span_new"), "d_span": d_span,
         "se_d_span": se_span, "crown_old": col("crown_old"), "crown_new": col("crown_new"),
-        "d_crown": d_crown, "se_d_crown": se_crown,
+        "d_crown": d_crown, "se_d_crown": se_crown, "span_crown_note": note,
         "alert": any_alert, "reason": reason,
     })
     path = write_table(conform(res, EPOCH_CHANGE), out / "epoch_change.parquet")
@@ -394,6 +459,7 @@ def compare_epochs(p: CompareParams) -> dict:
 
     summary = {"table": str(path), "stations": int(len(res)), "stations_fit_ok": int(len(ok)),
                "alerts": int(res.alert.sum()), "fit": fit, "frame_id": frame,
+               "span_crown_not_compared": int((apart_span | apart_crown).sum()),
                "max_abs_dr_mm": mm(ok.dr.abs(), np.max),
                "median_d_crown_mm": mm(res.d_crown, np.median),
                "median_d_span_mm": mm(res.d_span, np.median),

@@ -13,6 +13,12 @@ residual scatter.
 
 Values are NaN (never extrapolated) where the points do not reach the extreme: an open crown, a
 wall cut off by an excluded window, or too few points in the window.
+
+Between epochs: where a wall is nearly straight its outermost level is ill-defined, and two
+epochs measured at their own extremes may take the span metres apart (the change would be the
+levels', not the tunnel's). Given the reference epoch's positions (``at``), a later epoch whose own
+extreme lies more than ``POSITION_TOLERANCE`` from the reference's is measured at the reference's
+position instead (the same local fit, evaluated there), as a convergence target would be.
 """
 from __future__ import annotations
 
@@ -20,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SpanCrown", "measure_span_crown", "local_extreme"]
+__all__ = ["SpanCrown", "measure_span_crown", "local_extreme", "local_value",
+           "POSITION_TOLERANCE"]
 
 #: Fewest points a local fit takes, and the huber constant of its reweighting (in robust sigma).
 _MIN_POINTS = 12
@@ -28,6 +35,10 @@ _HUBER = 1.345
 WALL_DEGREE = 3
 #: A fitted curve that rises less than this across its window (m) is straight there.
 _STRAIGHT = 0.002
+#: A later epoch's own extreme further than this (m) from the reference epoch's position is
+#: measured at the reference's (``measure_span_crown(at=...)``); two tables whose positions lie
+#: further apart are not compared (``section_tables.compare_epochs``).
+POSITION_TOLERANCE = 0.5
 
 
 @dataclass
@@ -41,9 +52,15 @@ class SpanCrown:
     span_y_left: float = float("nan")
     span_y_right: float = float("nan")
 
+    #: True where a position came from the given reference (``at``): this section's own extreme
+    #: lay more than POSITION_TOLERANCE from the reference's, or could not be found
+    at_reference: bool = False
+
     def to_row(self) -> dict:
         return {"span": self.span, "se_span": self.se_span, "crown": self.crown,
-                "se_crown": self.se_crown}
+                "se_crown": self.se_crown, "crown_x": self.crown_x,
+                "span_y_left": self.span_y_left, "span_y_right": self.span_y_right,
+                "extremes_at_reference": self.at_reference}
 
 
 def _polyfit(u: np.ndarray, v: np.ndarray, degree: int, iterations: int = 6):
@@ -125,6 +142,27 @@ def local_extreme(u: np.ndarray, v: np.ndarray, centre: float, half_width: float
     return None
 
 
+def local_value(u: np.ndarray, v: np.ndarray, at: float, half_width: float,
+                degree: int = 2, near: float | None = None):
+    """The smooth curve v(u) at ``u = at``, from the points within ``half_width`` (and, with
+    ``near``, within ``near`` of the window's top value, as in :func:`local_extreme`): a robust
+    polynomial fit evaluated at the window's centre. None where the points do not reach both
+    sides of ``at`` (never extrapolated) or are too few. Returns (value, se)."""
+    sel = np.abs(u - at) <= half_width
+    if near is not None and sel.any():
+        sel &= v >= np.percentile(v[sel], 95) - near
+    if sel.sum() < _MIN_POINTS:
+        return None
+    uu = u[sel] - at
+    if uu.min() > -0.25 * half_width or uu.max() < 0.25 * half_width:
+        return None
+    fit = _polyfit(uu, v[sel], degree)
+    if fit is None:
+        return None
+    coef, cov = fit
+    return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0)))
+
+
 def _outermost_level(y: np.ndarray, x: np.ndarray, bin_m: float,
                      plateau: float = 0.003) -> float | None:
     """Height of the wall's outermost part: the bins (``bin_m`` tall) whose outermost (95th
@@ -152,12 +190,18 @@ def _outermost_level(y: np.ndarray, x: np.ndarray, bin_m: float,
                         np.median(ys[full[hi][0]:full[hi][1]])))
 
 
-def measure_span_crown(xy: np.ndarray, window: float | None = None) -> SpanCrown:
+def measure_span_crown(xy: np.ndarray, window: float | None = None,
+                       at: tuple[float, float, float] | None = None) -> SpanCrown:
     """Span and crown of the lining points ``xy`` (m, 2) of one section (x across, y up).
 
     ``window``: half-width (m) of the local fits; default 8 % of the section's width, within
     0.25-0.75 m (long enough to average the noise, short enough that a quadratic follows the
-    lining)."""
+    lining). ``at``: a reference epoch's positions (the crown's across-position, the left (-x)
+    and right (+x) walls' heights, m, section frame; NaN: none): each value is still measured at
+    this section's own extreme where that lies within POSITION_TOLERANCE of the reference's
+    (at an extreme the value is insensitive to the exact position: measured on ringo, own
+    extremes scatter 4x less between epochs than fixed positions), and at the reference's
+    position where it lies further (the other end of a nearly straight wall) or is not found."""
     out = SpanCrown()
     xy = np.asarray(xy, dtype=np.float64)
     xy = xy[np.all(np.isfinite(xy), axis=1)]
@@ -171,20 +215,35 @@ def measure_span_crown(xy: np.ndarray, window: float | None = None) -> SpanCrown
         return out
     w = window if window is not None else float(np.clip(0.08 * width, 0.25, 0.75))
     mid_x, mid_y = 0.5 * (x_lo + x_hi), 0.5 * (y_lo + y_hi)
+    given = [float(v) if at is not None and np.isfinite(v) else None
+             for v in (at if at is not None else (np.nan,) * 3)]
+
+    def settle(own, ref, at_ref):
+        """This section's own extreme, unless the reference's position is given and the own one
+        lies more than POSITION_TOLERANCE from it or cannot be found: then at the reference's."""
+        if ref is None or (own is not None and abs(own[2] - ref) <= POSITION_TOLERANCE):
+            return own
+        found = at_ref(ref)
+        out.at_reference = True
+        return None if found is None else (*found, ref)
+
     # crown: the roof above mid-height, about the across-position of its highest points
     roof = y > mid_y
     if roof.sum() >= _MIN_POINTS:
-        found = local_extreme(x[roof], y[roof], mid_x, w, near=0.5 * w)
+        found = settle(local_extreme(x[roof], y[roof], mid_x, w, near=0.5 * w), given[0],
+                       lambda c: local_value(x[roof], y[roof], c, w, near=0.5 * w))
         if found is not None:
             out.crown, out.se_crown, out.crown_x = found
     # span: each wall (the outer half on its side) about its widest level
     ends = []
-    for sign in (1.0, -1.0):
+    for sign, ref in ((1.0, given[2]), (-1.0, given[1])):
         side = sign * (x - mid_x) > 0.5 * 0.5 * width
-        level = _outermost_level(y[side], sign * x[side], bin_m=max(0.02, w / 10))
-        found = None if level is None else \
-            local_extreme(y[side], sign * x[side], level, w, degree=WALL_DEGREE, near=0.5 * w)
-        ends.append(found)
+        u, v = y[side], sign * x[side]
+        level = _outermost_level(u, v, bin_m=max(0.02, w / 10))
+        own = None if level is None else \
+            local_extreme(u, v, level, w, degree=WALL_DEGREE, near=0.5 * w)
+        ends.append(settle(own, ref, lambda lv, u=u, v=v: local_value(
+            u, v, lv, w, degree=WALL_DEGREE, near=0.5 * w)))
     if ends[0] is not None and ends[1] is not None:
         (r, se_r, yr), (l_neg, se_l, yl) = ends
         out.span, out.se_span = r + l_neg, float(np.hypot(se_r, se_l))

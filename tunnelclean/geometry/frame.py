@@ -19,7 +19,7 @@ from tunnelclean.errors import ConfigError, InputFileError
 from tunnelclean.geometry.axis import Centreline
 
 __all__ = ["frame_id", "load_alignment", "save_centreline", "check_on_reference",
-           "read_reference", "write_reference", "REFERENCE_DIR"]
+           "read_reference", "write_reference", "add_reference_levels", "REFERENCE_DIR", "LEVELS"]
 
 #: An alignment file larger than this is not a centreline (bytes).
 _MAX_BYTES = 50_000_000
@@ -159,9 +159,11 @@ def check_on_reference(reference: Centreline, own: Centreline, where: str,
             "(--alignment), or inspect it under another --tunnel name")
 
 
-#: The reference frame's folder under ``runs/<tunnel>/``: ``centreline.json`` and
-#: ``reference.json`` (where it came from, its frame id, the sections fit of the tunnel).
+#: The reference frame's folder under ``runs/<tunnel>/``: ``centreline.json``,
+#: ``reference.json`` (where it came from, its frame id, the sections fit of the tunnel) and
+#: ``sections.parquet`` (the first epoch's sections: where later epochs measure span and crown).
 REFERENCE_DIR = "reference"
+LEVELS = "sections.parquet"
 
 
 def read_reference(tunnel_dir) -> dict | None:
@@ -180,12 +182,15 @@ def read_reference(tunnel_dir) -> dict | None:
     if rec.get("frame_id") != frame_id(cl):
         raise InputFileError(cl_path, "does not match its reference.json (edited in place?)",
                              f"restore it, or remove {ref} to make a new reference")
-    return {**rec, "centreline": str(cl_path)}
+    levels = ref / LEVELS
+    return {**rec, "centreline": str(cl_path),
+            "levels": str(levels) if levels.is_file() else None}
 
 
-def write_reference(tunnel_dir, cl: Centreline, made_from: dict) -> dict:
+def write_reference(tunnel_dir, cl: Centreline, made_from: dict, levels=None) -> dict:
     """Make ``cl`` the tunnel's reference unless another run made one first (then that one is
-    returned: the first to publish wins, atomically). ``made_from`` says where it came from."""
+    returned: the first to publish wins, atomically). ``made_from`` says where it came from;
+    ``levels``: the sections.parquet whose span and crown positions later epochs measure at."""
     import os
     import tempfile
 
@@ -198,6 +203,10 @@ def write_reference(tunnel_dir, cl: Centreline, made_from: dict) -> dict:
         save_centreline(cl, tmp / "centreline.json")
         rec = {"frame_id": frame_id(cl), **made_from}
         (tmp / "reference.json").write_text(json.dumps(rec, indent=1))
+        if levels is not None:
+            import shutil
+
+            shutil.copyfile(levels, tmp / LEVELS)
         try:
             os.rename(tmp, ref)            # fails where another run published first
         except OSError:
@@ -208,3 +217,16 @@ def write_reference(tunnel_dir, cl: Centreline, made_from: dict) -> dict:
 
             shutil.rmtree(tmp, ignore_errors=True)
     return read_reference(tunnel_dir)
+
+
+def add_reference_levels(tunnel_dir, levels) -> bool:
+    """Give a reference made without them (by an older version) the span and crown positions
+    of ``levels`` (a sections.parquet cut in its frame); False where it already has some."""
+    from tunnelclean.io import atomic_path
+
+    dst = Path(tunnel_dir) / REFERENCE_DIR / LEVELS
+    if dst.exists():
+        return False
+    with atomic_path(dst) as tmp:
+        tmp.write_bytes(Path(levels).read_bytes())
+    return True

@@ -33,6 +33,9 @@ class Section:
     left: np.ndarray
     up: np.ndarray
     thickness: float
+    #: where span and crown are measured (crown across-position, left and right walls' heights,
+    #: m; a reference epoch's), or None: at this section's own extremes (geometry.extremes)
+    at: tuple[float, float, float] | None = None
 
 
 def stations_regular(cl: Centreline, spacing: float, s_min: float, s_max: float,
@@ -200,7 +203,7 @@ def _fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse, n_
         f = fit_ellipse(xy, robust=robust, min_points=min_points)
     row = f.to_row()
     # span and crown measured where they are, whatever the global fit (see geometry.extremes)
-    row.update(measure_span_crown(xy).to_row())
+    row.update(measure_span_crown(xy, at=sec.at).to_row())
     if row["status"] == "ok" and row["rmse"] > poor_rmse:
         row["status"] = "poor_fit"
     if fit in ("circle", "arcs"):

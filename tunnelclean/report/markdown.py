@@ -88,7 +88,11 @@ def inspection_markdown(record: dict, sec) -> str:
                      f"{cmp['stations']} stations{d}, {max_dr_text(cmp)}"
                      + "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
                                for k in ("d_span", "d_crown")
-                               if finite_number(cmp, f"max_abs_{k}_mm")))
+                               if finite_number(cmp, f"max_abs_{k}_mm"))
+                     + (f"; span or crown not compared at {cmp['span_crown_not_compared']} "
+                        "stations (the epochs measured them at positions more than 0.5 m apart: "
+                        "see `span_crown_note` in epoch_change.parquet)"
+                        if cmp.get("span_crown_not_compared") else ""))
     else:
         lines.append("- no earlier epoch of this tunnel to compare with")
     return "\n".join(lines) + "\n"
