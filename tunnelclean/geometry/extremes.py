@@ -199,8 +199,9 @@ def measure_span_crown(xy: np.ndarray, window: float | None = None,
     lining). ``at``: a reference epoch's positions (the crown's across-position, the left (-x)
     and right (+x) walls' heights, m, section frame; NaN: none): each value is still measured at
     this section's own extreme where that lies within POSITION_TOLERANCE of the reference's
-    (at an extreme the value is insensitive to the exact position: measured on ringo, own
-    extremes scatter 4x less between epochs than fixed positions), and at the reference's
+    (at an extreme the value is insensitive to the exact position: on ringo, own extremes
+    scatter several times less between epochs than fixed positions, see
+    benchmarks/bench_epochs_real.py), and at the reference's
     position where it lies further (the other end of a nearly straight wall) or is not found."""
     out = SpanCrown()
     xy = np.asarray(xy, dtype=np.float64)
