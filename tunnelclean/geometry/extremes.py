@@ -86,6 +86,19 @@ def _polyfit(u: np.ndarray, v: np.ndarray, degree: int, iterations: int = 6):
     return coef, s2 * inv
 
 
+def _window(u, v, centre, half_width, near):
+    """The points of a local fit: within ``half_width`` of ``centre`` (and, with ``near``,
+    within ``near`` of the window's top value), or None where fewer than the fit takes; and
+    whether they reach both sides of the centre (else its value would be extrapolated)."""
+    sel = np.abs(u - centre) <= half_width
+    if near is not None and sel.any():
+        sel &= v >= np.percentile(v[sel], 95) - near
+    if sel.sum() < _MIN_POINTS:
+        return None, False
+    uu = u[sel] - centre
+    return sel, bool(uu.min() <= -0.25 * half_width and uu.max() >= 0.25 * half_width)
+
+
 def local_extreme(u: np.ndarray, v: np.ndarray, centre: float, half_width: float,
                   degree: int = 2, near: float | None = None, moves: int = 3):
     """The largest value of a smooth curve v(u) near ``centre`` from the points within
@@ -99,14 +112,11 @@ def local_extreme(u: np.ndarray, v: np.ndarray, centre: float, half_width: float
     The standard error follows from the coefficients' covariance: at an interior maximum the
     value's gradient is (1, u*, u*^2, ...) (the maximum does not move to first order)."""
     for attempt in range(moves + 1):
-        sel = np.abs(u - centre) <= half_width
-        if near is not None and sel.any():
-            sel &= v >= np.percentile(v[sel], 95) - near
-        if sel.sum() < _MIN_POINTS:
+        sel, two_sided = _window(u, v, centre, half_width, near)
+        if sel is None:
             return None
         uu = u[sel] - centre
-        # the window needs points on both sides of its centre, or the extreme is extrapolated
-        if uu.min() > -0.25 * half_width or uu.max() < 0.25 * half_width:
+        if not two_sided:
             if attempt == 0:
                 centre = float(np.median(u[sel]))
                 continue
@@ -148,15 +158,10 @@ def local_value(u: np.ndarray, v: np.ndarray, at: float, half_width: float,
     ``near``, within ``near`` of the window's top value, as in :func:`local_extreme`): a robust
     polynomial fit evaluated at the window's centre. None where the points do not reach both
     sides of ``at`` (never extrapolated) or are too few. Returns (value, se)."""
-    sel = np.abs(u - at) <= half_width
-    if near is not None and sel.any():
-        sel &= v >= np.percentile(v[sel], 95) - near
-    if sel.sum() < _MIN_POINTS:
+    sel, two_sided = _window(u, v, at, half_width, near)
+    if sel is None or not two_sided:
         return None
-    uu = u[sel] - at
-    if uu.min() > -0.25 * half_width or uu.max() < 0.25 * half_width:
-        return None
-    fit = _polyfit(uu, v[sel], degree)
+    fit = _polyfit(u[sel] - at, v[sel], degree)
     if fit is None:
         return None
     coef, cov = fit
