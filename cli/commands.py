@@ -230,7 +230,7 @@ def train(
                  "frame": frame}
         if num_points:
             model["num_points"] = num_points
-    model.update(_network_options(network_option or [], params.network))
+    model.update(_network_options(network_option or [], params.network, params.preset))
     params.model = model
     if engine == "prefect":
         with _quiet_flow(False, None):      # the epochs' lines are tunnelclean's own
@@ -366,10 +366,11 @@ def _json_or_text(text: str):
         return text
 
 
-def _network_options(items: list[str], network: str) -> dict:
+def _network_options(items: list[str], network: str, preset: str = "cpu") -> dict:
     """``["n_theta=256", "widths=16,32,64"]`` -> {"n_theta": 256, "widths": [16, 32, 64]},
-    checked against the network's configuration (unknown fields and bad values refused)."""
-    from tunnelclean_schemas.model import ModelConfig, UnrolledConfig
+    checked against the network's configuration (unknown fields and bad values refused; for
+    RandLA-Net on top of ``preset``, the configuration training will build)."""
+    from tunnelclean_schemas.model import MODEL_PRESETS, ModelConfig, UnrolledConfig
 
     cls = UnrolledConfig if network == "unrolled" else ModelConfig
     fields = {k: f for k, f in cls.model_fields.items() if k not in ("network", "num_classes")}
@@ -387,7 +388,15 @@ def _network_options(items: list[str], network: str) -> dict:
         out[key] = ([_json_or_text(v.strip()) for v in text.split(",") if v.strip()]
                     if "," in text or listed else _json_or_text(text))
     if out:       # bad values: one line now, not after the training data are loaded
-        cls.model_validate({**out, "num_classes": 4})
+        base = MODEL_PRESETS[preset] if cls is ModelConfig else {}
+        try:
+            cls.model_validate({**base, **out, "num_classes": 4})
+        except ValueError as exc:
+            said = exc.errors()[0]["msg"] if hasattr(exc, "errors") else str(exc)
+            raise TunnelcleanError(
+                f"--network-option {', '.join(items)}: {said.removeprefix('Value error, ')}"
+                + (f" (preset {preset}: {', '.join(f'{k} {v}' for k, v in base.items())})"
+                   if base else "")) from None
     return out
 
 

@@ -133,10 +133,18 @@ def test_train_takes_each_networks_own_options_from_its_configuration(monkeypatc
     assert got["params"].model == {"n_theta": 256, "widths": [16, 32, 64], "head": [32],
                                    "env_sharp": False}
     got.clear()
-    r = CliRunner().invoke(app, base[:-2] + ["--network-option", "dims=8,16,32,64,128"])
+    r = CliRunner().invoke(app, base[:-2] + ["--network-option", "dims=8,16,32,64"])
     assert r.exit_code == 0, r.output
-    assert got["params"].model["dims"] == [8, 16, 32, 64, 128]
+    assert got["params"].model["dims"] == [8, 16, 32, 64]
     assert got["params"].model["aggregator"] == "lfa"          # RandLA-Net's panel still counts
+    # checked against the preset training builds on: the default cpu preset has 4 ratios
+    got.clear()
+    five = ["--network-option", "dims=8,16,32,64,128"]
+    r = CliRunner().invoke(app, base[:-2] + five)
+    assert r.exit_code == 2 and not got and "ratios [4, 4, 4, 4]" in r.output, r.output
+    assert "preset cpu" in r.output and len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(app, base[:-2] + five + ["--preset", "paper"])
+    assert r.exit_code == 0 and got["params"].model["dims"] == [8, 16, 32, 64, 128], r.output
     for bad, says in (("n_theta", "FIELD=VALUE"), ("dims=8", "not a field of the unrolled"),
                       ("n_theta=abc", "n_theta")):
         got.clear()
