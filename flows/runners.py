@@ -43,8 +43,9 @@ def local_cluster_kwargs(workers: int | None = None) -> dict:
 
             raise ConfigError(f"${DASHBOARD_ENV}={asked} asks for a Dask dashboard, which needs "
                              "bokeh: pip install 'bokeh>=3.1', or unset the variable") from None
+    # the workers leave Ctrl-C to this process (tunnelclean.processes: no traceback per worker)
     return {"n_workers": local_workers(workers), "threads_per_worker": 1, "processes": True,
-            "dashboard_address": asked or None,
+            "dashboard_address": asked or None, "preload": ["tunnelclean.processes"],
             "scheduler_kwargs": {"dashboard_address": asked or ":0"}}
 
 

@@ -71,6 +71,13 @@ def spawn_tied(args: list[str], **kw) -> subprocess.Popen:
     return subprocess.Popen(args, preexec_fn=_parent_death_signal(), **kw)
 
 
+def spawn_server(args: list[str], **kw) -> subprocess.Popen:
+    """:func:`spawn_tied` in a session of its own: a terminal's Ctrl-C (SIGINT to the command's
+    process group) must not stop the server while the run it serves still reports its end (the
+    run's last API calls then failed into a traceback and a hang); :func:`api_server` stops it."""
+    return spawn_tied(args, start_new_session=True, **kw)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -130,7 +137,7 @@ def api_server(timeout_s: float | None = None,
         notify(f"starting the local Prefect server at {url} (log: {log_path}); set "
                "PREFECT_API_URL to use a running server instead")
     with open(log_path, "ab") as log:
-        proc = spawn_tied([sys.executable, "-m", "prefect", "server", "start", "--host",
+        proc = spawn_server([sys.executable, "-m", "prefect", "server", "start", "--host",
                            "127.0.0.1", "--port", str(port), "--no-ui", "--analytics-off"],
                           stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                           env=dict(os.environ, PREFECT_SERVER_ANALYTICS_ENABLED="false"))

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ from tunnelclean.io import atomic_path, read
 from tunnelclean.io.tables import write_table
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
+from tunnelclean.processes import spawn_pool
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.methods import parse_token
@@ -117,7 +117,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     rows, preds = [], {}
     groups = _files(p)
-    pool = ProcessPoolExecutor(max_workers=1, max_tasks_per_child=1) if p.isolate else None
+    pool = spawn_pool(1, max_tasks_per_child=1) if p.isolate else None
     try:
         for gname, files in groups.items():
             truths = [to_idx(read(f).attributes["classification"]) for f in files]

@@ -118,14 +118,15 @@ def fit_sections(sections: list[Section], fit: str = "circle", robust: str | Non
     total = len(sections)
     if n > 1:
         import concurrent.futures as cf
-        import multiprocessing as mp
+
+        from tunnelclean.processes import spawn_pool, stopped_on_error
 
         # batches of consecutive stations, a few per worker, so the progress moves as they end
         size = max(1, min(8, total // (4 * n)))
         starts = range(0, total, size)
         rows = [None] * total
         # spawn, not fork: the caller may hold threads (a Prefect flow, a Dask client)
-        with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+        with stopped_on_error(spawn_pool(n)) as pool:
             jobs = {pool.submit(_fit_rows, sections[a:a + size], args): a for a in starts}
             done = 0
             for job in cf.as_completed(jobs):

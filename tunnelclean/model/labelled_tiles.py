@@ -158,8 +158,7 @@ def load_tiles(files: list[Path], scheme: ClassScheme, voxel: float, features: l
     jobs = [(str(p), scheme, voxel, features, labels_spec) for p in files]
     if workers <= 1 or len(jobs) <= 1:
         return [_load_one(j) for j in jobs]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from tunnelclean.processes import spawn_pool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    with spawn_pool(workers) as ex:
         return list(ex.map(_load_one, jobs))

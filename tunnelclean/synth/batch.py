@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 
@@ -157,9 +156,9 @@ def synthesize_local(params: SynthesizeParams, progress=None) -> dict:
             if progress:
                 progress(records[-1])
     else:
-        import multiprocessing as mp
+        from tunnelclean.processes import spawn_pool
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        with spawn_pool(workers) as ex:
             for rec in ex.map(_one, jobs):
                 records.append(rec)
                 if progress:
