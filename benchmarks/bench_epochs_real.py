@@ -6,11 +6,11 @@ down by ``--settle`` x sin(phi), phi the angle about the section's springline ce
 springlines, the full settlement at the apex). Truth: d_crown = -settle at the apex, d_span 0.
 Both epochs go through ``tunnelclean inspect --engine local`` into one runs folder (the default
 model, the second epoch in the first's frame, span and crown where the first measured them when
-its own extreme lies further than 0.5 m), and the comparison is printed.
+its own extreme lies further than 0.25 m), and the comparison is printed.
 
 Then, on the same labelled clouds and stations, the choice of where a later epoch measures span
 and crown: at its own extremes, at the first epoch's positions throughout, or (the product's
-rule) its own unless further than 0.5 m from the first's. Changes in mm against the truth.
+rule) its own unless further than 0.25 m from the first's. Changes in mm against the truth.
 
     python benchmarks/bench_epochs_real.py [--scan ../shared/data/real/ringo.laz] [--settle 0.005]
         [--spacing 2] [--out out/bench_epochs_real]
@@ -69,7 +69,7 @@ def _mm(v) -> str:
 
 def positions(runs: Path, spacing: float, settle: float) -> None:
     """Own extremes, fixed first-epoch positions, and the product's rule, on the same slabs."""
-    from tunnelclean.geometry.extremes import (POSITION_TOLERANCE, WALL_DEGREE, local_value,
+    from tunnelclean.geometry.extremes import (MEASURE_TOLERANCE, WALL_DEGREE, local_value,
                                                measure_span_crown)
     from tunnelclean.geometry.frame import load_alignment
     from tunnelclean.geometry.sections import slice_sections
@@ -113,11 +113,11 @@ def positions(runs: Path, spacing: float, settle: float) -> None:
     print(f"\nwhere a later epoch measures (the same {len(r)} stations of both labelled clouds; "
           f"truth d_span 0, d_crown {-1000 * settle:+.1f} mm at the apex):")
     for name, k in (("own extremes", 2), ("first epoch's positions", 4),
-                    (f"own unless > {POSITION_TOLERANCE} m away (the product)", 6)):
+                    (f"own unless > {MEASURE_TOLERANCE} m away (the product)", 6)):
         print(f"  {name}:\n    d_span  {_mm(r[:, k] - r[:, 0])}\n"
               f"    d_crown {_mm(r[:, k + 1] - r[:, 1])}")
-    print(f"  wall levels moved more than {POSITION_TOLERANCE} m (own extremes): "
-          f"{int(np.sum(r[:, 8] > POSITION_TOLERANCE))} stations; stations where the rule "
+    print(f"  wall levels moved more than {MEASURE_TOLERANCE} m (own extremes): "
+          f"{int(np.sum(r[:, 8] > MEASURE_TOLERANCE))} stations; stations where the rule "
           f"measured at one of the first epoch's positions (own extreme too far, or not found): "
           f"{int(np.nansum(r[:, 9]))}")
 

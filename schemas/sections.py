@@ -51,7 +51,7 @@ class SectionsParams(Strict):
     levels_from: InputFile | None = Field(
         None, description="sections.parquet of the reference epoch, cut in the same frame "
         "(--centreline): where this scan's own extreme (a wall's widest level, the crown's apex) "
-        "lies more than 0.5 m from the reference's, measure there instead (a nearly straight "
+        "lies more than 0.25 m from the reference's, measure there instead (a nearly straight "
         "wall), so that both epochs measure one chord")
     up: UpAxis = Field("z", description=UP_HELP)
     curved: Literal["auto", "yes", "no"] = Field("auto", description="fit a curved axis: auto, "

@@ -111,6 +111,59 @@ def test_a_later_epoch_is_measured_where_the_reference_was(seed):
     assert not kept.at_reference and kept.span == measure_span_crown(xy_s).span
 
 
+def _bumped_box(level, size=0.005):
+    """The box profile with both walls out by ``size`` in a bump 0.6 m tall about ``level``:
+    each wall is widest there."""
+    from tunnelclean.synth.deformed import DeformedProfile
+
+    base = deformed_profile("box")
+    xy = base.xy.copy()
+    w = np.clip(np.abs(xy[:, 0]) - 3.0, 0.0, 1.0) ** 2
+    xy[:, 0] += np.sign(xy[:, 0]) * w * size * np.exp(-0.5 * ((xy[:, 1] - level) / 0.3) ** 2)
+    return DeformedProfile(xy, base.spring, base.crown, float(np.ptp(xy[:, 0])))
+
+
+def test_any_two_later_epochs_measured_against_one_reference_are_compared():
+    """Epochs 2 and 3 compare with each other, not with the reference: their widest levels 0.42 m
+    below and above the reference's (0.84 m apart) must not leave their span uncompared, so each
+    measures at the reference's level once its own lies more than MEASURE_TOLERANCE away."""
+    from tunnelclean.geometry.extremes import MEASURE_TOLERANCE, POSITION_TOLERANCE
+
+    rng = np.random.default_rng(7)
+    a = measure_span_crown(_section(_bumped_box(2.5), rng))
+    assert abs(a.span_y_right - 2.5) < 0.1
+    at = (a.crown_x, a.span_y_left, a.span_y_right)
+    later = [measure_span_crown(_section(_bumped_box(2.5 + d), rng), at=at) for d in (-0.42, 0.42)]
+    for m in later:
+        assert m.at_reference and m.span_y_right == a.span_y_right
+    assert abs(later[0].span_y_left - later[1].span_y_left) <= POSITION_TOLERANCE
+    near = measure_span_crown(_section(_bumped_box(2.5 + 0.5 * MEASURE_TOLERANCE), rng), at=at)
+    # within the tolerance: its own widest level (the flat roof's crown may take the reference's)
+    assert near.span_y_right != a.span_y_right
+    assert abs(near.span_y_right - (2.5 + 0.5 * MEASURE_TOLERANCE)) < 0.1
+
+
+def test_a_reference_does_not_adopt_a_table_without_positions(tmp_path):
+    import pyarrow as pa
+
+    from tunnelclean.geometry.frame import LEVELS, REFERENCE_DIR, records_positions, \
+        write_reference
+
+    old = tmp_path / "old.parquet"
+    pq.write_table(pa.table({"station": [1.0], "span": [8.0]}), old)
+    assert not records_positions(old) and not records_positions(tmp_path / "missing.parquet")
+    cl = load_alignment(_write_axis(tmp_path / "axis.csv"))
+    (tmp_path / "t").mkdir()
+    write_reference(tmp_path / "t", cl, {"made_from": "test"}, levels=old)
+    assert (tmp_path / "t" / REFERENCE_DIR / "centreline.json").is_file()
+    assert not (tmp_path / "t" / REFERENCE_DIR / LEVELS).exists()
+
+
+def _write_axis(path):
+    path.write_text("0 0 0\n10 0 0\n")
+    return path
+
+
 def _box_epoch(path, profile, seed):
     rng = np.random.default_rng(seed)
     xyz, lining = tunnel_points(profile, 2.0, 0.01, 0.001, rng, floor=True)

@@ -3,6 +3,7 @@ per-class IoU, noise precision/recall, confusion matrices, wall time and peak me
 side-by-side figures of truth against each method's labels."""
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -16,7 +17,7 @@ from tunnelclean.io import atomic_path, read
 from tunnelclean.io.tables import write_table
 from tunnelclean.labels import get_scheme, parse_labels
 from tunnelclean.metrics import confusion, scores
-from tunnelclean.processes import spawn_pool
+from tunnelclean.processes import spawn_pool, stopped_on_error
 from tunnelclean_schemas.denoise import DenoiseParams
 from tunnelclean_schemas.evaluate import EvaluateParams
 from tunnelclean_schemas.methods import parse_token
@@ -118,7 +119,7 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
     rows, preds = [], {}
     groups = _files(p)
     pool = spawn_pool(1, max_tasks_per_child=1) if p.isolate else None
-    try:
+    with stopped_on_error(pool) if pool else contextlib.nullcontext():
         for gname, files in groups.items():
             truths = [to_idx(read(f).attributes["classification"]) for f in files]
             _warn_unlabelled(files, truths, p.labels)
@@ -156,9 +157,6 @@ def evaluate(p: EvaluateParams, progress=None) -> dict:
             if p.figures and len(files) == 1:
                 _figures(files[0], truths[0], {label(m, p.models): preds[(gname, m)] for m in p.methods},
                          scheme, out / f"sidebyside_{gname}.png")
-    finally:
-        if pool:
-            pool.shutdown()
     df = pd.DataFrame(rows)
     write_table(conform(df, EVALUATION), out / "evaluation.parquet")
     with atomic_path(out / "evaluation.csv") as tmp:

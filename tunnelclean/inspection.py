@@ -36,6 +36,7 @@ from tunnelclean.io.common import check_room, strict_json
 from tunnelclean.io.publish import space_needed
 from tunnelclean.progress import reporting
 from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.tables import SECTIONS
 
 __all__ = ["run_inspection", "InspectionSteps", "LocalSteps", "SectionsRequest", "find_previous",
            "reference_frame", "sections_request", "place", "names_for", "lining_codes",
@@ -135,7 +136,7 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
     there is one, after checking the scan lies on it; else this run's alignment or own axis,
     which becomes the reference once the run's sections are done (``new``: True)."""
     from tunnelclean.geometry.frame import (check_on_reference, frame_id, load_alignment,
-                                            read_reference)
+                                            read_reference, records_positions)
 
     own = load_alignment(own_centreline)
     ref = read_reference(tunnel_dir)
@@ -152,7 +153,8 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
         check_on_reference(cl, own, str(params.input))
         frame = {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": params.fit,
                  "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False,
-                 "levels": ref.get("levels")}
+                 "levels": ref.get("levels") if ref.get("levels") and
+                 records_positions(ref["levels"]) else None}
         if params.fit == "auto" and ref.get("fit"):
             # every epoch takes the fit the first one chose, and says so (not "as asked")
             frame["fit"] = ref["fit"]
@@ -200,7 +202,8 @@ def sections_request(params: InspectParams, res: DenoiseRun, clean: Path, scan: 
                  {**{k: file_hash(v) if k in ("design", "levels_from") else v
                      for k, v in sec.items()
                      if k not in ("input", "compare_with", "centreline")},
-                  "frame_id": frame["frame_id"]})
+                  "frame_id": frame["frame_id"],
+                  "columns": SECTIONS.names})    # a cached table of another layout is not this one
     return SectionsRequest(sec, key)
 
 

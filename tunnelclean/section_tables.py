@@ -133,6 +133,10 @@ def _fits_for(p: SectionsParams, path: Path, source: str, cl: Centreline, run_id
     if p.levels_from is not None:         # span and crown where the reference measured them
         at = reference_positions(p.levels_from, cl)
         sections = [replace(sec, at=at(source, sec)) for sec in sections]
+        if sections and all(sec.at is None for sec in sections):
+            log.warning("%s: none of its %d stations is one of %s's (another spacing, or rings "
+                        "against chainages?): span and crown at this scan's own extremes", path,
+                        len(sections), p.levels_from)
     mask = (lambda sec: angle_mask(sec.xy, p.exclude_angles)) if p.exclude_angles else None
     if design is not None and design.align and design.shift == (0.0, 0.0):
         design = align_design(design, sections, mask)

@@ -17,8 +17,10 @@ wall cut off by an excluded window, or too few points in the window.
 Between epochs: where a wall is nearly straight its outermost level is ill-defined, and two
 epochs measured at their own extremes may take the span metres apart (the change would be the
 levels', not the tunnel's). Given the reference epoch's positions (``at``), a later epoch whose own
-extreme lies more than ``POSITION_TOLERANCE`` from the reference's is measured at the reference's
-position instead (the same local fit, evaluated there), as a convergence target would be.
+extreme lies more than ``MEASURE_TOLERANCE`` (0.25 m) from the reference's is measured at the
+reference's position instead (the same local fit, evaluated there), as a convergence target
+would be; any two epochs so measured lie within ``POSITION_TOLERANCE`` (0.5 m) of each other,
+the distance beyond which ``compare`` does not difference them.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["SpanCrown", "measure_span_crown", "local_extreme", "local_value",
-           "POSITION_TOLERANCE"]
+           "POSITION_TOLERANCE", "MEASURE_TOLERANCE"]
 
 #: Fewest points a local fit takes, and the huber constant of its reweighting (in robust sigma).
 _MIN_POINTS = 12
@@ -35,10 +37,13 @@ _HUBER = 1.345
 WALL_DEGREE = 3
 #: A fitted curve that rises less than this across its window (m) is straight there.
 _STRAIGHT = 0.002
-#: A later epoch's own extreme further than this (m) from the reference epoch's position is
-#: measured at the reference's (``measure_span_crown(at=...)``); two tables whose positions lie
-#: further apart are not compared (``section_tables.compare_epochs``).
+#: Two epochs' values measured at positions further apart than this (m) are not compared
+#: (``section_tables.compare_epochs``): they would be different chords.
 POSITION_TOLERANCE = 0.5
+#: A later epoch's own extreme further than this (m) from the reference epoch's position is
+#: measured at the reference's (``measure_span_crown(at=...)``). Half the above: any two later
+#: epochs measured against one reference then lie within POSITION_TOLERANCE of each other.
+MEASURE_TOLERANCE = 0.5 * POSITION_TOLERANCE
 
 
 @dataclass
@@ -52,8 +57,8 @@ class SpanCrown:
     span_y_left: float = float("nan")
     span_y_right: float = float("nan")
 
-    #: True where a position came from the given reference (``at``): this section's own extreme
-    #: lay more than POSITION_TOLERANCE from the reference's, or could not be found
+    #: True where a value was measured at the given reference's position (``at``): this
+    #: section's own extreme lay more than MEASURE_TOLERANCE from it, or could not be found
     at_reference: bool = False
 
     def to_row(self) -> dict:
@@ -203,7 +208,7 @@ def measure_span_crown(xy: np.ndarray, window: float | None = None,
     0.25-0.75 m (long enough to average the noise, short enough that a quadratic follows the
     lining). ``at``: a reference epoch's positions (the crown's across-position, the left (-x)
     and right (+x) walls' heights, m, section frame; NaN: none): each value is still measured at
-    this section's own extreme where that lies within POSITION_TOLERANCE of the reference's
+    this section's own extreme where that lies within MEASURE_TOLERANCE of the reference's
     (at an extreme the value is insensitive to the exact position: on ringo, own extremes
     scatter several times less between epochs than fixed positions, see
     benchmarks/bench_epochs_real.py), and at the reference's
@@ -226,12 +231,14 @@ def measure_span_crown(xy: np.ndarray, window: float | None = None,
 
     def settle(own, ref, at_ref):
         """This section's own extreme, unless the reference's position is given and the own one
-        lies more than POSITION_TOLERANCE from it or cannot be found: then at the reference's."""
-        if ref is None or (own is not None and abs(own[2] - ref) <= POSITION_TOLERANCE):
+        lies more than MEASURE_TOLERANCE from it or cannot be found: then at the reference's."""
+        if ref is None or (own is not None and abs(own[2] - ref) <= MEASURE_TOLERANCE):
             return own
         found = at_ref(ref)
+        if found is None:
+            return None
         out.at_reference = True
-        return None if found is None else (*found, ref)
+        return (*found, ref)
 
     # crown: the roof above mid-height, about the across-position of its highest points
     roof = y > mid_y
@@ -250,8 +257,13 @@ def measure_span_crown(xy: np.ndarray, window: float | None = None,
             local_extreme(u, v, level, w, degree=WALL_DEGREE, near=0.5 * w)
         ends.append(settle(own, ref, lambda lv, u=u, v=v: local_value(
             u, v, lv, w, degree=WALL_DEGREE, near=0.5 * w)))
+    # each wall's height where it was found (a later epoch keeps it, also where the other wall
+    # was cut off), the span where both were
+    if ends[0] is not None:
+        out.span_y_right = ends[0][2]
+    if ends[1] is not None:
+        out.span_y_left = ends[1][2]
     if ends[0] is not None and ends[1] is not None:
-        (r, se_r, yr), (l_neg, se_l, yl) = ends
+        (r, se_r, _), (l_neg, se_l, _) = ends
         out.span, out.se_span = r + l_neg, float(np.hypot(se_r, se_l))
-        out.span_y_right, out.span_y_left = yr, yl
     return out

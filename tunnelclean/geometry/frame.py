@@ -19,7 +19,8 @@ from tunnelclean.errors import ConfigError, InputFileError
 from tunnelclean.geometry.axis import Centreline
 
 __all__ = ["frame_id", "load_alignment", "save_centreline", "check_on_reference",
-           "read_reference", "write_reference", "add_reference_levels", "REFERENCE_DIR", "LEVELS"]
+           "read_reference", "write_reference", "add_reference_levels", "records_positions",
+           "REFERENCE_DIR", "LEVELS"]
 
 #: An alignment file larger than this is not a centreline (bytes).
 _MAX_BYTES = 50_000_000
@@ -203,7 +204,7 @@ def write_reference(tunnel_dir, cl: Centreline, made_from: dict, levels=None) ->
         save_centreline(cl, tmp / "centreline.json")
         rec = {"frame_id": frame_id(cl), **made_from}
         (tmp / "reference.json").write_text(json.dumps(rec, indent=1))
-        if levels is not None:
+        if levels is not None and records_positions(levels):
             import shutil
 
             shutil.copyfile(levels, tmp / LEVELS)
@@ -219,13 +220,25 @@ def write_reference(tunnel_dir, cl: Centreline, made_from: dict, levels=None) ->
     return read_reference(tunnel_dir)
 
 
+def records_positions(sections) -> bool:
+    """Whether a sections.parquet records where span and crown were measured (a table of an
+    older version does not: a reference must not adopt it, or every later epoch is refused)."""
+    import pyarrow.parquet as pq
+
+    try:
+        names = set(pq.read_schema(sections).names)
+    except (OSError, ValueError):
+        return False
+    return {"crown_x", "span_y_left", "span_y_right"} <= names
+
+
 def add_reference_levels(tunnel_dir, levels) -> bool:
     """Give a reference made without them (by an older version) the span and crown positions
     of ``levels`` (a sections.parquet cut in its frame); False where it already has some."""
     from tunnelclean.io import atomic_path
 
     dst = Path(tunnel_dir) / REFERENCE_DIR / LEVELS
-    if dst.exists():
+    if dst.exists() or not records_positions(levels):
         return False
     with atomic_path(dst) as tmp:
         tmp.write_bytes(Path(levels).read_bytes())

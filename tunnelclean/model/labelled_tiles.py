@@ -158,7 +158,7 @@ def load_tiles(files: list[Path], scheme: ClassScheme, voxel: float, features: l
     jobs = [(str(p), scheme, voxel, features, labels_spec) for p in files]
     if workers <= 1 or len(jobs) <= 1:
         return [_load_one(j) for j in jobs]
-    from tunnelclean.processes import spawn_pool
+    from tunnelclean.processes import spawn_pool, stopped_on_error
 
-    with spawn_pool(workers) as ex:
+    with stopped_on_error(spawn_pool(workers)) as ex:
         return list(ex.map(_load_one, jobs))

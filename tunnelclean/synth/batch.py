@@ -156,9 +156,9 @@ def synthesize_local(params: SynthesizeParams, progress=None) -> dict:
             if progress:
                 progress(records[-1])
     else:
-        from tunnelclean.processes import spawn_pool
+        from tunnelclean.processes import spawn_pool, stopped_on_error
 
-        with spawn_pool(workers) as ex:
+        with stopped_on_error(spawn_pool(workers)) as ex:
             for rec in ex.map(_one, jobs):
                 records.append(rec)
                 if progress:
