@@ -14,7 +14,7 @@ from tunnelclean.errors import InputFileError, OutputExistsError, naming
 from tunnelclean.geometry.axis import (Centreline, axis_sample_step, fit_centreline,
                                        steep_axis_note)
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
-from tunnelclean.geometry.extremes import POSITION_TOLERANCE
+from tunnelclean.geometry.extremes import POSITION_TOLERANCE, POSITIONS
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
 from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
@@ -52,9 +52,6 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
     # the same axis sample and fit as denoise, so sections and denoise agree on the axis
     with naming(p.input):
         return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
-
-
-POSITIONS = ("crown_x", "span_y_left", "span_y_right")
 
 
 def reference_positions(path, cl: Centreline):

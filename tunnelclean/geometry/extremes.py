@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["SpanCrown", "measure_span_crown", "local_extreme", "local_value",
-           "POSITION_TOLERANCE", "MEASURE_TOLERANCE"]
+           "POSITION_TOLERANCE", "MEASURE_TOLERANCE", "POSITIONS"]
 
 #: Fewest points a local fit takes, and the huber constant of its reweighting (in robust sigma).
 _MIN_POINTS = 12
@@ -44,6 +44,9 @@ POSITION_TOLERANCE = 0.5
 #: measured at the reference's (``measure_span_crown(at=...)``). Half the above: any two later
 #: epochs measured against one reference then lie within POSITION_TOLERANCE of each other.
 MEASURE_TOLERANCE = 0.5 * POSITION_TOLERANCE
+#: The sections table's columns of where span and crown were measured (``SpanCrown.to_row``),
+#: in the order of ``measure_span_crown(at=...)``.
+POSITIONS = ("crown_x", "span_y_left", "span_y_right")
 
 
 @dataclass

@@ -225,11 +225,13 @@ def records_positions(sections) -> bool:
     older version does not: a reference must not adopt it, or every later epoch is refused)."""
     import pyarrow.parquet as pq
 
+    from tunnelclean.geometry.extremes import POSITIONS
+
     try:
         names = set(pq.read_schema(sections).names)
     except (OSError, ValueError):
         return False
-    return {"crown_x", "span_y_left", "span_y_right"} <= names
+    return set(POSITIONS) <= names
 
 
 def add_reference_levels(tunnel_dir, levels) -> bool:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tunnelclean.geometry.extremes import POSITION_TOLERANCE
+
 __all__ = ["read_sections", "qa_line", "inspection_markdown", "section_rows", "SECTION_COLUMNS",
            "code"]
 
@@ -90,8 +92,9 @@ def inspection_markdown(record: dict, sec) -> str:
                                for k in ("d_span", "d_crown")
                                if finite_number(cmp, f"max_abs_{k}_mm"))
                      + (f"; span or crown not compared at {cmp['span_crown_not_compared']} "
-                        "stations (the epochs measured them at positions more than 0.5 m apart: "
-                        "see `span_crown_note` in epoch_change.parquet)"
+                        "stations (the epochs measured them at positions more than "
+                        f"{POSITION_TOLERANCE:g} m apart: see `span_crown_note` in "
+                        "epoch_change.parquet)"
                         if cmp.get("span_crown_not_compared") else ""))
     else:
         lines.append("- no earlier epoch of this tunnel to compare with")
