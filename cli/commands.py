@@ -29,6 +29,13 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Clean tunnel point clouds and measure lining deformation.")
 
 
+def strict_json(obj) -> str:
+    """A command's result on stdout as JSON every reader parses (NaN written as null)."""
+    from tunnelclean.io.common import strict_json as dumps
+
+    return dumps(obj)
+
+
 def _usage_error_line(exc) -> None:
     """A mistyped command line (a missing option, a value of the wrong type, an unknown
     option) as one ``error:`` line, as every other bad input, instead of Typer's usage box."""
@@ -187,8 +194,7 @@ def synthesize(
                 f"  [{i}/{total}] {text}", err=True)) as step:
             summary = synthesize_local(params, progress=lambda r: step(
                 params.n, f"{Path(r['laz']).name}: {r['n_points']:,} points"))
-    typer.echo(json.dumps({k: summary[k] for k in ("n", "total_points", "dataset_hash", "wall_s")},
-                          indent=1))
+    typer.echo(strict_json({k: summary[k] for k in ("n", "total_points", "dataset_hash", "wall_s")}))
 
 
 _FIELD_DEFAULT = object()
@@ -246,7 +252,7 @@ def train(
             f"epoch {r['epoch']:3d}  loss {r['train_loss']:.4f}  train mIoU {r['train_miou']:.4f}  "
             f"val mIoU {r['val_miou']:.4f}  val OA {r['val_oa']:.4f}  ({r['epoch_s']:.0f} s)", err=True))
         summary = {k: rec[k] for k in ("val_miou", "best_epoch", "stopped", "wall_s")}
-    typer.echo(json.dumps(summary, indent=1, default=str))
+    typer.echo(strict_json(summary))
 
 
 #: Help panels of ``denoise --help`` (the rest: input, output and the run's own options).
@@ -456,7 +462,7 @@ def sections(
         from tunnelclean.section_tables import run_sections
 
         res = run_sections(params)
-    typer.echo(json.dumps(res, indent=1, default=str))
+    typer.echo(strict_json(res))
 
 
 @app.command()
@@ -493,7 +499,7 @@ def compare(params):
     from tunnelclean.section_tables import compare_epochs
 
     res = compare_epochs(params)
-    typer.echo(json.dumps(res, indent=1, default=str))
+    typer.echo(strict_json(res))
 
 
 @app.command()
@@ -534,7 +540,7 @@ def train_ensemble_cmd(params):
     rec = train_ensemble(params.data, params.val, params.out, scheme=params.scheme,
                          voxel=params.voxel, n_train=params.n_train, n_search=params.n_search,
                          seed=params.seed)
-    typer.echo(json.dumps({k: rec[k] for k in ("val_oa", "val_miou", "wall_s")}, indent=1))
+    typer.echo(strict_json({k: rec[k] for k in ("val_oa", "val_miou", "wall_s")}))
 
 
 #: Help panels of ``inspect --help``: the denoise run's (every option of denoise is one of
@@ -586,9 +592,8 @@ def inspect(
         with stage_progress() as on_event:
             res = inspect_local(params, progress=on_event)
     if json_:
-        typer.echo(json.dumps({k: v for k, v in res.items() if k != "qa"} |
-                              {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}},
-                              indent=1, default=str))
+        typer.echo(strict_json({k: v for k, v in res.items() if k != "qa"} |
+                               {"qa": {k: v for k, v in res["qa"].items() if k != "stations"}}))
     else:
         typer.echo("\n".join(inspect_summary(res, t0)))
         if engine == "prefect":
@@ -658,7 +663,7 @@ def run_stage(
             res = run_inspect(params)
     _qa_exit(res, strict=False)          # Prefect's warning lines are hidden: say it here
     _cache_line(Path(params.runs))       # stderr, before the record (stdout is the JSON alone)
-    typer.echo(json.dumps(res, indent=1, default=str))
+    typer.echo(strict_json(res))
 
 
 @app.command()
@@ -760,7 +765,7 @@ def cache_info(runs: Path = CACHE_RUNS,
 
     info = cache_summary(find_cache(runs))
     if json_:
-        typer.echo(json.dumps(info, indent=1))
+        typer.echo(strict_json(info))
         return
     stages = ", ".join(f"{k} {v}" for k, v in info["by_stage"].items()) or "none"
     typer.echo(f"stage cache: {info['root']}")

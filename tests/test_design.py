@@ -206,3 +206,38 @@ def test_inspect_flow_fits_arcs_and_compares_epochs(small_tunnel, tiny_model, tm
     cmp = b["comparison"]
     assert cmp["alerts"] == 0 and cmp["max_abs_d_crown_mm"] < 1.0
     assert Path(cmp["angle_change"]).exists() and run["params"]["fit"] == "arcs"
+
+
+def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_path):
+    """A degree whose points halve between epochs (a fixture kept in one, removed in the other)
+    compares different parts of the surface: its decimetre "change" is no alert. The same
+    change where both epochs hold as many points is one."""
+    import pandas as pd
+
+    from tunnelclean.section_tables import ANGLE_SUPPORT_RATIO, compare_angles
+    from tunnelclean_schemas.sections import CompareParams
+
+    def table(radius, counts):
+        return pd.DataFrame({
+            "station": 10.0, "ring": pd.array([pd.NA] * 3, dtype="Int32"), "source": "clean",
+            "angle_deg": [10.0, 20.0, 30.0], "radius": radius, "reference": 3.0,
+            "deviation": 0.0, "se_deviation": 0.001, "n_points": counts,
+            "pole_x": 0.0, "pole_y": 0.0, "reference_name": "median section"})
+
+    paths = []
+    for k, (radius, counts) in enumerate((([3.0, 3.0, 3.0], [12, 12, 12]),
+                                          ([3.1, 3.1, 3.0], [12, 5, 12]))):
+        d = tmp_path / f"e{k}"
+        d.mkdir()
+        table(radius, counts).to_parquet(d / "deviation.parquet")
+        paths.append(d / "sections.parquet")
+        paths[-1].write_bytes(b"")
+    secs = pd.DataFrame({"source": ["clean"]})
+    p = CompareParams.model_construct(old=paths[0], new=paths[1], out=tmp_path, threshold=0.005,
+                                      sigma_factor=3.0, station_tolerance=0.25)
+    res = compare_angles(p, secs, secs, tmp_path)
+    ang = pq.read_table(res["angle_change"]).to_pandas().set_index("angle_deg")
+    assert ang.change.loc[[10.0, 20.0]].to_numpy() == pytest.approx([0.1, 0.1])
+    assert 5 / 12 < ANGLE_SUPPORT_RATIO
+    assert ang.alert.loc[10.0] and not ang.alert.loc[20.0] and not ang.alert.loc[30.0]
+    assert res["angle_alerts"] == 1 and res["angle_support_changed"] == 1

@@ -526,10 +526,16 @@ def _common_fit(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str:
                          "fit both epochs alike (sections --fit)")
 
 
+#: A degree is compared only where the epoch with fewer points in it holds at least this share
+#: of the other's (``n_old`` / ``n_new`` in angle_change.parquet).
+ANGLE_SUPPORT_RATIO = 0.5
+
+
 def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: Path) -> dict:
     """The per-degree change between two epochs, from the ``deviation.parquet`` beside each
     sections table: radius about the pole new - old (m, + outward), its combined standard
-    error, and the alert rule of the radius. Both runs must share the pole (and so the
+    error, and the alert rule of the radius (where both epochs see the degree alike:
+    :data:`ANGLE_SUPPORT_RATIO`). Both runs must share the pole (and so the
     centreline and design centre); otherwise no table, and the reason is returned."""
     import pyarrow.parquet as pq
 
@@ -565,15 +571,20 @@ def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: 
                     suffixes=("_new", "_old"))
     change = m.radius_new - m.radius_old
     se = np.hypot(m.se_deviation_new, m.se_deviation_old)
+    # a degree one epoch sees with under half the other's points compares different parts of
+    # the surface (a fixture kept in one epoch, removed or occluded in the other): no alert
+    alike = (np.minimum(m.n_points_new, m.n_points_old)
+             >= ANGLE_SUPPORT_RATIO * np.maximum(m.n_points_new, m.n_points_old))
     res = pd.DataFrame({
         "station": m.station, "ring": m.ring if by_ring else pd.NA, "angle_deg": m.angle_deg,
         "radius_old": m.radius_old, "radius_new": m.radius_new, "change": change,
         "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new,
-        "alert": (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
+        "alert": alike & (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
     path = write_table(conform(res, ANGLE_CHANGE), out / "angle_change.parquet")
     from tunnelclean.report.plots import plot_deviation_map
 
     if len(res):
         plot_deviation_map(res.rename(columns={"change": "deviation"}), out / "angle_change.png",
                            title="radial change between epochs (+ outward)")
-    return {"angle_change": str(path), "angle_alerts": int(res.alert.sum())}
+    return {"angle_change": str(path), "angle_alerts": int(res.alert.sum()),
+            "angle_support_changed": int((~alike).sum())}
