@@ -6,6 +6,8 @@ whole shows the move); compare refuses two frames and takes the fit from the tab
 chosen from the section's shape; alignment files."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -157,6 +159,28 @@ def test_a_reference_does_not_adopt_a_table_without_positions(tmp_path):
     write_reference(tmp_path / "t", cl, {"made_from": "test"}, levels=old)
     assert (tmp_path / "t" / REFERENCE_DIR / "centreline.json").is_file()
     assert not (tmp_path / "t" / REFERENCE_DIR / LEVELS).exists()
+
+
+def test_a_damaged_reference_table_is_refused_naming_it(tmp_path):
+    """The reference's sections table is written only when whole and recording positions: one
+    that no longer reads was damaged, and later epochs must not quietly measure elsewhere."""
+    import pyarrow as pa
+
+    from tunnelclean.geometry.extremes import POSITIONS
+    from tunnelclean.geometry.frame import LEVELS, REFERENCE_DIR, read_reference, \
+        write_reference
+
+    good = tmp_path / "good.parquet"
+    pq.write_table(pa.table({"station": [1.0], **{k: [0.5] for k in POSITIONS}}), good)
+    cl = load_alignment(_write_axis(tmp_path / "axis.csv"))
+    (tmp_path / "t").mkdir()
+    ref = write_reference(tmp_path / "t", cl, {"made_from": "test"}, levels=good)
+    assert ref["levels"] and Path(ref["levels"]).is_file()
+    table = tmp_path / "t" / REFERENCE_DIR / LEVELS
+    table.write_bytes(table.read_bytes()[:40])              # cut short
+    with pytest.raises(InputFileError) as e:
+        read_reference(tmp_path / "t")
+    assert str(table) in str(e.value) and "remove" in str(e.value)
 
 
 def _write_axis(path):

@@ -136,7 +136,7 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
     there is one, after checking the scan lies on it; else this run's alignment or own axis,
     which becomes the reference once the run's sections are done (``new``: True)."""
     from tunnelclean.geometry.frame import (check_on_reference, frame_id, load_alignment,
-                                            read_reference, records_positions)
+                                            read_reference)
 
     own = load_alignment(own_centreline)
     ref = read_reference(tunnel_dir)
@@ -153,8 +153,7 @@ def reference_frame(params: InspectParams, tunnel_dir: Path, own_centreline: str
         check_on_reference(cl, own, str(params.input))
         frame = {"centreline": ref["centreline"], "frame_id": ref["frame_id"], "fit": params.fit,
                  "source": f"the tunnel's reference ({ref.get('made_from', '?')})", "new": False,
-                 "levels": ref.get("levels") if ref.get("levels") and
-                 records_positions(ref["levels"]) else None}
+                 "levels": ref.get("levels")}
         if params.fit == "auto" and ref.get("fit"):
             # every epoch takes the fit the first one chose, and says so (not "as asked")
             frame["fit"] = ref["fit"]

@@ -184,6 +184,12 @@ def read_reference(tunnel_dir) -> dict | None:
         raise InputFileError(cl_path, "does not match its reference.json (edited in place?)",
                              f"restore it, or remove {ref} to make a new reference")
     levels = ref / LEVELS
+    if levels.is_file() and not records_positions(levels):
+        # only a table that records them is ever written here: this one was damaged
+        raise InputFileError(levels, "is not a readable sections table with the span and crown "
+                             "positions later epochs measure at",
+                             f"restore it, or remove it to let the next inspection give the "
+                             f"reference new ones (or remove {ref} to make a new reference)")
     return {**rec, "centreline": str(cl_path),
             "levels": str(levels) if levels.is_file() else None}
 
