@@ -132,7 +132,7 @@ def test_sections_warn_when_the_axis_climbs_like_a_wrong_up(tmp_path):
 
     rng = np.random.default_rng(5)
     n = 40_000
-    s, th = rng.uniform(0, 16, n), rng.uniform(-0.8 * np.pi, 0.8 * np.pi, n)
+    s, th = rng.uniform(0, 16, n), rng.uniform(-0.3 * np.pi, 1.3 * np.pi, n)   # open below
     local = np.c_[s, 2.75 * np.cos(th), 2.75 * np.sin(th)]        # along x, z up
     a = np.radians(15.0)
     yaw = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
@@ -146,3 +146,30 @@ def test_sections_warn_when_the_axis_climbs_like_a_wrong_up(tmp_path):
     assert "warnings" not in out["z"] and "warnings" not in out["y-told"]
     (w,) = out["y"]["warnings"]
     assert "climbs 15 degrees" in w and "--up" in w
+
+
+def test_sections_warn_when_a_lining_only_cloud_opens_sideways(tmp_path):
+    """A y-up lining-only scan of a level tunnel along x, read as z-up: the axis does not climb,
+    but every section opens sideways where a lining opens at its invert. sections --lining-only
+    says so and names --up; told --up y, or for the z-up scan, or a closed ring that cannot
+    tell, nothing."""
+    from tunnelclean.section_tables import run_sections
+    from tunnelclean_schemas.sections import SectionsParams
+
+    rng = np.random.default_rng(6)
+    n = 40_000
+    s = rng.uniform(0, 16, n)
+    out = {}
+    for name, lo, hi, to_y, up in (("z", -0.3, 1.3, False, "z"), ("y", -0.3, 1.3, True, "z"),
+                                   ("y-told", -0.3, 1.3, True, "y"), ("ring", -1.0, 1.0, True, "z")):
+        th = rng.uniform(lo * np.pi, hi * np.pi, n)
+        xyz = np.c_[s, 2.75 * np.cos(th), 2.75 * np.sin(th)]        # along x, z up, opens below
+        if to_y:
+            xyz = xyz[:, [0, 2, 1]] * [1, 1, -1]                     # y up, right-handed
+        path = write(tmp_path / f"{name}.laz", PointCloud(
+            xyz=xyz + [500.0, 800.0, 50.0], attributes={"classification": np.full(n, 64, np.uint8)}))
+        out[name] = run_sections(SectionsParams(input=path, out=tmp_path / f"o-{name}", up=up,
+                                                spacing=4.0, lining_only=True, lining_codes=[64]))
+    assert all("warnings" not in out[k] for k in ("z", "y-told", "ring")), out
+    (w,) = out["y"]["warnings"]
+    assert "sections open sideways" in w and "--up" in w and "climbs" not in w

@@ -16,7 +16,8 @@ from tunnelclean.geometry.axis import (Centreline, axis_sample_step, fit_centrel
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.extremes import POSITION_TOLERANCE, POSITIONS
 from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
-from tunnelclean.geometry.sections import angle_mask, choose_fit, fit_sections, slice_sections
+from tunnelclean.geometry.sections import (angle_mask, choose_fit, fit_sections, opening_note,
+                                           slice_sections)
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
 from tunnelclean.io.tables import write_table
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
@@ -228,10 +229,11 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
     result = {"run_id": run_id, "fit": fit, "fit_reason": extras["fit_reason"],
               "frame_id": frame_id(cl),
               "frame": "given" if p.centreline else "own axis"}
-    steep = None if p.centreline else steep_axis_note(cl)
-    if steep:
-        log.warning("%s: %s", Path(p.input).name, steep)
-        result["warnings"] = [steep]
+    up_note = (None if p.centreline else steep_axis_note(cl)) or \
+        (opening_note(secs) if p.lining_only else None)     # a whole cloud may miss a wall
+    if up_note:
+        log.warning("%s: %s", Path(p.input).name, up_note)
+        result["warnings"] = [up_note]
     other_secs = None
     src2 = None
     if p.compare_with:
