@@ -185,8 +185,12 @@ def _polar(xy, pole):
 
 
 def _bin_medians(b, v, nbins=360):
-    """Per bin: median, count and standard error of the median (1.2533 * 1.4826 MAD / sqrt n);
-    NaN where a bin holds fewer than MIN_BIN_POINTS."""
+    """Per bin: median, count and standard error of the median; NaN where a bin holds fewer
+    than MIN_BIN_POINTS. The SE is the larger of the normal one (1.2533 * 1.4826 MAD / sqrt n)
+    and the distribution-free one (the order statistics n/2 -+ 0.98 sqrt n, the median's 95 %
+    interval, over 2 x 1.96): a bin that straddles two surfaces (a step of a rough lining, a
+    cable on it) has a median that jumps between them, and a small MAD where most of its
+    points lie on one."""
     med, se = np.full(nbins, np.nan), np.full(nbins, np.nan)
     cnt = np.bincount(b, minlength=nbins)
     if len(v) == 0:
@@ -198,7 +202,23 @@ def _bin_medians(b, v, nbins=360):
     keep = cnt[idx] >= MIN_BIN_POINTS
     med[idx[keep]] = m.to_numpy()[keep]
     se[idx[keep]] = 1.2533 * 1.4826 * mad.to_numpy()[keep] / np.sqrt(cnt[idx[keep]])
+    se = np.fmax(se, _order_se(b, v, cnt))
     return med, cnt, se
+
+
+def _order_se(b, v, cnt, z=1.96):
+    """Per bin: the distribution-free standard error of the median, from the order statistics
+    that bound its ``z`` interval (ranks n/2 -+ z sqrt(n) / 2); NaN under MIN_BIN_POINTS."""
+    order = np.lexsort((v, b))
+    vs = np.asarray(v, dtype=np.float64)[order]
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    ok = cnt >= MIN_BIN_POINTS
+    half = z * np.sqrt(cnt[ok]) / 2.0
+    lo = np.maximum(np.floor(cnt[ok] / 2.0 - half).astype(int), 0)
+    hi = np.minimum(np.ceil(cnt[ok] / 2.0 + half).astype(int) - 1, cnt[ok] - 1)
+    se = np.full(len(cnt), np.nan)
+    se[ok] = (vs[start[ok] + hi] - vs[start[ok] + lo]) / (2.0 * z)
+    return se
 
 
 def _periodic(ref_bins: np.ndarray):
