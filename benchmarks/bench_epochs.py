@@ -85,8 +85,12 @@ def part2(out: Path) -> None:
         print(f"inspect {epoch}: {time.perf_counter() - t0:.0f} s")
     cmp = res["comparison"]
     ch = pq.read_table(cmp["table"]).to_pandas()
+    def number(v):                       # the command's JSON gives "no value" as null
+        return float("nan") if v is None else float(v)
+
     print(f"\ninspect, one frame: fit {cmp['fit']}, {len(ch)} stations, median d_crown "
-          f"{cmp['median_d_crown_mm']:+.2f} mm, median d_span {cmp['median_d_span_mm']:+.2f} mm "
+          f"{number(cmp['median_d_crown_mm']):+.2f} mm, median d_span "
+          f"{number(cmp['median_d_span_mm']):+.2f} mm "
           f"(d_crown {1000 * ch.d_crown.min():+.2f}..{1000 * ch.d_crown.max():+.2f}, d_span "
           f"{1000 * ch.d_span.min():+.2f}..{1000 * ch.d_span.max():+.2f}), {cmp['alerts']} alerts")
     for label, extra in (("own frames", []), ("first epoch's frame", [

@@ -93,11 +93,12 @@ EPOCH_CHANGE = pa.schema([
 ])
 
 #: Per (station, degree): change of the lining's radial distance from the pole between two
-#: epochs (m, + outward), with its combined standard error and the alert rule of the radius.
+#: epochs (m, + outward), with its combined standard error and the alert rule of the radius;
+#: ``compared`` False where the epochs see the degree too differently to alert (its points).
 ANGLE_CHANGE = pa.schema([
     ("station", _f), ("ring", pa.int32()), ("angle_deg", _f), ("radius_old", _f),
     ("radius_new", _f), ("change", _f), ("se_change", _f), ("n_old", pa.int64()),
-    ("n_new", pa.int64()), ("alert", pa.bool_()),
+    ("n_new", pa.int64()), ("compared", pa.bool_()), ("alert", pa.bool_()),
 ])
 
 #: One row per (cloud, method): segmentation quality against reference labels.

@@ -208,7 +208,9 @@ def test_inspect_flow_fits_arcs_and_compares_epochs(small_tunnel, tiny_model, tm
     assert Path(cmp["angle_change"]).exists() and run["params"]["fit"] == "arcs"
 
 
-def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_path):
+@pytest.mark.parametrize("reverse,sparser", [(False, False), (True, False), (False, True)])
+def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_path, reverse,
+                                                                         sparser):
     """A degree whose points halve between epochs (a fixture kept in one, removed in the other)
     compares different parts of the surface: its decimetre "change" is no alert. The same
     change where both epochs hold as many points is one."""
@@ -227,6 +229,10 @@ def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_pat
     paths = []
     for k, (radius, counts) in enumerate((([3.0, 3.0, 3.0], [12, 12, 12]),
                                           ([3.1, 3.1, 3.0], [12, 5, 12]))):
+        if reverse:        # the degree gained points instead
+            counts = [12, 12, 12] if k == 1 else [12, 5, 12]
+        if sparser and k == 1:      # an epoch scanned sparser throughout keeps its alerts
+            counts = [c // 3 for c in counts]
         d = tmp_path / f"e{k}"
         d.mkdir()
         table(radius, counts).to_parquet(d / "deviation.parquet")
@@ -240,4 +246,22 @@ def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_pat
     assert ang.change.loc[[10.0, 20.0]].to_numpy() == pytest.approx([0.1, 0.1])
     assert 5 / 12 < ANGLE_SUPPORT_RATIO
     assert ang.alert.loc[10.0] and not ang.alert.loc[20.0] and not ang.alert.loc[30.0]
+    assert list(ang.compared) == [True, False, True]
     assert res["angle_alerts"] == 1 and res["angle_support_changed"] == 1
+
+
+def test_a_degree_on_two_surfaces_gets_the_order_statistics_se():
+    """Five points of a degree, 2 on one surface and 3 on another 8 cm out: the median sits on
+    the outer one and the MAD is a few millimetres, but one point more or less moves the median
+    8 cm. The SE is the median's order-statistic interval (here the whole range / 3.92), not the
+    MAD's; on one surface with 1 mm noise both agree."""
+    from tunnelclean.geometry.design import _bin_medians
+
+    v = np.array([3.214, 3.221, 3.296, 3.297, 3.299])
+    med, cnt, se = _bin_medians(np.zeros(5, int), v)
+    assert med[0] == pytest.approx(3.296) and cnt[0] == 5
+    assert se[0] == pytest.approx((3.299 - 3.214) / 3.92, rel=1e-6)
+    rng = np.random.default_rng(3)
+    b = np.repeat(np.arange(360), 40)
+    _, _, se1 = _bin_medians(b, rng.normal(3.0, 0.001, len(b)))
+    assert np.median(se1) == pytest.approx(1.2533 * 0.001 / np.sqrt(40), rel=0.2)

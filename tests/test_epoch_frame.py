@@ -177,10 +177,19 @@ def test_a_damaged_reference_table_is_refused_naming_it(tmp_path):
     ref = write_reference(tmp_path / "t", cl, {"made_from": "test"}, levels=good)
     assert ref["levels"] and Path(ref["levels"]).is_file()
     table = tmp_path / "t" / REFERENCE_DIR / LEVELS
-    table.write_bytes(table.read_bytes()[:40])              # cut short
+    whole = table.read_bytes()
+    table.write_bytes(whole[:40])                           # cut short
     with pytest.raises(InputFileError) as e:
         read_reference(tmp_path / "t")
     assert str(table) in str(e.value) and "remove" in str(e.value)
+    # a readable table of an older version (no positions) is no reference table, not damage:
+    # the next epoch gives the reference its positions
+    from tunnelclean.geometry.frame import add_reference_levels
+
+    pq.write_table(pa.table({"station": [1.0], "span": [8.0]}), table)
+    assert read_reference(tmp_path / "t")["levels"] is None
+    assert add_reference_levels(tmp_path / "t", good)
+    assert read_reference(tmp_path / "t")["levels"] == str(table)
 
 
 def _write_axis(path):

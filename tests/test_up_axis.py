@@ -157,7 +157,7 @@ def test_sections_warn_when_a_lining_only_cloud_opens_sideways(tmp_path):
     from tunnelclean_schemas.sections import SectionsParams
 
     rng = np.random.default_rng(6)
-    n = 40_000
+    n = 150_000                                  # about 900 points in each section's slab
     s = rng.uniform(0, 16, n)
     out = {}
     for name, lo, hi, to_y, up in (("z", -0.3, 1.3, False, "z"), ("y", -0.3, 1.3, True, "z"),
@@ -173,3 +173,25 @@ def test_sections_warn_when_a_lining_only_cloud_opens_sideways(tmp_path):
     assert all("warnings" not in out[k] for k in ("z", "y-told", "ring")), out
     (w,) = out["y"]["warnings"]
     assert "sections open sideways" in w and "--up" in w and "climbs" not in w
+
+
+@pytest.mark.parametrize("case", ["sparse ring", "walkway band"])
+def test_no_sideways_warning_for_a_sparse_ring_or_a_band_hidden_on_a_wall(tmp_path, case):
+    """A correctly oriented lining-only cloud must not be told its up is wrong: a closed ring of
+    about 75 points per section (random gaps, not openings) or a dense one whose wall misses a
+    55-degree band (a walkway or cable tray classed as other)."""
+    from tunnelclean.section_tables import run_sections
+    from tunnelclean_schemas.sections import SectionsParams
+
+    rng = np.random.default_rng(7)
+    n = 12_000 if case == "sparse ring" else 150_000      # 75 or about 900 per slab
+    s, th = rng.uniform(0, 16, n), rng.uniform(-np.pi, np.pi, n)
+    if case == "walkway band":
+        keep = ~((th > np.radians(-45)) & (th < np.radians(10)))
+        s, th = s[keep], th[keep]
+    xyz = np.c_[s, 2.75 * np.cos(th), 2.75 * np.sin(th)]
+    path = write(tmp_path / "z.laz", PointCloud(
+        xyz=xyz + [500.0, 800.0, 50.0], attributes={"classification": np.full(len(s), 64, np.uint8)}))
+    res = run_sections(SectionsParams(input=path, out=tmp_path / "o", spacing=1.0,
+                                      lining_only=True, lining_codes=[64]))
+    assert "warnings" not in res, res["warnings"]

@@ -230,7 +230,7 @@ def _sections_into(p: SectionsParams, out: Path) -> dict:
               "frame_id": frame_id(cl),
               "frame": "given" if p.centreline else "own axis"}
     up_note = (None if p.centreline else steep_axis_note(cl)) or \
-        (opening_note(secs) if p.lining_only else None)     # a whole cloud may miss a wall
+        (opening_note(secs, p.up or "z") if p.lining_only else None)     # a whole cloud may miss a wall
     if up_note:
         log.warning("%s: %s", Path(p.input).name, up_note)
         result["warnings"] = [up_note]
@@ -528,8 +528,9 @@ def _common_fit(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str:
                          "fit both epochs alike (sections --fit)")
 
 
-#: A degree is compared only where the epoch with fewer points in it holds at least this share
-#: of the other's (``n_old`` / ``n_new`` in angle_change.parquet).
+#: A degree is compared only where the epoch with fewer points in it (relative to its median
+#: degree at the station) holds at least this share of the other's (``n_old`` / ``n_new`` in
+#: angle_change.parquet).
 ANGLE_SUPPORT_RATIO = 0.5
 
 
@@ -574,13 +575,16 @@ def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: 
     change = m.radius_new - m.radius_old
     se = np.hypot(m.se_deviation_new, m.se_deviation_old)
     # a degree one epoch sees with under half the other's points compares different parts of
-    # the surface (a fixture kept in one epoch, removed or occluded in the other): no alert
-    alike = (np.minimum(m.n_points_new, m.n_points_old)
-             >= ANGLE_SUPPORT_RATIO * np.maximum(m.n_points_new, m.n_points_old))
+    # the surface (a fixture kept in one epoch, removed or occluded in the other): no alert.
+    # Counts are relative to each epoch's median degree at the station, so an epoch scanned
+    # sparser throughout (another resolution, range or slab) is still compared
+    rel = [m[c] / m.groupby("station")[c].transform("median") for c in ("n_points_new",
+                                                                          "n_points_old")]
+    alike = (np.minimum(*rel) >= ANGLE_SUPPORT_RATIO * np.maximum(*rel)).to_numpy()
     res = pd.DataFrame({
         "station": m.station, "ring": m.ring if by_ring else pd.NA, "angle_deg": m.angle_deg,
         "radius_old": m.radius_old, "radius_new": m.radius_new, "change": change,
-        "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new,
+        "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new, "compared": alike,
         "alert": alike & (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
     path = write_table(conform(res, ANGLE_CHANGE), out / "angle_change.parquet")
     from tunnelclean.report.plots import plot_deviation_map

@@ -184,14 +184,25 @@ def read_reference(tunnel_dir) -> dict | None:
         raise InputFileError(cl_path, "does not match its reference.json (edited in place?)",
                              f"restore it, or remove {ref} to make a new reference")
     levels = ref / LEVELS
-    if levels.is_file() and not records_positions(levels):
-        # only a table that records them is ever written here: this one was damaged
-        raise InputFileError(levels, "is not a readable sections table with the span and crown "
-                             "positions later epochs measure at",
+    if levels.is_file() and not _readable_table(levels):
+        raise InputFileError(levels, "is not a readable sections table (damaged?); later epochs "
+                             "measure span and crown where it says",
                              f"restore it, or remove it to let the next inspection give the "
-                             f"reference new ones (or remove {ref} to make a new reference)")
+                             f"reference new positions (or remove {ref} to make a new reference)")
+    # a readable table of an older version, without positions: none (the next run adds them)
     return {**rec, "centreline": str(cl_path),
-            "levels": str(levels) if levels.is_file() else None}
+            "levels": str(levels) if levels.is_file() and records_positions(levels) else None}
+
+
+def _readable_table(path) -> bool:
+    """Whether a file reads as a Parquet table (its schema and row groups' metadata)."""
+    import pyarrow.parquet as pq
+
+    try:
+        pq.ParquetFile(path).metadata
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 def write_reference(tunnel_dir, cl: Centreline, made_from: dict, levels=None) -> dict:
@@ -241,12 +252,13 @@ def records_positions(sections) -> bool:
 
 
 def add_reference_levels(tunnel_dir, levels) -> bool:
-    """Give a reference made without them (by an older version) the span and crown positions
-    of ``levels`` (a sections.parquet cut in its frame); False where it already has some."""
+    """Give a reference made without them (by an older version, or holding an older table
+    without them) the span and crown positions of ``levels`` (a sections.parquet cut in its
+    frame); False where it already has some."""
     from tunnelclean.io import atomic_path
 
     dst = Path(tunnel_dir) / REFERENCE_DIR / LEVELS
-    if dst.exists() or not records_positions(levels):
+    if (dst.exists() and records_positions(dst)) or not records_positions(levels):
         return False
     with atomic_path(dst) as tmp:
         tmp.write_bytes(Path(levels).read_bytes())

@@ -193,27 +193,29 @@ def choose_fit(sections: list[Section], mask_fn=None, min_points: int = 20, samp
     return ("circle", f"{said}; circle") if off <= tolerance else ("arcs", f"{said}; arcs")
 
 
-#: A section "opens" where no point lies over this many degrees of its outline (a lining-only
-#: cloud is open at its invert, where the pavement or track bed was; a scan may miss its crown),
-#: and a cloud is judged by its sections' openings when at least this share of them open ...
-OPENING_MIN_DEG, OPENING_SHARE = 40.0, 0.5
+#: A section "opens" where its outline leaves this many degrees empty (5-degree bins with under
+#: 2 points; a lining-only cloud is open at its invert, where the pavement or track bed was,
+#: and a scan may miss its crown); a section is judged only with this many points per bin on
+#: average (a sparse closed ring shows random gaps); and a cloud is judged by its openings when
+#: at least this share of its judged sections (and 3 or more) open ...
+OPENING_MIN_DEG, OPENING_POINTS_PER_BIN, OPENING_SHARE = 60.0, 8, 0.5
 #: ... sideways: within this many degrees of across (0 or 180), not of down or up.
-OPENING_SIDEWAYS_DEG = 45.0
+OPENING_SIDEWAYS_DEG = 30.0
+_OPENING_BIN_DEG = 5.0
 
 
-def opening(xy: np.ndarray, bin_deg: float = 5.0) -> tuple[float, float]:
+def opening(xy: np.ndarray, bin_deg: float = _OPENING_BIN_DEG) -> tuple[float, float]:
     """The widest empty arc of a section's outline, seen from the middle of its extent: its
-    width and the direction of its middle (degrees; -90 = down). Width 0 where none."""
-    if len(xy) < 10:
-        return 0.0, float("nan")
+    width and the direction of its middle (degrees; -90 = down). Width 0 where none; NaN (not
+    judged) where the section holds under OPENING_POINTS_PER_BIN points per bin."""
+    nb = int(round(360 / bin_deg))
+    if len(xy) < OPENING_POINTS_PER_BIN * nb:
+        return float("nan"), float("nan")
     mid = 0.5 * (np.percentile(xy, 1, axis=0) + np.percentile(xy, 99, axis=0))
     ang = np.degrees(np.arctan2(xy[:, 1] - mid[1], xy[:, 0] - mid[0]))
-    nb = int(round(360 / bin_deg))
     empty = np.bincount(((ang + 180.0) // bin_deg).astype(int) % nb, minlength=nb) < 2
     if not empty.any():
         return 0.0, float("nan")
-    if empty.all():
-        return 360.0, float("nan")
     start = int(np.argmin(empty))            # a filled bin: runs do not wrap past it
     run, best, end = 0, 0, 0
     for i in range(start, start + nb):
@@ -224,22 +226,23 @@ def opening(xy: np.ndarray, bin_deg: float = 5.0) -> tuple[float, float]:
     return best * bin_deg, float((centre + 180.0) % 360.0 - 180.0)
 
 
-def opening_note(sections: list[Section], mask_fn=None) -> str | None:
+def opening_note(sections: list[Section], up: str = "z") -> str | None:
     """A warning when most sections open sideways: a lining-only cloud opens at its invert and
-    a scan may miss its crown, so an opening that faces across says the cloud's up is not the
-    tunnel's (a y-up scan read as z-up along a level axis, which the axis's climb does not show),
-    and every angle, crown and span would be measured on a section lying on its side. None
-    otherwise, and for closed sections that cannot tell."""
-    found = [opening(sec.xy if mask_fn is None else sec.xy[mask_fn(sec)]) for sec in sections]
-    dirs = np.array([d for w, d in found if OPENING_MIN_DEG <= w < 360.0])
+    a scan may miss its crown, so a wide opening that faces across says the cloud's up is not
+    the tunnel's (a y-up scan read as z-up along a level axis, which the axis's climb does not
+    show), and every angle, crown and span would be measured on a section lying on its side.
+    None otherwise, and where too few sections are dense enough to tell."""
+    found = [opening(sec.xy) for sec in sections]
+    judged = [(w, d) for w, d in found if np.isfinite(w)]
+    dirs = np.array([d for w, d in judged if w >= OPENING_MIN_DEG])
     across = np.minimum(np.abs(dirs), 180.0 - np.abs(dirs))      # 0: faces across
     side = dirs[across <= OPENING_SIDEWAYS_DEG]
-    if not len(found) or len(side) < OPENING_SHARE * len(found):
+    if len(judged) < 3 or len(side) < OPENING_SHARE * len(judged):
         return None
     face = "left" if np.mean(np.abs(side) < 90.0) >= 0.5 else "right"    # +x is left
-    return (f"{len(side)} of {len(found)} sections open sideways, to the {face} (a lining-only "
-            "cloud opens at its invert, below): if the cloud's up is not z, give it with --up "
-            "(the sections' angles, crown and span follow the up)")
+    return (f"{len(side)} of {len(judged)} sections open sideways, to the {face} (a lining-only "
+            f"cloud opens at its invert, below): if the cloud's up is not {up}, give it with "
+            "--up (the sections' angles, crown and span follow the up)")
 
 
 def _fit_row(sec, fit, robust, design_radius, mask_fn, min_points, poor_rmse, n_arcs, invert):
