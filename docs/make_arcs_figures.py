@@ -84,7 +84,7 @@ def main(keep: Path | None) -> None:
                                        fit="arcs"))
     ch = pq.read_table(cmp["table"]).to_pandas()
     ds, dc = truths[1]["span"] - truths[0]["span"], truths[1]["crown"] - truths[0]["crown"]
-    far = ch[ch.reason != "fit not ok"]
+    far = ch[~ch.reason.str.contains("not compared", na=False)]
     print(f"compare: {len(ch)} stations; d_span median {1000 * far.d_span.median():+.2f} mm "
           f"(truth {1000 * ds:+.2f}), worst {1000 * (far.d_span - ds).abs().max():.2f} mm off; "
           f"d_crown median {1000 * far.d_crown.median():+.2f} mm (truth {1000 * dc:+.2f}), worst "

@@ -436,3 +436,56 @@ def test_an_inspection_of_the_tunnel_moved_down_shows_the_move(small_tunnel, tin
     assert np.abs(ch.d_crown + 0.005).max() < 0.0005          # every station, absolute
     assert np.median(ch.dy_c) == pytest.approx(-0.005, abs=0.001)
     assert np.abs(np.median(ch.dr)) < 0.001
+
+
+def _sections_table(path, stations, status, r, x_c):
+    import pandas as pd
+
+    from tunnelclean.io.tables import write_table
+    from tunnelclean_schemas.tables import SECTIONS, conform
+
+    n = len(stations)
+    df = pd.DataFrame({"station": stations, "fit": "circle", "source": "clean", "status": status,
+                       "r": r, "se_r": 1e-4, "x_c": x_c, "y_c": 0.0, "se_x_c": 1e-4,
+                       "se_y_c": 1e-4, "span": 5.5, "se_span": 1e-4, "crown": 2.75,
+                       "se_crown": 1e-4, "frame_id": "f" * 16, "n_points": 500})
+    df = df.assign(ring=pd.array([pd.NA] * n, dtype="Int32"))
+    write_table(conform(df, SECTIONS), path)
+    return path
+
+
+def test_radius_and_centre_of_a_poor_fit_are_blank_not_metres(tmp_path):
+    """A global fit that is not ok in either epoch (a rough lining's chain of arcs) has a radius
+    and centre that mean nothing: the change table leaves them blank and says why, while span and
+    crown (local fits) stand; a good fit's radius change is kept."""
+    from tunnelclean.section_tables import NO_FIT_NOTE
+
+    old = _sections_table(tmp_path / "a.parquet", [1.0, 2.0], ["poor_fit", "ok"], [3.0, 2.75],
+                          [0.0, 0.0])
+    new = _sections_table(tmp_path / "b.parquet", [1.0, 2.0], ["poor_fit", "ok"], [55.0, 2.76],
+                          [-30.0, 0.0])
+    res = compare_epochs(CompareParams(old=old, new=new, out=tmp_path / "c"))
+    ch = pq.read_table(res["table"]).to_pandas().set_index("station")
+    assert np.isnan(ch.loc[1.0, ["dr", "centre_shift", "dx_c", "se_dr"]].astype(float)).all()
+    assert ch.loc[1.0, "reason"] == NO_FIT_NOTE and not ch.loc[1.0, "alert"]
+    assert ch.loc[2.0, "dr"] == pytest.approx(0.01) and ch.loc[2.0, "alert"]
+    assert ch.d_span.to_numpy() == pytest.approx([0.0, 0.0])
+
+
+def test_compare_with_no_common_station_and_sections_of_another_tunnel_are_refused(tmp_path):
+    """A sections table of another tunnel's stations gives no change at all: refused, naming
+    both; and a scan cut on a centreline it does not lie on (another tunnel, other coordinates)
+    is refused before any fit, as inspect refuses it."""
+    old = _sections_table(tmp_path / "a.parquet", [1.0, 2.0], ["ok", "ok"], [2.75, 2.75],
+                          [0.0, 0.0])
+    new = _sections_table(tmp_path / "b.parquet", [40.0, 41.0], ["ok", "ok"], [2.75, 2.75],
+                          [0.0, 0.0])
+    with pytest.raises(InputFileError) as e:
+        compare_epochs(CompareParams(old=old, new=new, out=tmp_path / "c"))
+    assert "b.parquet" in str(e.value) and "a.parquet" in str(e.value) and "station" in str(e.value)
+    scan = _box_epoch(tmp_path / "box.laz", deformed_profile("box"), seed=1)   # along y, z 40
+    r = CliRunner().invoke(app, ["sections", str(scan), "--out", str(tmp_path / "s"),
+                                 "--centreline", str(_write_axis(tmp_path / "axis.csv"))])
+    assert r.exit_code == 2, r.output
+    assert "off the tunnel's reference centreline" in r.output and "--centreline" in r.output
+    assert not (tmp_path / "s").exists()

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tunnelclean.errors import InputFileError, OutputExistsError, naming
+from tunnelclean.errors import InputFileError, OutputExistsError, TunnelcleanError, naming
 from tunnelclean.geometry.axis import (Centreline, axis_sample_step, fit_centreline,
                                        steep_axis_note)
 from tunnelclean.geometry.design import DesignCurve, align_design, clearance, deviations
 from tunnelclean.geometry.extremes import POSITION_TOLERANCE, POSITIONS
-from tunnelclean.geometry.frame import frame_id, load_alignment, save_centreline
+from tunnelclean.geometry.frame import (check_on_reference, frame_id, load_alignment,
+                                        save_centreline)
 from tunnelclean.geometry.sections import (angle_mask, choose_fit, fit_sections, opening_note,
                                            slice_sections)
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
@@ -48,11 +49,23 @@ def source_of(path: Path) -> str:
 def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
     """The frame the sections are cut in: the given reference (``--centreline``), else the
     cloud's own axis."""
-    if p.centreline:
-        return load_alignment(p.centreline)
     # the same axis sample and fit as denoise, so sections and denoise agree on the axis
-    with naming(p.input):
-        return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
+    def own() -> Centreline:
+        with naming(p.input):
+            return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
+
+    if not p.centreline:
+        return own()
+    given = load_alignment(p.centreline)
+    try:
+        mine = own()
+    except TunnelcleanError:       # a part of a tunnel with no axis of its own: the given one
+        return given
+    # a scan of another tunnel, or in other coordinates, would be cut across, not along
+    check_on_reference(given, mine, str(p.input), remedy=(
+        f"register the scan to the coordinates of {p.centreline}, or leave out --centreline "
+        "to cut it on its own axis"))
+    return given
 
 
 def reference_positions(path, cl: Centreline):
@@ -348,6 +361,11 @@ def _se_ovalisation(m: pd.DataFrame, sfx: str):
     return 4.0 / (a + b) ** 2 * np.hypot(b * m[f"se_a{sfx}"], a * m[f"se_b{sfx}"])
 
 
+#: The reason of a station whose global fit is not ok in both epochs (radius, centre and
+#: ovalisation are blank there; span and crown come from local fits and stand).
+NO_FIT_NOTE = "radius and centre not compared (fit not ok)"
+
+
 def compare_epochs(p: CompareParams) -> dict:
     """Per-station change between two inspection runs, combined uncertainty, alerts."""
 
@@ -391,6 +409,12 @@ def compare_epochs(p: CompareParams) -> dict:
         m = pd.merge_asof(n, o, on="station", direction="nearest", tolerance=p.station_tolerance,
                           suffixes=("_new", "_old")).dropna(subset=["r_old"])
         m["ring"] = pd.NA
+    if m.empty:
+        raise InputFileError(p.new, f"has no {'ring' if by_ring else 'station'} of {p.old}'s "
+                             + ("" if by_ring else f"(within {p.station_tolerance:g} m) ")
+                             + "to compare: another tunnel, or stations cut elsewhere",
+                             "cut both epochs on one centreline with the same --spacing "
+                             "(sections --centreline, as inspect does)")
     dr = m.r_new - m.r_old
     se_dr = np.hypot(m.se_r_new, m.se_r_old)
     dx, dy = m.x_c_new - m.x_c_old, m.y_c_new - m.y_c_old
@@ -437,14 +461,19 @@ def compare_epochs(p: CompareParams) -> dict:
     any_alert = fired.any(axis=0)
     reason = np.array([" and ".join(n for (n, _), f in zip(checks, col_) if f)
                        for col_ in fired.T], dtype=object).reshape(-1)
-    reason = np.array([f"{r}; fit not ok" if r and not ok_ else (r if ok_ else "fit not ok")
+    # a global fit that is not ok in both epochs has a radius and centre that mean nothing (on
+    # a rough lining, metres of change): blank, and the reason says so; span and crown stand
+    reason = np.array([r if ok_ else (f"{r}; " if r else "") + NO_FIT_NOTE
                        for r, ok_ in zip(reason, fit_ok)], dtype=object).reshape(-1)
+    blank = lambda v: v.where(fit_ok)  # noqa: E731
+    dr, se_dr, dx, dy, shift, se_shift = map(blank, (dr, se_dr, dx, dy, shift, se_shift))
+    dov = blank(m.ovalisation_new - m.ovalisation_old)
     res = pd.DataFrame({
         "station": m.station, "ring": m.ring, "fit": fit, "r_old": m.r_old, "r_new": m.r_new,
         "dr": dr, "se_dr": se_dr, "dx_c": dx, "dy_c": dy, "centre_shift": shift,
         "se_centre_shift": se_shift, "ovalisation_old": m.ovalisation_old,
-        "ovalisation_new": m.ovalisation_new, "dovalisation": m.ovalisation_new - m.ovalisation_old,
-        "se_dovalisation": se_dov,
+        "ovalisation_new": m.ovalisation_new, "dovalisation": dov,
+        "se_dovalisation": blank(pd.Series(se_dov, index=m.index)),
         "span_old": col("span_old"), "span_new": col("span_new"), "d_span": d_span,
         "se_d_span": se_span, "crown_old": col("crown_old"), "crown_new": col("crown_new"),
         "d_crown": d_crown, "se_d_crown": se_crown, "span_crown_note": note,

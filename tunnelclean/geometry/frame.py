@@ -143,8 +143,14 @@ def load_alignment(path) -> Centreline:
     return _from_json(path, text) if head in ("{", "[") else _from_text(path, text)
 
 
+#: What a user does about a scan off the tunnel's reference (inspect's options).
+OFF_REFERENCE_REMEDY = ("register the scan to the first epoch's coordinates, give the alignment "
+                        "it is in (--alignment), or inspect it under another --tunnel name")
+
+
 def check_on_reference(reference: Centreline, own: Centreline, where: str,
-                       tolerance: float = 1.0, max_angle_deg: float = 5.0) -> None:
+                       tolerance: float = 1.0, max_angle_deg: float = 5.0,
+                       remedy: str = OFF_REFERENCE_REMEDY) -> None:
     """Refuse a cloud whose own axis lies off the reference: a scan in another coordinate
     system (not registered to the first epoch) would be cut across, not along, the tunnel."""
     local = reference.to_local(own.centre)
@@ -155,9 +161,7 @@ def check_on_reference(reference: Centreline, own: Centreline, where: str,
     if off > tolerance or angle > max_angle_deg:
         raise ConfigError(
             f"{where}: the scan's axis lies {off:.2f} m and {angle:.1f} degrees off the tunnel's "
-            f"reference centreline (allowed {tolerance:g} m, {max_angle_deg:g} degrees); register "
-            "the scan to the first epoch's coordinates, give the alignment it is in "
-            "(--alignment), or inspect it under another --tunnel name")
+            f"reference centreline (allowed {tolerance:g} m, {max_angle_deg:g} degrees); {remedy}")
 
 
 #: The reference frame's folder under ``runs/<tunnel>/``: ``centreline.json``,

@@ -221,8 +221,11 @@ def plot_epoch_change(res, path: Path, threshold: float) -> Path:
         a.axhline(1000 * threshold, color="r", ls="--", lw=1)
         a.grid(alpha=0.3)
     ax[0].axhline(-1000 * threshold, color="r", ls="--", lw=1)
+    from tunnelclean.section_tables import NO_FIT_NOTE
+
     al = res.alert.astype(bool)
-    reason = res.reason.fillna("").astype(str)
+    note = res.reason.fillna("").astype(str)
+    reason = note.str.replace(NO_FIT_NOTE, "", regex=False)     # the alerts' names alone
     # each panel marks the alerts of its own quantity (a span or crown alert is drawn in
     # span_crown.png, not as a red dot inside the radius panel's threshold lines)
     for k, (what, values) in enumerate((("radius", res.dr), ("centre", res.centre_shift))):
@@ -234,9 +237,12 @@ def plot_epoch_change(res, path: Path, threshold: float) -> Path:
     ax[1].set_ylabel("centre shift (mm)")
     ax[1].set_xlabel("chainage (m)")
     others = int((al & ~reason.str.contains("radius|centre")).sum())
+    blank = int(note.str.contains(NO_FIT_NOTE, regex=False).sum())
     ax[0].set_title(f"change between epochs: {int(al.sum())} alert(s) at threshold "
                     f"{1000 * threshold:.1f} mm"
-                    + (f" ({others} of span or crown: span_crown.png)" if others else ""))
+                    + (f" ({others} of span or crown: span_crown.png)" if others else "")
+                    + (f"; radius and centre not compared at {blank} of {len(res)} stations "
+                       "(fit not ok)" if blank else ""))
     return save(fig, path)
 
 
