@@ -264,21 +264,16 @@ def inspect_summary(res: dict, started: float | None = None) -> list[str]:
         frame = record.get("frame") or {}
         if frame:
             lines.append(f"  frame:     {frame.get('source')} (frame {frame.get('frame_id')})")
+    for note in record.get("warnings") or []:
+        lines.append(f"  note:      {note}")
     cmp = res.get("comparison")
     if cmp:
         text = (f"  compared:  with epoch {cmp.get('previous_epoch')}: "
                 f"{cmp.get('alerts', 0)} alert(s) over {cmp.get('stations', 0)} stations")
-        from tunnelclean.report.markdown import finite_number
+        from tunnelclean.report.markdown import change_figures
 
-        medians = [f"{what} change {cmp[f'median_{k}_mm']:+.1f} mm"
-                   for k, what in (("d_crown", "crown"), ("d_span", "span"))
-                   if finite_number(cmp, f"median_{k}_mm")]
-        if medians:
-            text += "; median " + ", ".join(medians)
-        if cmp.get("span_crown_not_compared"):
-            text += (f"; span or crown not compared at {cmp['span_crown_not_compared']} "
-                     "(measured at positions far apart)")
-        lines.append(text)
+        figures = change_figures(cmp)
+        lines.append(text + (f"; {figures}" if figures else ""))
     wall = time.perf_counter() - started if started is not None else res.get("total_s")
     run_s = record.get("total_s", res.get("total_s"))
     if wall is not None:

@@ -14,7 +14,7 @@ from tunnelclean_schemas.common import OutputDir, Strict
 from tunnelclean_schemas.denoise import RunOptions
 from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 
-__all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME"]
+__all__ = ["InspectParams", "WatchParams", "STAGES", "SafeName", "SAFE_NAME", "epoch_order"]
 
 #: A tunnel or epoch name: it becomes one folder under ``runs/`` (and the inbox watcher's events
 #: carry it into a deployment run), so letters, digits, ``_``, ``-`` and ``.`` only, starting with
@@ -32,6 +32,14 @@ def _safe_name(v: str) -> str:
 
 #: A folder name under ``runs/`` (tunnel, epoch); see :data:`SAFE_NAME`.
 SafeName = Annotated[str, AfterValidator(_safe_name)]
+
+
+def epoch_order(label: str) -> tuple:
+    """The sort key of an epoch label: its runs of digits compared as numbers, so that dates
+    written without leading zeros keep their order (2026-6 before 2026-12; as text, 2026-12
+    sorts first and every change would be measured backwards), as do epoch2 and epoch10."""
+    parts = re.split(r"(\d+)", str(label))
+    return tuple((0, int(t), "") if t.isdigit() else (1, 0, t.lower()) for t in parts if t)
 
 StageName = Literal["axis", "tile", "voxel", "inference", "merge", "outputs", "sections", "compare",
                     "report"]

@@ -184,6 +184,16 @@ def test_inspect_summary_lists_the_run_folder(tmp_path):
                                    "median_d_span_mm": float("nan")}}
     text = "\n".join(inspect_summary(crown))
     assert "; median crown change -5.0 mm" in text and "nan" not in text.lower()
+    # the largest changes, the change an alert needs here, and the per-degree alerts are said
+    full = {**res, "comparison": {**both["comparison"], "max_abs_d_span_mm": 10.1,
+                                  "max_abs_d_crown_mm": 2.7, "detectable_d_span_mm": 15.2,
+                                  "detectable_d_crown_mm": 7.4, "sigma_factor": 3.0,
+                                  "angle_alerts": 39}}
+    text = "\n".join(inspect_summary(full))
+    for needle in ("max |d_span| 10.1 mm, |d_crown| 2.7 mm",
+                   "an alert needs a change of about span 15.2 mm, crown 7.4 mm (the threshold "
+                   "or 3 SE at the median station)", "39 per-degree alert(s)"):
+        assert needle in text, text
 
 
 @pytest.mark.server

@@ -147,3 +147,29 @@ def test_later_epochs_measure_span_and_crown_from_the_references_positions(small
     first = sections_request(params, res, tmp_path / "c.laz", small_tunnel,
                              {**frame, "levels": None})
     assert "levels_from" not in first.params and first.key != a.key
+
+
+def test_epochs_are_ordered_by_their_numbers_and_a_misplaced_epoch_is_said(tmp_path):
+    """2026-6 comes before 2026-12 (as text it sorts after it, and the comparison would run
+    backwards); an epoch inspected again, or one inserted before epochs already compared, is
+    said, with what to re-run."""
+    import json
+
+    from tunnelclean.inspection import epoch_notes, find_previous
+
+    def done(epoch, run, finished="2026-12-24T10:00:00"):
+        d = tmp_path / "t" / epoch / run
+        d.mkdir(parents=True)
+        (d / "run.json").write_text(json.dumps({"status": "complete", "epoch": epoch,
+                                                "finished": finished}))
+        return d
+
+    jan, dec = done("2026-1", "r1"), done("2026-12", "r2")
+    assert find_previous(tmp_path, "t", "2026-6") == jan
+    assert find_previous(tmp_path, "t", "2027-01") == dec
+    assert find_previous(tmp_path, "t", "2026-1") is None
+    notes = epoch_notes(tmp_path, "t", "2026-6")
+    assert len(notes) == 1 and "before epoch(s) 2026-12" in notes[0] and "run compare" in notes[0]
+    again = epoch_notes(tmp_path, "t", "2026-12")
+    assert len(again) == 1 and "already has run(s) r2" in again[0]
+    assert epoch_notes(tmp_path, "t", "2027-01") == []

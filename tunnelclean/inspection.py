@@ -35,7 +35,7 @@ from tunnelclean.io import file_hash, resolve_scan
 from tunnelclean.io.common import check_room, strict_json
 from tunnelclean.io.publish import space_needed
 from tunnelclean.progress import reporting
-from tunnelclean_schemas.inspect import InspectParams
+from tunnelclean_schemas.inspect import InspectParams, epoch_order
 from tunnelclean_schemas.tables import SECTIONS
 
 __all__ = ["run_inspection", "InspectionSteps", "LocalSteps", "SectionsRequest", "find_previous",
@@ -47,20 +47,42 @@ log = logging.getLogger(__name__)
 
 # --- the pieces: previous epoch, frame, names, placement -----------------------------------
 
-def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
-    """The newest completed run of an earlier epoch of the same tunnel."""
-    base = Path(runs) / tunnel
-    best = None
-    for rj in base.glob("*/*/run.json"):
+def _complete_runs(runs: Path, tunnel: str):
+    """(epoch, finished, run folder) of each completed run of a tunnel."""
+    for rj in (Path(runs) / tunnel).glob("*/*/run.json"):
         try:
             r = json.loads(rj.read_text())
-        except ValueError:
+        except (OSError, ValueError):
             continue
-        if r.get("status") != "complete" or r["epoch"] >= epoch:
-            continue
-        if best is None or (r["epoch"], r["finished"]) > (best[0], best[1]):
-            best = (r["epoch"], r["finished"], rj.parent)
-    return best[2] if best else None
+        if isinstance(r, dict) and r.get("status") == "complete" and "epoch" in r:
+            yield str(r["epoch"]), str(r.get("finished", "")), rj.parent
+
+
+def find_previous(runs: Path, tunnel: str, epoch: str) -> Path | None:
+    """The newest completed run of an earlier epoch of the same tunnel (epochs in
+    :func:`epoch_order`: numbers as numbers)."""
+    earlier = [(epoch_order(e), f, d) for e, f, d in _complete_runs(runs, tunnel)
+               if epoch_order(e) < epoch_order(epoch)]
+    return max(earlier)[2] if earlier else None
+
+
+def epoch_notes(runs: Path, tunnel: str, epoch: str) -> list[str]:
+    """What an engineer must know about where this epoch falls among the tunnel's others: an
+    epoch inspected again, or one that lies before epochs already compared with their own
+    predecessors (their comparisons do not include this one)."""
+    done = list(_complete_runs(runs, tunnel))
+    notes = []
+    same = sorted(d.name for e, _, d in done if e == epoch)
+    if same:
+        notes.append(f"epoch {epoch} already has run(s) {', '.join(same)}; this run is filed "
+                     "beside them, and later epochs compare with the newest")
+    later = sorted({e for e, _, _ in done if epoch_order(e) > epoch_order(epoch)}, key=epoch_order)
+    if later:
+        notes.append(f"epoch {epoch} lies before epoch(s) {', '.join(later)} already inspected: "
+                     f"their comparisons were made without it; re-run the comparison of "
+                     f"{later[0]} (tunnelclean run compare --from its run folder) to compare it "
+                     "with this one")
+    return notes
 
 
 #: The path parameters of an inspection, recorded absolute so that ``run --from`` (or anyone
@@ -395,6 +417,9 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
               # who runs it: a later index marks the run interrupted once that process is gone
               "host": socket.gethostname(), "pid": os.getpid()}
     _write_record(run, record)
+    placed = epoch_notes(runs, params.tunnel, epoch)     # before this run completes
+    for note in placed:
+        steps.log.warning("%s", note)
     try:
         timings = {}
         ts = time.perf_counter()
@@ -445,7 +470,8 @@ def run_inspection(params: InspectParams, steps: InspectionSteps,
             frame={"frame_id": frame["frame_id"], "source": frame["source"],
                    "reference": str(runs / params.tunnel / "reference")},
             sections_fit=secs["fit"], sections_fit_reason=secs.get("fit_reason"),
-            stage_keys={**res.keys, "sections": request.key})
+            stage_keys={**res.keys, "sections": request.key},
+            warnings=list(summary.get("warnings") or []) + placed)
         if res.qa["status"] == "suspect":
             steps.log.warning("the result is suspect: %s", "; ".join(res.qa["reasons"]))
         prev = find_previous(runs, params.tunnel, epoch)

@@ -22,7 +22,7 @@ import numpy as np
 from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 from tunnelclean.errors import InputFileError, MissingFileError
 from tunnelclean.io.common import atomic_path, strict_json
-from tunnelclean.report.markdown import finite_number, max_dr_text
+from tunnelclean.report.markdown import change_figures, finite_number, max_dr_text
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
            "sample_cloud", "tunnel_frame", "sections_headline", "sections_text", "primary_fit",
@@ -460,7 +460,8 @@ def _facts(record: dict, sec, run: Path) -> str:
                 if (prev / REPORT_NAME).is_file() else "")
         rows.append(("compared with", f"epoch {_e(cmp.get('previous_epoch'))}{link}: "
                      f"<b>{int(cmp.get('alerts', 0))} alert(s)</b> over {cmp.get('stations')} "
-                     f"stations, {max_dr_text(cmp)}"))
+                     f"stations, {max_dr_text(cmp)}"
+                     + (f"; {_e(change_figures(cmp))}" if change_figures(cmp) else "")))
     else:
         rows.append(("compared with", "no earlier epoch of this tunnel"))
     p = record.get("params") or {}
@@ -828,7 +829,9 @@ def _runs_of(tunnel_dir: Path) -> tuple[list[tuple[Path, dict]], list[Path]]:
             rec = _mark_if_abandoned(rj, rec)
         if isinstance(rec, dict) and rec.get("status") in ("complete", "failed"):
             runs.append((rj.parent, rec))
-    runs.sort(key=lambda r: (str(r[1].get("epoch", "")), str(r[1].get("finished", ""))),
+    from tunnelclean_schemas.inspect import epoch_order
+
+    runs.sort(key=lambda r: (epoch_order(r[1].get("epoch", "")), str(r[1].get("finished", ""))),
               reverse=True)
     return runs, bad
 
@@ -858,9 +861,7 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
         if cmp:
             change = (f"vs {_e(cmp.get('previous_epoch'))}: <b>{alerts} alert(s)</b> over "
                       f"{cmp.get('stations')} stations, {max_dr_text(cmp)}")
-            change += "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
-                              for k in ("d_span", "d_crown")
-                              if finite_number(cmp, f"max_abs_{k}_mm"))
+            change += f"; {_e(change_figures(cmp))}" if change_figures(cmp) else ""
         secs = ""
         if summ:
             secs = f"{summ.get('ok', '')} of {summ.get('stations', '')}"

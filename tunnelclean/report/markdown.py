@@ -48,6 +48,32 @@ def max_dr_text(cmp: dict) -> str:
     return f"max |dr| {cmp['max_abs_dr_mm']:.1f} mm"
 
 
+def change_figures(cmp: dict) -> str:
+    """The figures of an epoch comparison after its alert count, one text for the console, the
+    reports and the index: median and largest span and crown changes, the change an alert
+    needs at a typical station (the threshold or 3 standard errors, whichever is larger: smaller
+    changes cannot be told from the measurement's scatter), per-degree alerts, and the stations
+    whose span or crown was not compared."""
+    medians = [f"{w} change {cmp[f'median_{k}_mm']:+.1f} mm" for k, w in
+               (("d_crown", "crown"), ("d_span", "span")) if finite_number(cmp, f"median_{k}_mm")]
+    parts = ["median " + ", ".join(medians)] if medians else []
+    largest = [f"|{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm" for k in ("d_span", "d_crown")
+               if finite_number(cmp, f"max_abs_{k}_mm")]
+    parts += ["max " + ", ".join(largest)] if largest else []
+    need = [f"{w} {cmp[f'detectable_{k}_mm']:.1f} mm" for k, w in
+            (("d_span", "span"), ("d_crown", "crown")) if finite_number(cmp, f"detectable_{k}_mm")]
+    if need:
+        sigma = cmp.get("sigma_factor", 3)
+        parts.append("an alert needs a change of about " + ", ".join(need)
+                     + f" (the threshold or {sigma:g} SE at the median station)")
+    if isinstance(cmp.get("angle_alerts"), int):
+        parts.append(f"{cmp['angle_alerts']} per-degree alert(s)")
+    if cmp.get("span_crown_not_compared"):
+        parts.append(f"span or crown not compared at {cmp['span_crown_not_compared']} stations "
+                     f"(measured at positions more than {POSITION_TOLERANCE:g} m apart)")
+    return "; ".join(parts)
+
+
 def code(text) -> str:
     """``text`` as one Markdown code span, whatever backticks it holds (a file name with
     backticks must not end the span and let the rest through as Markdown or HTML)."""
@@ -84,17 +110,11 @@ def inspection_markdown(record: dict, sec) -> str:
                          f"{record.get('sections_fit_reason') or head['fit']}")
     cmp = record.get("comparison")
     if cmp:
-        d = "".join(f", median {k} {cmp[f'median_{k}_mm']:+.1f} mm" for k in ("d_crown", "d_span")
-                    if finite_number(cmp, f"median_{k}_mm"))
+        figures = change_figures(cmp)
         lines.append(f"- against {cmp['previous_epoch']}: {cmp['alerts']} alert(s) over "
-                     f"{cmp['stations']} stations{d}, {max_dr_text(cmp)}"
-                     + "".join(f", max |{k}| {cmp[f'max_abs_{k}_mm']:.1f} mm"
-                               for k in ("d_span", "d_crown")
-                               if finite_number(cmp, f"max_abs_{k}_mm"))
-                     + (f"; span or crown not compared at {cmp['span_crown_not_compared']} "
-                        "stations (the epochs measured them at positions more than "
-                        f"{POSITION_TOLERANCE:g} m apart: see `span_crown_note` in "
-                        "epoch_change.parquet)"
+                     f"{cmp['stations']} stations, {max_dr_text(cmp)}"
+                     + (f"; {figures}" if figures else "")
+                     + ("; see `span_crown_note` in epoch_change.parquet"
                         if cmp.get("span_crown_not_compared") else ""))
     else:
         lines.append("- no earlier epoch of this tunnel to compare with")
