@@ -489,3 +489,54 @@ def test_compare_with_no_common_station_and_sections_of_another_tunnel_are_refus
     assert r.exit_code == 2, r.output
     assert "off the tunnel's reference centreline" in r.output and "--centreline" in r.output
     assert not (tmp_path / "s").exists()
+
+
+def _rough(profile, amplitude, correlation, rng):
+    """The profile's polyline made rough: a smooth random field along its arc length
+    (``amplitude`` m rms, bumps ``correlation`` m wide) moved along the normals."""
+    from tunnelclean.synth.deformed import DeformedProfile
+
+    xy = profile.xy
+    u = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    centres = np.arange(0.0, u[-1], correlation / 2)
+    f = (rng.normal(0, 1, len(centres))[None, :]
+         * np.exp(-0.5 * ((u[:, None] - centres[None, :]) / correlation) ** 2)).sum(1)
+    t = np.gradient(xy, axis=0)
+    t /= np.linalg.norm(t, axis=1)[:, None]
+    return DeformedProfile(xy + (amplitude * f / f.std())[:, None] * np.c_[t[:, 1], -t[:, 0]],
+                           profile.spring, profile.crown, profile.span)
+
+
+def _scan(profile, n, noise, rng):
+    """``n`` points at random places along the profile (another scan of the same surface)."""
+    xy = profile.xy
+    u = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    t = rng.uniform(0, u[-1], n)
+    p = np.stack([np.interp(t, u, xy[:, 0]), np.interp(t, u, xy[:, 1])], 1)
+    return p + rng.normal(0, noise, p.shape)
+
+
+@pytest.mark.parametrize("kind", ["box", "horseshoe"])
+def test_span_and_crown_errors_hold_on_a_rough_lining(kind):
+    """Linings rough by 2 cm (bumps 5 cm wide), each scanned 12 times at other places: the
+    scatter of span and crown over the scans is what their SEs must say (pooled over 4
+    linings: one lining's ratio varies by about 40 %). A local fit's own SE assumes independent
+    residuals and falls short (which bump is the extreme changes with the scan); with the
+    resampled spread it matches."""
+    var, ms = {}, {}
+    for seed in range(11, 15):
+        rng = np.random.default_rng(seed)
+        surface = _rough(deformed_profile(kind), 0.02, 0.05, rng)
+        scans = [_scan(surface, 1500, 0.002, rng) for _ in range(12)]
+        for k in (0, None):          # the fits' SEs alone, and the product's
+            fits = [measure_span_crown(xy, bootstrap=k) for xy in scans]
+            for value in ("crown", "span"):
+                v = np.array([getattr(f, value) for f in fits])
+                s = np.array([getattr(f, f"se_{value}") for f in fits])
+                if np.isfinite(v).sum() >= 6:
+                    var.setdefault((k, value), []).append(np.nanvar(v, ddof=1))
+                    ms.setdefault((k, value), []).append(np.nanmean(s ** 2))
+    ratio = {key: float(np.sqrt(np.mean(var[key]) / np.mean(ms[key]))) for key in var}
+    for value in ("crown", "span"):
+        assert 0.6 < ratio[None, value] < 1.5, (value, ratio)
+    assert max(ratio[0, "crown"], ratio[0, "span"]) > 1.7, ratio     # the fits' SEs alone

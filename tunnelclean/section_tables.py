@@ -496,7 +496,12 @@ def compare_epochs(p: CompareParams) -> dict:
                "median_d_crown_mm": mm(res.d_crown, np.median),
                "median_d_span_mm": mm(res.d_span, np.median),
                "max_abs_d_span_mm": mm(res.d_span.abs(), np.max),
-               "max_abs_d_crown_mm": mm(res.d_crown.abs(), np.max)}
+               "max_abs_d_crown_mm": mm(res.d_crown.abs(), np.max),
+               "threshold_mm": 1000 * p.threshold, "sigma_factor": p.sigma_factor,
+               # the smallest change that can alert at a typical station (threshold and sigma)
+               "detectable_d_span_mm": mm(np.fmax(p.threshold, p.sigma_factor * se_span), np.median),
+               "detectable_d_crown_mm": mm(np.fmax(p.threshold, p.sigma_factor * se_crown),
+                                           np.median)}
     if np.isfinite(res.d_span).any() or np.isfinite(res.d_crown).any():
         plot_span_crown({"old": old, "new": new}, out / "span_crown.png", change=res)
     summary["source"] = src

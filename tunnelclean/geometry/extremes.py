@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["SpanCrown", "measure_span_crown", "local_extreme", "local_value",
-           "POSITION_TOLERANCE", "MEASURE_TOLERANCE", "POSITIONS"]
+           "POSITION_TOLERANCE", "MEASURE_TOLERANCE", "POSITIONS", "SE_BOOTSTRAP"]
 
 #: Fewest points a local fit takes, and the huber constant of its reweighting (in robust sigma).
 _MIN_POINTS = 12
@@ -44,6 +44,13 @@ POSITION_TOLERANCE = 0.5
 #: measured at the reference's (``measure_span_crown(at=...)``). Half the above: any two later
 #: epochs measured against one reference then lie within POSITION_TOLERANCE of each other.
 MEASURE_TOLERANCE = 0.5 * POSITION_TOLERANCE
+#: Resamplings (with replacement) of a section's points whose spread bounds the standard errors
+#: of span and crown from below (a robust spread: the interquartile range / 1.349). A local
+#: fit's own SE assumes independent residuals; on a rough lining (steps, bumps a few cm wide)
+#: they are not, and which bump is the extreme changes with the points a scan happens to hold:
+#: on a box lining rough by 2 cm the fits' SEs were 4.6x (crown) and 3.6x (span) below the
+#: scatter of repeated scans, the larger of both 0.95x and 0.81x (tests/test_epoch_frame.py).
+SE_BOOTSTRAP = 12
 #: The sections table's columns of where span and crown were measured (``SpanCrown.to_row``),
 #: in the order of ``measure_span_crown(at=...)``.
 POSITIONS = ("crown_x", "span_y_left", "span_y_right")
@@ -204,7 +211,31 @@ def _outermost_level(y: np.ndarray, x: np.ndarray, bin_m: float,
 
 
 def measure_span_crown(xy: np.ndarray, window: float | None = None,
-                       at: tuple[float, float, float] | None = None) -> SpanCrown:
+                       at: tuple[float, float, float] | None = None,
+                       bootstrap: int | None = None) -> SpanCrown:
+    """Span and crown of one section's lining points, with standard errors that hold on a
+    rough lining: the larger of each local fit's own SE and the spread of the same measurement
+    over ``bootstrap`` resamplings of the points (default :data:`SE_BOOTSTRAP`; 0: the fits'
+    SEs alone). See :func:`_measure` for the measurement."""
+    out = _measure(xy, window, at)
+    k = SE_BOOTSTRAP if bootstrap is None else bootstrap
+    xy = np.asarray(xy, dtype=np.float64)
+    if k < 4 or not (np.isfinite(out.span) or np.isfinite(out.crown)):
+        return out
+    rng = np.random.default_rng([len(xy), 2026])       # the same points, the same SEs
+    reps = np.array([(m.span, m.crown) for m in
+                     (_measure(xy[rng.integers(0, len(xy), len(xy))], window, at)
+                      for _ in range(k))])
+    for j, (value, se) in enumerate((("span", "se_span"), ("crown", "se_crown"))):
+        got = reps[:, j][np.isfinite(reps[:, j])]
+        if np.isfinite(getattr(out, value)) and len(got) >= k // 2:
+            q75, q25 = np.percentile(got, [75, 25])
+            setattr(out, se, float(np.fmax(getattr(out, se), (q75 - q25) / 1.349)))
+    return out
+
+
+def _measure(xy: np.ndarray, window: float | None = None,
+             at: tuple[float, float, float] | None = None) -> SpanCrown:
     """Span and crown of the lining points ``xy`` (m, 2) of one section (x across, y up).
 
     ``window``: half-width (m) of the local fits; default 8 % of the section's width, within
