@@ -159,8 +159,9 @@ def main() -> None:
 def angles(path: Path, threshold: float = 0.005, sigma: float = 3.0) -> None:
     """The per-degree alerts: inside 45-135 degrees (the settled crown; the truth there is the
     settlement's radial part, at most the settlement) and elsewhere (the truth there is under
-    the threshold: every alert is false), with and without the rule that compares a degree only
-    where both epochs hold alike numbers of points in it. An alert beyond 10 mm is false
+    the threshold: every alert is false), by rule: every degree that passes the threshold and
+    sigma; only where both epochs hold alike numbers of points in it (``compared``); and with a
+    neighbouring degree passing too (the product's ``alert``). An alert beyond 10 mm is false
     anywhere."""
     import pandas as pd
 
@@ -169,12 +170,14 @@ def angles(path: Path, threshold: float = 0.005, sigma: float = 3.0) -> None:
     big = (d.change.abs() > threshold) & (d.change.abs() > sigma * d.se_change)
     print(f"\nper-degree change ({len(d):,} station-degrees; truth: the settlement's radial part, "
           "5 mm at most, inside 45-135 degrees):")
-    for name, alert in (("every degree", big), ("both epochs alike (the product)", d.alert)):
+    for name, alert in (("every degree", big), ("both epochs alike", big & d.compared),
+                        ("and a neighbour (the product)", d.alert)):
         far = alert & (d.change.abs() > 0.01)
+        largest = f"{1000 * d.change[alert].abs().max():.0f} mm" if alert.any() else "none"
         print(f"  {name}: {int(alert.sum())} alerts, {int((alert & crown).sum())} in 45-135 deg "
               f"(median {1000 * d.change[alert & crown].median():+.1f} mm), "
               f"{int((alert & ~crown).sum())} elsewhere; {int(far.sum())} beyond 10 mm (false "
-              f"wherever they are), the largest {1000 * d.change[alert].abs().max():.0f} mm")
+              f"wherever they are), the largest {largest}")
 
 
 if __name__ == "__main__":

@@ -213,24 +213,27 @@ def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_pat
                                                                          sparser):
     """A degree whose points halve between epochs (a fixture kept in one, removed in the other)
     compares different parts of the surface: its decimetre "change" is no alert. The same
-    change where both epochs hold as many points is one."""
+    change over two neighbouring degrees that both epochs hold alike is; one degree alone is
+    not (a rough lining's median passes by chance). An epoch scanned sparser throughout keeps
+    its alerts."""
     import pandas as pd
 
     from tunnelclean.section_tables import ANGLE_SUPPORT_RATIO, compare_angles
     from tunnelclean_schemas.sections import CompareParams
 
+    angles = [9.0, 10.0, 11.0, 12.0, 30.0]
     def table(radius, counts):
         return pd.DataFrame({
-            "station": 10.0, "ring": pd.array([pd.NA] * 3, dtype="Int32"), "source": "clean",
-            "angle_deg": [10.0, 20.0, 30.0], "radius": radius, "reference": 3.0,
+            "station": 10.0, "ring": pd.array([pd.NA] * len(angles), dtype="Int32"),
+            "source": "clean", "angle_deg": angles, "radius": radius, "reference": 3.0,
             "deviation": 0.0, "se_deviation": 0.001, "n_points": counts,
             "pole_x": 0.0, "pole_y": 0.0, "reference_name": "median section"})
 
     paths = []
-    for k, (radius, counts) in enumerate((([3.0, 3.0, 3.0], [12, 12, 12]),
-                                          ([3.1, 3.1, 3.0], [12, 5, 12]))):
+    for k, (radius, counts) in enumerate((([3.0] * 5, [12] * 5),
+                                          ([3.1, 3.1, 3.1, 3.0, 3.1], [12, 12, 5, 12, 12]))):
         if reverse:        # the degree gained points instead
-            counts = [12, 12, 12] if k == 1 else [12, 5, 12]
+            counts = [12] * 5 if k == 1 else [12, 12, 5, 12, 12]
         if sparser and k == 1:      # an epoch scanned sparser throughout keeps its alerts
             counts = [c // 3 for c in counts]
         d = tmp_path / f"e{k}"
@@ -243,11 +246,11 @@ def test_angle_change_alerts_only_where_both_epochs_see_the_degree_alike(tmp_pat
                                       sigma_factor=3.0, station_tolerance=0.25)
     res = compare_angles(p, secs, secs, tmp_path)
     ang = pq.read_table(res["angle_change"]).to_pandas().set_index("angle_deg")
-    assert ang.change.loc[[10.0, 20.0]].to_numpy() == pytest.approx([0.1, 0.1])
+    assert ang.change.loc[[9.0, 10.0, 11.0, 30.0]].to_numpy() == pytest.approx([0.1] * 4)
     assert 5 / 12 < ANGLE_SUPPORT_RATIO
-    assert ang.alert.loc[10.0] and not ang.alert.loc[20.0] and not ang.alert.loc[30.0]
-    assert list(ang.compared) == [True, False, True]
-    assert res["angle_alerts"] == 1 and res["angle_support_changed"] == 1
+    assert list(ang.compared) == [True, True, False, True, True]
+    assert list(ang.alert) == [True, True, False, False, False]
+    assert res["angle_alerts"] == 2 and res["angle_support_changed"] == 1
 
 
 def test_a_degree_on_two_surfaces_gets_the_order_statistics_se():

@@ -568,11 +568,22 @@ def _common_fit(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame) -> str:
 ANGLE_SUPPORT_RATIO = 0.5
 
 
+def _with_a_neighbour(station, angle, passes, sign) -> np.ndarray:
+    """A degree's alert stands where the degree next to it (one degree either side, the same
+    station) passes the rule too, with the same sign: a lining deforms over more than one
+    degree (5 cm at 3 m), while a degree's median on a rough lining, from 5-15 points, passes
+    a 3-sigma test by chance about once per station (ringo's two random halves of one scan,
+    no change: 286 single-degree alerts, 2 with a neighbour)."""
+    key = {(s, int(round(a)) % 360): sg for s, a, ok, sg in zip(station, angle, passes, sign) if ok}
+    return np.array([ok and any(key.get((s, (int(round(a)) + d) % 360)) == sg for d in (-1, 1))
+                     for s, a, ok, sg in zip(station, angle, passes, sign)], dtype=bool)
+
+
 def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: Path) -> dict:
     """The per-degree change between two epochs, from the ``deviation.parquet`` beside each
     sections table: radius about the pole new - old (m, + outward), its combined standard
     error, and the alert rule of the radius (where both epochs see the degree alike:
-    :data:`ANGLE_SUPPORT_RATIO`). Both runs must share the pole (and so the
+    :data:`ANGLE_SUPPORT_RATIO`; and a neighbouring degree passes too). Both runs must share the pole (and so the
     centreline and design centre); otherwise no table, and the reason is returned."""
     import pyarrow.parquet as pq
 
@@ -615,11 +626,13 @@ def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: 
     rel = [m[c] / m.groupby("station")[c].transform("median") for c in ("n_points_new",
                                                                           "n_points_old")]
     alike = (np.minimum(*rel) >= ANGLE_SUPPORT_RATIO * np.maximum(*rel)).to_numpy()
+    passes = alike & (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)
     res = pd.DataFrame({
         "station": m.station, "ring": m.ring if by_ring else pd.NA, "angle_deg": m.angle_deg,
         "radius_old": m.radius_old, "radius_new": m.radius_new, "change": change,
         "se_change": se, "n_old": m.n_points_old, "n_new": m.n_points_new, "compared": alike,
-        "alert": alike & (change.abs() > p.threshold) & (change.abs() > p.sigma_factor * se)})
+        "alert": _with_a_neighbour(m.station.to_numpy(), m.angle_deg.to_numpy(),
+                                   np.asarray(passes, bool), np.sign(change.to_numpy()))})
     path = write_table(conform(res, ANGLE_CHANGE), out / "angle_change.parquet")
     from tunnelclean.report.plots import plot_deviation_map
 

@@ -191,14 +191,19 @@ def _outermost_level(y: np.ndarray, x: np.ndarray, bin_m: float,
     if len(y) < _MIN_POINTS:
         return None
     b = np.floor((y - y.min()) / bin_m).astype(np.int64)
-    order = np.argsort(b, kind="stable")
+    order = np.lexsort((x, b))              # by bin, and across-position within each bin
     b, xs, ys = b[order], x[order], y[order]
     starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
     ends = np.r_[starts[1:], len(b)]
     full = [(s, e) for s, e in zip(starts, ends) if e - s >= 3]
     if not full:
         return None
-    q = np.array([np.percentile(xs[s:e], 95) for s, e in full])
+    # each bin's 95th percentile of x (numpy's linear rule) from the sorted values at once
+    st, en = np.array(full).T
+    pos = st + 0.95 * (en - st - 1)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, en - 1)
+    q = xs[lo] + (pos - lo) * (xs[hi] - xs[lo])
     ids = np.array([b[s] for s, _ in full])
     best = int(np.argmax(q))
     lo = hi = best

@@ -22,7 +22,7 @@ import numpy as np
 from tunnelclean.defaults import DEFAULT_REPORT_POINTS
 from tunnelclean.errors import InputFileError, MissingFileError
 from tunnelclean.io.common import atomic_path, strict_json
-from tunnelclean.report.markdown import change_figures, finite_number, max_dr_text
+from tunnelclean.report.markdown import change_figures, max_dr_text
 
 __all__ = ["REPORT_NAME", "INDEX_NAME", "DEFAULT_REPORT_POINTS", "PNG_FIGURES", "CloudSample",
            "sample_cloud", "tunnel_frame", "sections_headline", "sections_text", "primary_fit",
