@@ -466,6 +466,11 @@ def test_radius_and_centre_of_a_poor_fit_are_blank_not_metres(tmp_path):
                           [-30.0, 0.0])
     res = compare_epochs(CompareParams(old=old, new=new, out=tmp_path / "c"))
     ch = pq.read_table(res["table"]).to_pandas().set_index("station")
+    import json       # the folder records which table was the earlier (swapped: every sign flips)
+
+    rec = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert rec["old"] == str(old.absolute()) and rec["new"] == str(new.absolute())
+    assert rec["summary"]["alerts"] == res["alerts"]
     assert np.isnan(ch.loc[1.0, ["dr", "centre_shift", "dx_c", "se_dr"]].astype(float)).all()
     assert ch.loc[1.0, "reason"] == NO_FIT_NOTE and not ch.loc[1.0, "alert"]
     assert ch.loc[2.0, "dr"] == pytest.approx(0.01) and ch.loc[2.0, "alert"]

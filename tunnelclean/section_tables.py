@@ -20,6 +20,7 @@ from tunnelclean.geometry.frame import (check_on_reference, frame_id, load_align
 from tunnelclean.geometry.sections import (angle_mask, choose_fit, fit_sections, opening_note,
                                            slice_sections)
 from tunnelclean.io import atomic_path, check_input_file, file_hash, read
+from tunnelclean.io.common import strict_json
 from tunnelclean.io.tables import write_table
 from tunnelclean.io.publish import abandon_stage, open_stage, publish_stage
 from tunnelclean.progress import counted_within
@@ -372,6 +373,8 @@ def compare_epochs(p: CompareParams) -> dict:
     out = Path(p.out)
     old = _read_sections(p.old)
     new = _read_sections(p.new)
+    if file_hash(p.old) == file_hash(p.new):
+        log.warning("%s and %s are the same table: every change is zero", p.old, p.new)
     frame = _common_frame(p, old, new)
     fit = p.fit or _common_fit(p, old, new)
     out.mkdir(parents=True, exist_ok=True)
@@ -506,6 +509,13 @@ def compare_epochs(p: CompareParams) -> dict:
         plot_span_crown({"old": old, "new": new}, out / "span_crown.png", change=res)
     summary["source"] = src
     summary.update(compare_angles(p, old, new, out))
+    # which table was the earlier: swapped arguments flip every sign, so the folder says it
+    record = {"old": str(Path(p.old).absolute()), "new": str(Path(p.new).absolute()),
+              "old_sha256": file_hash(p.old), "new_sha256": file_hash(p.new),
+              "threshold_m": p.threshold, "sigma_factor": p.sigma_factor, "summary": summary}
+    with atomic_path(out / "compare.json") as tmp:
+        tmp.write_text(strict_json(record))
+    summary["record"] = str(out / "compare.json")
     return summary
 
 
