@@ -438,14 +438,14 @@ def test_an_inspection_of_the_tunnel_moved_down_shows_the_move(small_tunnel, tin
     assert np.abs(np.median(ch.dr)) < 0.001
 
 
-def _sections_table(path, stations, status, r, x_c):
+def _sections_table(path, stations, status, r, x_c, fit="circle"):
     import pandas as pd
 
     from tunnelclean.io.tables import write_table
     from tunnelclean_schemas.tables import SECTIONS, conform
 
     n = len(stations)
-    df = pd.DataFrame({"station": stations, "fit": "circle", "source": "clean", "status": status,
+    df = pd.DataFrame({"station": stations, "fit": fit, "source": "clean", "status": status,
                        "r": r, "se_r": 1e-4, "x_c": x_c, "y_c": 0.0, "se_x_c": 1e-4,
                        "se_y_c": 1e-4, "span": 5.5, "se_span": 1e-4, "crown": 2.75,
                        "se_crown": 1e-4, "frame_id": "f" * 16, "n_points": 500})
@@ -454,16 +454,18 @@ def _sections_table(path, stations, status, r, x_c):
     return path
 
 
-def test_radius_and_centre_of_a_poor_fit_are_blank_not_metres(tmp_path):
-    """A global fit that is not ok in either epoch (a rough lining's chain of arcs) has a radius
-    and centre that mean nothing: the change table leaves them blank and says why, while span and
-    crown (local fits) stand; a good fit's radius change is kept."""
+@pytest.mark.parametrize("fit", ["arcs", "circle"])
+def test_radius_and_centre_of_a_poor_fit_are_blank_not_metres(tmp_path, fit):
+    """A chain of arcs that is not ok in either epoch (a rough lining) has a radius and centre
+    that mean nothing: the change table leaves them blank and says why, while span and crown
+    (local fits) stand. A poor circle keeps its robust centre's change (a whole-tunnel move
+    shows) without a radius or centre alert; a good fit's radius change is kept and alerts."""
     from tunnelclean.section_tables import NO_FIT_NOTE
 
     old = _sections_table(tmp_path / "a.parquet", [1.0, 2.0], ["poor_fit", "ok"], [3.0, 2.75],
-                          [0.0, 0.0])
+                          [0.0, 0.0], fit)
     new = _sections_table(tmp_path / "b.parquet", [1.0, 2.0], ["poor_fit", "ok"], [55.0, 2.76],
-                          [-30.0, 0.0])
+                          [-30.0, 0.0], fit)
     res = compare_epochs(CompareParams(old=old, new=new, out=tmp_path / "c"))
     ch = pq.read_table(res["table"]).to_pandas().set_index("station")
     import json       # the folder records which table was the earlier (swapped: every sign flips)
@@ -471,9 +473,11 @@ def test_radius_and_centre_of_a_poor_fit_are_blank_not_metres(tmp_path):
     rec = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert rec["old"] == str(old.absolute()) and rec["new"] == str(new.absolute())
     assert rec["summary"]["alerts"] == res["alerts"]
-    assert np.isnan(ch.loc[1.0, ["dr", "centre_shift", "dx_c", "se_dr"]].astype(float)).all()
+    blank = np.isnan(ch.loc[1.0, ["dr", "centre_shift", "dx_c", "se_dr"]].astype(float))
+    assert blank.all() if fit == "arcs" else not blank.any()
     assert ch.loc[1.0, "reason"] == NO_FIT_NOTE and not ch.loc[1.0, "alert"]
-    assert ch.loc[2.0, "dr"] == pytest.approx(0.01) and ch.loc[2.0, "alert"]
+    if fit == "circle":          # arcs are judged by span and crown alone
+        assert ch.loc[2.0, "dr"] == pytest.approx(0.01) and ch.loc[2.0, "alert"]
     assert ch.d_span.to_numpy() == pytest.approx([0.0, 0.0])
 
 

@@ -62,8 +62,11 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
         mine = own()
     except TunnelcleanError:       # a part of a tunnel with no axis of its own: the given one
         return given
-    # a scan of another tunnel, or in other coordinates, would be cut across, not along
-    check_on_reference(given, mine, str(p.input), remedy=(
+    # a scan of another tunnel, or in other coordinates, would be cut across, not along; a given
+    # axis may sit anywhere inside the section (a design axis at rail level): half its radius
+    sample = xyz[:: axis_sample_step(len(xyz))]
+    radius = float(np.median(np.hypot(*mine.to_local(sample)[:, 1:].T))) if len(sample) else 0.0
+    check_on_reference(given, mine, str(p.input), tolerance=max(1.0, 0.5 * radius), remedy=(
         f"register the scan to the coordinates of {p.centreline}, or leave out --centreline "
         "to cut it on its own axis"))
     return given
@@ -362,8 +365,9 @@ def _se_ovalisation(m: pd.DataFrame, sfx: str):
     return 4.0 / (a + b) ** 2 * np.hypot(b * m[f"se_a{sfx}"], a * m[f"se_b{sfx}"])
 
 
-#: The reason of a station whose global fit is not ok in both epochs (radius, centre and
-#: ovalisation are blank there; span and crown come from local fits and stand).
+#: The reason of a station whose global fit is not ok in both epochs: no radius or centre alert
+#: (and blank values, for a chain of arcs or a failed fit); span and crown come from local fits
+#: and stand.
 NO_FIT_NOTE = "radius and centre not compared (fit not ok)"
 
 
@@ -468,7 +472,13 @@ def compare_epochs(p: CompareParams) -> dict:
     # a rough lining, metres of change): blank, and the reason says so; span and crown stand
     reason = np.array([r if ok_ else (f"{r}; " if r else "") + NO_FIT_NOTE
                        for r, ok_ in zip(reason, fit_ok)], dtype=object).reshape(-1)
-    blank = lambda v: v.where(fit_ok)  # noqa: E731
+    # (not ok in either epoch: no radius or centre alert; blank below where they mean nothing)
+    # a chain of arcs (or a failed fit) not ok in both epochs: its radius and centre mean nothing;
+    # a circle or ellipse that fits poorly keeps its robust centre (a whole-tunnel move shows)
+    # but raises no radius or centre alert
+    failed = ~np.isin(m.status_new, ("ok", "poor_fit")) | ~np.isin(m.status_old, ("ok", "poor_fit"))
+    meaningless = ~fit_ok & ((fit == "arcs") | np.asarray(failed))
+    blank = lambda v: v.where(~meaningless)  # noqa: E731
     dr, se_dr, dx, dy, shift, se_shift = map(blank, (dr, se_dr, dx, dy, shift, se_shift))
     dov = blank(m.ovalisation_new - m.ovalisation_old)
     res = pd.DataFrame({
