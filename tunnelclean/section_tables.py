@@ -468,11 +468,10 @@ def compare_epochs(p: CompareParams) -> dict:
     any_alert = fired.any(axis=0)
     reason = np.array([" and ".join(n for (n, _), f in zip(checks, col_) if f)
                        for col_ in fired.T], dtype=object).reshape(-1)
-    # a global fit that is not ok in both epochs has a radius and centre that mean nothing (on
-    # a rough lining, metres of change): blank, and the reason says so; span and crown stand
+    # a global fit not ok in both epochs raises no radius or centre alert, and the reason says
+    # so; span and crown (local fits) stand
     reason = np.array([r if ok_ else (f"{r}; " if r else "") + NO_FIT_NOTE
                        for r, ok_ in zip(reason, fit_ok)], dtype=object).reshape(-1)
-    # (not ok in either epoch: no radius or centre alert; blank below where they mean nothing)
     # a chain of arcs (or a failed fit) not ok in both epochs: its radius and centre mean nothing;
     # a circle or ellipse that fits poorly keeps its robust centre (a whole-tunnel move shows)
     # but raises no radius or centre alert
@@ -498,6 +497,10 @@ def compare_epochs(p: CompareParams) -> dict:
     plot_epoch_change(res, out / "epoch_change.png", p.threshold)
     ok = res[fit_ok]
 
+    def detectable(se):      # where there is a change: the threshold or sigma SEs, the larger
+        se = pd.Series(se, index=res.index)
+        return np.fmax(p.threshold, p.sigma_factor * se).where(se.notna())
+
     def mm(values, how):
         v = values.dropna()
         return float(1000 * how(v)) if len(v) else float("nan")
@@ -512,9 +515,8 @@ def compare_epochs(p: CompareParams) -> dict:
                "max_abs_d_crown_mm": mm(res.d_crown.abs(), np.max),
                "threshold_mm": 1000 * p.threshold, "sigma_factor": p.sigma_factor,
                # the smallest change that can alert at a typical station (threshold and sigma)
-               "detectable_d_span_mm": mm(np.fmax(p.threshold, p.sigma_factor * se_span), np.median),
-               "detectable_d_crown_mm": mm(np.fmax(p.threshold, p.sigma_factor * se_crown),
-                                           np.median)}
+               "detectable_d_span_mm": mm(detectable(se_span), np.median),
+               "detectable_d_crown_mm": mm(detectable(se_crown), np.median)}
     if np.isfinite(res.d_span).any() or np.isfinite(res.d_crown).any():
         plot_span_crown({"old": old, "new": new}, out / "span_crown.png", change=res)
     summary["source"] = src
@@ -593,7 +595,7 @@ def _with_a_neighbour(station, angle, passes, sign) -> np.ndarray:
     station) passes the rule too, with the same sign: a lining deforms over more than one
     degree (5 cm at 3 m), while a degree's median on a rough lining, from 5-15 points, passes
     a 3-sigma test by chance about once per station (ringo's two random halves of one scan,
-    no change: 286 single-degree alerts, 2 with a neighbour)."""
+    no change: 308 single-degree alerts, 4 with a neighbour; benchmarks/bench_epochs_split.py)."""
     key = {(s, int(round(a)) % 360): sg for s, a, ok, sg in zip(station, angle, passes, sign) if ok}
     return np.array([ok and any(key.get((s, (int(round(a)) + d) % 360)) == sg for d in (-1, 1))
                      for s, a, ok, sg in zip(station, angle, passes, sign)], dtype=bool)
@@ -603,8 +605,9 @@ def compare_angles(p: CompareParams, old: pd.DataFrame, new: pd.DataFrame, out: 
     """The per-degree change between two epochs, from the ``deviation.parquet`` beside each
     sections table: radius about the pole new - old (m, + outward), its combined standard
     error, and the alert rule of the radius (where both epochs see the degree alike:
-    :data:`ANGLE_SUPPORT_RATIO`; and a neighbouring degree passes too). Both runs must share the pole (and so the
-    centreline and design centre); otherwise no table, and the reason is returned."""
+    :data:`ANGLE_SUPPORT_RATIO`; and a neighbouring degree passes too). Both runs must share
+    the pole (and so the centreline and design centre); otherwise no table, and the reason is
+    returned."""
     import pyarrow.parquet as pq
 
     paths = [Path(p.old).parent / "deviation.parquet", Path(p.new).parent / "deviation.parquet"]
