@@ -51,9 +51,11 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
     """The frame the sections are cut in: the given reference (``--centreline``), else the
     cloud's own axis."""
     # the same axis sample and fit as denoise, so sections and denoise agree on the axis
+    sample = xyz[:: axis_sample_step(len(xyz))]
+
     def own() -> Centreline:
         with naming(p.input):
-            return fit_centreline(xyz[:: axis_sample_step(len(xyz))], p.curved, p.up)
+            return fit_centreline(sample, p.curved, p.up)
 
     if not p.centreline:
         return own()
@@ -64,7 +66,6 @@ def _centreline(p: SectionsParams, xyz: np.ndarray) -> Centreline:
         return given
     # a scan of another tunnel, or in other coordinates, would be cut across, not along; a given
     # axis may sit anywhere inside the section (a design axis at rail level): half its radius
-    sample = xyz[:: axis_sample_step(len(xyz))]
     radius = float(np.median(np.hypot(*mine.to_local(sample)[:, 1:].T))) if len(sample) else 0.0
     check_on_reference(given, mine, str(p.input), tolerance=max(1.0, 0.5 * radius), remedy=(
         f"register the scan to the coordinates of {p.centreline}, or leave out --centreline "
@@ -377,7 +378,8 @@ def compare_epochs(p: CompareParams) -> dict:
     out = Path(p.out)
     old = _read_sections(p.old)
     new = _read_sections(p.new)
-    if file_hash(p.old) == file_hash(p.new):
+    hashes = {"old_sha256": file_hash(p.old), "new_sha256": file_hash(p.new)}
+    if hashes["old_sha256"] == hashes["new_sha256"]:
         log.warning("%s and %s are the same table: every change is zero", p.old, p.new)
     frame = _common_frame(p, old, new)
     fit = p.fit or _common_fit(p, old, new)
@@ -523,7 +525,7 @@ def compare_epochs(p: CompareParams) -> dict:
     summary.update(compare_angles(p, old, new, out))
     # which table was the earlier: swapped arguments flip every sign, so the folder says it
     record = {"old": str(Path(p.old).absolute()), "new": str(Path(p.new).absolute()),
-              "old_sha256": file_hash(p.old), "new_sha256": file_hash(p.new),
+              **hashes,
               "threshold_m": p.threshold, "sigma_factor": p.sigma_factor, "summary": summary}
     with atomic_path(out / "compare.json") as tmp:
         tmp.write_text(strict_json(record))

@@ -458,10 +458,10 @@ def _facts(record: dict, sec, run: Path) -> str:
         prev = Path(cmp.get("previous_run", ""))
         link = (f" (<a href='{_href(prev / REPORT_NAME, run)}'>its report</a>)"
                 if (prev / REPORT_NAME).is_file() else "")
+        figures = change_figures(cmp)
         rows.append(("compared with", f"epoch {_e(cmp.get('previous_epoch'))}{link}: "
                      f"<b>{int(cmp.get('alerts', 0))} alert(s)</b> over {cmp.get('stations')} "
-                     f"stations, {max_dr_text(cmp)}"
-                     + (f"; {_e(change_figures(cmp))}" if change_figures(cmp) else "")))
+                     f"stations, {max_dr_text(cmp)}" + (f"; {_e(figures)}" if figures else "")))
     else:
         rows.append(("compared with", "no earlier epoch of this tunnel"))
     p = record.get("params") or {}
@@ -861,7 +861,8 @@ def tunnel_index_html(tunnel_dir: str | Path) -> str:
         if cmp:
             change = (f"vs {_e(cmp.get('previous_epoch'))}: <b>{alerts} alert(s)</b> over "
                       f"{cmp.get('stations')} stations, {max_dr_text(cmp)}")
-            change += f"; {_e(change_figures(cmp))}" if change_figures(cmp) else ""
+            figures = change_figures(cmp)
+            change += f"; {_e(figures)}" if figures else ""
         secs = ""
         if summ:
             secs = f"{summ.get('ok', '')} of {summ.get('stations', '')}"
